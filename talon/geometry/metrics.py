@@ -1,0 +1,107 @@
+"""The metrics users compare against the paper (DESIGN section 3), batched over frames.
+
+`E_t = ||t_hat - t||` (m), `E_t_norm = E_t / ||t||`, `E_R_deg = 2 arccos |<q_hat, q>|` in degrees,
+`E_P = E_R (radians) + E_t_norm` (the paper's tables print `E_R` in degrees beside this `E_P`),
+`E_P_speedplus`: the SPEC2021 score, each component zeroed on its own below 0.169 deg / 2.173e-3 (spnv2's
+`speed_score`). `ADD` is the mean distance between model points under both poses; `ADD_0.1d` counts
+`ADD < 0.1 * diameter`, with WDR-6D's near/medium/far split: three equal-width bins of ground-truth depth
+(`t_z`) between the set's minimum and maximum + 1e-5. A failed pose is a miss for ADD_0.1d; pose errors of
+failed frames are NaN and left out of means and medians, which count failures separately.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from talon.geometry.camera import transform
+from talon.geometry.rotations import quat_angle, quat_to_matrix
+
+SPEEDPLUS_ROT_THRESHOLD_DEG = 0.169
+SPEEDPLUS_POS_THRESHOLD = 2.173e-3
+ADD_FRACTION = 0.1
+DEPTH_BINS = ("near", "medium", "far")
+POSE_METRICS = ("E_t", "E_t_norm", "E_R_deg", "E_P", "E_P_speedplus", "ADD")
+
+
+def pose_errors(q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray,
+                ok: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per-frame `E_t, E_t_norm, E_R_deg, E_P, E_P_speedplus` for `(N, 4)` xyzw and `(N, 3)` metres."""
+    q_gt, t_gt, q, t = (np.atleast_2d(np.asarray(a, np.float64)) for a in (q_gt, t_gt, q, t))
+    e_t = np.linalg.norm(t - t_gt, axis=-1)
+    e_t_norm = e_t / np.linalg.norm(t_gt, axis=-1)
+    e_r = quat_angle(q, q_gt)
+    out = {
+        "E_t": e_t,
+        "E_t_norm": e_t_norm,
+        "E_R_deg": np.degrees(e_r),
+        "E_P": e_r + e_t_norm,
+        "E_P_speedplus": np.where(e_r < np.radians(SPEEDPLUS_ROT_THRESHOLD_DEG), 0.0, e_r)
+        + np.where(e_t_norm < SPEEDPLUS_POS_THRESHOLD, 0.0, e_t_norm),
+    }
+    if ok is not None:
+        bad = ~np.asarray(ok, bool)
+        out = {k: np.where(bad, np.nan, v) for k, v in out.items()}
+    return out
+
+
+def add_error(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Mean distance (m) between model `points (M, 3)` under ground-truth and predicted poses, per frame."""
+    p_gt = transform(points, quat_to_matrix(np.atleast_2d(q_gt)), np.atleast_2d(t_gt))
+    p = transform(points, quat_to_matrix(np.atleast_2d(q)), np.atleast_2d(t))
+    return np.linalg.norm(p - p_gt, axis=-1).mean(axis=-1)
+
+
+def depth_bins(depth: np.ndarray) -> np.ndarray:
+    """WDR-6D's split: 0 near, 1 medium, 2 far; three equal-width bins over [min, max + 1e-5]."""
+    depth = np.asarray(depth, np.float64)
+    edges = np.linspace(depth.min(), depth.max() + 1e-5, 4)
+    return np.clip(np.digitize(depth, edges[1:-1]), 0, 2)
+
+
+def add_accuracy(add: np.ndarray, diameter: float, depth: np.ndarray, ok: np.ndarray | None = None) -> dict:
+    """`ADD_0.1d` overall and per depth bin (fractions in [0, 1]); a failed pose counts as a miss."""
+    hit = np.asarray(add) < ADD_FRACTION * diameter
+    if ok is not None:
+        hit &= np.asarray(ok, bool)
+    bins = depth_bins(depth)
+    out = {"ADD_0.1d": float(hit.mean())}
+    for i, name in enumerate(DEPTH_BINS):
+        sel = bins == i
+        out[f"ADD_0.1d_{name}"] = float(hit[sel].mean()) if sel.any() else float("nan")
+    return out
+
+
+def frame_metrics(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray,
+                  ok: np.ndarray) -> dict[str, np.ndarray]:
+    """All per-frame metrics of `POSE_METRICS` (NaN where `ok` is false)."""
+    out = pose_errors(q_gt, t_gt, q, t, ok)
+    out["ADD"] = np.where(np.asarray(ok, bool), add_error(points, q_gt, t_gt, q, t), np.nan)
+    return out
+
+
+def summarize(per_frame: Mapping[str, np.ndarray], ok: np.ndarray, diameter: float, depth: np.ndarray,
+              sequences: Sequence[str] | None = None) -> dict:
+    """Means and medians of each metric over successful frames, `ADD_0.1d` with its bins, failure counts, and
+    (when `sequences` is given, one id per frame) the same means per sequence."""
+    ok = np.asarray(ok, bool)
+    add = np.nan_to_num(np.asarray(per_frame["ADD"], np.float64), nan=np.inf)
+
+    def stats(sel: np.ndarray) -> dict:
+        row: dict = {"frames": int(sel.sum()), "failures": int((~ok[sel]).sum())}
+        for key in POSE_METRICS:
+            vals = np.asarray(per_frame[key])[sel & ok]
+            row[key] = float(np.mean(vals)) if vals.size else float("nan")
+            row[f"{key}_median"] = float(np.median(vals)) if vals.size else float("nan")
+        return row
+
+    everything = np.ones(len(ok), bool)
+    summary = stats(everything)
+    summary.update(add_accuracy(add, diameter, depth, ok))
+    if sequences is not None:
+        seqs = np.asarray(sequences)
+        summary["per_sequence"] = {str(s): {**stats(seqs == s),
+                                            "ADD_0.1d": float(((add < ADD_FRACTION * diameter) & ok)[seqs == s].mean())}
+                                   for s in dict.fromkeys(seqs.tolist())}
+    return summary

@@ -1,0 +1,60 @@
+import pytest
+
+from talon.config import ConfigError, TalonConfig, dump_yaml, flatten, from_yaml_text, load_config, parse_overrides
+
+
+def test_defaults_are_the_papers_values():
+    cfg = TalonConfig()
+    assert cfg.model.adapter.placement == "pre_mhsa" and cfg.model.adapter.depth == 8
+    assert cfg.model.adapter.alpha_init == 1e-3 and cfg.model.adapter.bottleneck == 128
+    assert (cfg.loss.token.sigma, cfg.loss.token.tau, cfg.loss.token.w_div) == (0.35, 0.1, 0.05)
+    assert (cfg.loss.hm_weight, cfg.loss.smooth_weight, cfg.loss.hm_sharpen) == (1.0, 0.3, 1.5)
+    assert (cfg.optim.lr, cfg.optim.warmup_epochs, cfg.optim.epochs) == (3e-4, 5, 150)
+    assert (cfg.data.image_size, cfg.data.clip_len, cfg.data.train_strides) == (512, 8, (4, 8, 12, 16))
+    assert cfg.train.patience == 15 and cfg.train.batch_size == 4
+
+
+def test_presets_and_overrides_merge_in_order():
+    cfg = load_config("vits16_paper", ["model.adapter.depth=4", "loss.token.enabled=false"])
+    assert cfg.model.backbone.embed_dim == 384 and cfg.model.backbone.num_heads == 6
+    assert cfg.model.adapter.depth == 4 and cfg.loss.token.enabled is False
+    tiny = load_config("tiny_cpu", {"optim.lr": 1})
+    assert tiny.optim.lr == 1.0 and isinstance(tiny.optim.lr, float)
+    assert tiny.data.train_strides == (1, 2, 3)
+
+
+def test_unknown_key_names_the_dotted_key_and_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model:\n  adapter:\n    depht: 4\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*'model\.adapter\.depht'"):
+        load_config(str(bad))
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"model.adapter.depth": "four"}, r"model\.adapter\.depth: expected an integer"),
+        ({"model.adapter.placement": "middle"}, r"model\.adapter\.placement: 'middle' is not one of"),
+        ({"data.train_strides": 4}, r"data\.train_strides: expected a list"),
+        ({"optim.lr": True}, r"optim\.lr: expected a number"),
+        ({"data.image_size": 500}, r"data\.image_size: 500 is not a multiple of 16"),
+    ],
+)
+def test_wrong_types_and_ranges_fail_loudly(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, override)
+
+
+def test_override_parsing_and_flattening_round_trip():
+    assert parse_overrides(["a.b=3", "c=[1, 2]", "d=null"]) == {"a.b": 3, "c": [1, 2], "d": None}
+    with pytest.raises(ConfigError, match="expected key.sub=value"):
+        parse_overrides(["nonsense"])
+    cfg = load_config("tiny_cpu")
+    flat = flatten(cfg)
+    assert flat["model.adapter.depth"] == 2 and flat["loss.token.sigma"] == 0.35
+    assert from_yaml_text(dump_yaml(cfg), "roundtrip") == cfg
+
+
+def test_missing_preset_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="tiny_cpu"):
+        load_config("no_such_preset")
