@@ -167,6 +167,8 @@ def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
         (item, _ellipsis) = typing.get_args(hint)
         return tuple(_coerce(v, item, f"{key}[{i}]", source) for i, v in enumerate(value))
     if hint is float:
+        if isinstance(value, str):
+            value = _float_literal(value, key, source)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: {key}: expected a number, got {type(value).__name__} {value!r}")
         return float(value)
@@ -179,6 +181,14 @@ def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
             raise ConfigError(f"{source}: {key}: expected {hint.__name__}, got {type(value).__name__} {value!r}")
         return value
     raise ConfigError(f"{source}: {key}: unsupported type {hint}")
+
+
+def _float_literal(text: str, key: str, source: str) -> float:
+    """PyYAML reads `1e-3` (no dot) as a string; accept such numeric literals for float fields."""
+    try:
+        return float(text)
+    except ValueError as err:
+        raise ConfigError(f"{source}: {key}: expected a number, got str {text!r}") from err
 
 
 def _merge(obj: C, updates: Mapping[str, Any], source: str, prefix: str = "") -> C:

@@ -18,6 +18,7 @@ def test_presets_and_overrides_merge_in_order():
     cfg = load_config("vits16_paper", ["model.adapter.depth=4", "loss.token.enabled=false"])
     assert cfg.model.backbone.embed_dim == 384 and cfg.model.backbone.num_heads == 6
     assert cfg.model.adapter.depth == 4 and cfg.loss.token.enabled is False
+    assert load_config(None, ["optim.lr=1e-3"]).optim.lr == 1e-3  # YAML reads 1e-3 as a string
     tiny = load_config("tiny_cpu", {"optim.lr": 1})
     assert tiny.optim.lr == 1.0 and isinstance(tiny.optim.lr, float)
     assert tiny.data.train_strides == (1, 2, 3)
@@ -37,6 +38,7 @@ def test_unknown_key_names_the_dotted_key_and_the_file(tmp_path):
         ({"model.adapter.placement": "middle"}, r"model\.adapter\.placement: 'middle' is not one of"),
         ({"data.train_strides": 4}, r"data\.train_strides: expected a list"),
         ({"optim.lr": True}, r"optim\.lr: expected a number"),
+        ({"optim.lr": "fast"}, r"optim\.lr: expected a number, got str .fast."),
         ({"data.image_size": 500}, r"data\.image_size: 500 is not a multiple of 16"),
     ],
 )

@@ -5,8 +5,11 @@
 `E_P_speedplus`: the SPEC2021 score, each component zeroed on its own below 0.169 deg / 2.173e-3 (spnv2's
 `speed_score`). `ADD` is the mean distance between model points under both poses; `ADD_0.1d` counts
 `ADD < 0.1 * diameter`, with WDR-6D's near/medium/far split: three equal-width bins of ground-truth depth
-(`t_z`) between the set's minimum and maximum + 1e-5. A failed pose is a miss for ADD_0.1d; pose errors of
-failed frames are NaN and left out of means and medians, which count failures separately.
+(`t_z`) between the set's minimum and maximum + 1e-5.
+
+A failed pose (PnP found none) is never left out, so a model cannot improve its score by failing: it counts as
+the worst plausible pose, `E_R = 180 deg` and `E_t_norm = 1` (`E_t = ||t||`, `E_P = pi + 1`), and as a miss for
+`ADD_0.1d`; its `ADD` is NaN and the `ADD` mean covers successful frames. Summaries also count failures.
 """
 
 from __future__ import annotations
@@ -42,7 +45,9 @@ def pose_errors(q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray
     }
     if ok is not None:
         bad = ~np.asarray(ok, bool)
-        out = {k: np.where(bad, np.nan, v) for k, v in out.items()}
+        worst = {"E_t": np.linalg.norm(t_gt, axis=-1), "E_t_norm": 1.0, "E_R_deg": 180.0, "E_P": np.pi + 1.0,
+                 "E_P_speedplus": np.pi + 1.0}
+        out = {k: np.where(bad, worst[k], v) for k, v in out.items()}
     return out
 
 
@@ -75,7 +80,7 @@ def add_accuracy(add: np.ndarray, diameter: float, depth: np.ndarray, ok: np.nda
 
 def frame_metrics(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray,
                   ok: np.ndarray) -> dict[str, np.ndarray]:
-    """All per-frame metrics of `POSE_METRICS` (NaN where `ok` is false)."""
+    """All per-frame metrics of `POSE_METRICS` (failed frames: the worst-pose values, `ADD` NaN)."""
     out = pose_errors(q_gt, t_gt, q, t, ok)
     out["ADD"] = np.where(np.asarray(ok, bool), add_error(points, q_gt, t_gt, q, t), np.nan)
     return out
@@ -83,15 +88,15 @@ def frame_metrics(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.
 
 def summarize(per_frame: Mapping[str, np.ndarray], ok: np.ndarray, diameter: float, depth: np.ndarray,
               sequences: Sequence[str] | None = None) -> dict:
-    """Means and medians of each metric over successful frames, `ADD_0.1d` with its bins, failure counts, and
-    (when `sequences` is given, one id per frame) the same means per sequence."""
+    """Means and medians of each metric over all frames (`ADD`: successful ones), `ADD_0.1d` with its bins,
+    failure counts, and (when `sequences` is given, one id per frame) the same per sequence."""
     ok = np.asarray(ok, bool)
     add = np.nan_to_num(np.asarray(per_frame["ADD"], np.float64), nan=np.inf)
 
     def stats(sel: np.ndarray) -> dict:
         row: dict = {"frames": int(sel.sum()), "failures": int((~ok[sel]).sum())}
         for key in POSE_METRICS:
-            vals = np.asarray(per_frame[key])[sel & ok]
+            vals = np.asarray(per_frame[key])[sel & ok if key == "ADD" else sel]
             row[key] = float(np.mean(vals)) if vals.size else float("nan")
             row[f"{key}_median"] = float(np.median(vals)) if vals.size else float("nan")
         return row

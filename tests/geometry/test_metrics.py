@@ -46,16 +46,18 @@ def test_depth_bins_and_add_accuracy_with_failures():
     assert acc["ADD_0.1d_far"] == pytest.approx(1.0)
 
 
-def test_summary_ignores_failed_frames_in_means_and_counts_them():
+def test_failed_frames_count_as_the_worst_pose_in_means():
     pts = np.eye(3)
     q_gt = np.tile(IDENTITY, (4, 1))
     t_gt = np.tile([0, 0, 10.0], (4, 1))
     q = np.stack([IDENTITY, _qz(2), _qz(4), _qz(90)])
     ok = np.array([True, True, True, False])
     per = frame_metrics(pts, q_gt, t_gt, q, t_gt, ok)
-    assert np.isnan(per["E_R_deg"][3])
+    assert per["E_R_deg"][3] == 180.0 and per["E_t_norm"][3] == 1.0 and np.isnan(per["ADD"][3])
+    assert per["E_P"][3] == pytest.approx(np.pi + 1)
     s = summarize(per, ok, diameter=1.0, depth=t_gt[:, 2], sequences=["a", "a", "b", "b"])
-    assert s["E_R_deg"] == pytest.approx(2.0) and s["E_R_deg_median"] == pytest.approx(2.0)
+    assert s["E_R_deg"] == pytest.approx((0 + 2 + 4 + 180) / 4) and s["E_R_deg_median"] == pytest.approx(3.0)
     assert s["failures"] == 1 and s["frames"] == 4
-    assert s["per_sequence"]["b"]["E_R_deg"] == pytest.approx(4.0)
-    assert s["per_sequence"]["b"]["failures"] == 1
+    assert s["per_sequence"]["b"]["E_R_deg"] == pytest.approx(92.0)
+    assert s["per_sequence"]["b"]["failures"] == 1 and s["per_sequence"]["a"]["failures"] == 0
+    assert s["ADD"] == pytest.approx(np.mean(per["ADD"][:3]))
