@@ -1,0 +1,150 @@
+"""Clips of `T` frames of one sequence, read from shards and streamed by Ray Data.
+
+Sampling is a pure function of `(seed, epoch)`: training draws a stride from `train_strides` and a start for
+every clip, new clips every epoch, about `frames / T` clips per sequence; evaluation cuts consecutive windows
+that cover every frame exactly once (`counted` marks the frames a window owns; the last window of a sequence
+is shifted back to end on its last frame and only counts the frames no earlier window had).
+
+Why each rank builds its own stream instead of `streaming_split`: a resumed run must see exactly the clips an
+uninterrupted one would, and DDP needs every rank to take the same number of steps. Ray Data's split hands
+blocks to whichever consumer asks first, so neither holds; `partition` gives each rank a fixed, equal share
+and Ray Data still does the reading, decoding and prefetching with bounded memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
+from talon.geometry.crop import CropTransform, normalize, square_crop
+
+
+@dataclass(frozen=True)
+class Augment:
+    """Training-time crop jitter (inside the shard's margin) and photometric changes."""
+
+    jitter_scale: float = 0.1
+    jitter_shift: float = 0.05
+    gain: float = 0.2
+    noise: float = 3.0
+
+
+def _rng(*key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([abs(int(k)) for k in key]))
+
+
+def train_clips(folder: Path, clip_len: int, strides: tuple[int, ...], seed: int, epoch: int) -> list[dict]:
+    """This epoch's training clips (shuffled); each `{clip_id, file, frames, counted}`."""
+    manifest = read_manifest(folder)
+    rng = _rng(seed, epoch, 1)
+    clips = []
+    for entry in manifest["files"]:
+        n = entry["rows"]
+        for _ in range(max(1, n // clip_len)):
+            usable = [s for s in strides if (clip_len - 1) * s < n] or [max(1, (n - 1) // max(1, clip_len - 1))]
+            stride = int(rng.choice(usable))
+            span = (clip_len - 1) * stride
+            start = int(rng.integers(0, max(1, n - span)))
+            frames = [min(start + i * stride, n - 1) for i in range(clip_len)]
+            clips.append({"file": entry["path"], "frames": frames, "counted": [True] * clip_len})
+    order = rng.permutation(len(clips))
+    return [{"clip_id": i, **clips[j]} for i, j in enumerate(order)]
+
+
+def eval_clips(folder: Path, clip_len: int) -> list[dict]:
+    """Consecutive windows covering every frame of every sequence exactly once (in `counted`)."""
+    clips = []
+    for entry in read_manifest(folder)["files"]:
+        n = entry["rows"]
+        for start in range(0, n, clip_len):
+            first = max(0, min(start, n - clip_len))
+            frames = [min(first + i, n - 1) for i in range(clip_len)]
+            counted = [start <= f and (i == 0 or f != frames[i - 1]) for i, f in enumerate(frames)]
+            clips.append({"clip_id": len(clips), "file": entry["path"], "frames": frames, "counted": counted})
+    return clips
+
+
+def partition(clips: list[dict], rank: int, world: int, batch_size: int | None = None) -> list[dict]:
+    """Rank `rank`'s share. With `batch_size` (training) every rank gets the same whole number of batches,
+    dropping the remainder; without it (evaluation) shares may differ by one clip and nothing is dropped."""
+    if batch_size is None:
+        return clips[rank::world]
+    per_rank = len(clips) // world // batch_size * batch_size
+    if per_rank == 0:
+        raise ShardError(f"{len(clips)} clips cannot give {world} workers a batch of {batch_size} each")
+    return clips[rank * per_rank:(rank + 1) * per_rank]
+
+
+class ClipLoader:
+    """Ray Data `map_batches` callable: clip references -> pixels and labels, `(n, T, ...)` arrays."""
+
+    def __init__(self, folder: str, augment: Augment | None = None, seed: int = 0, epoch: int = 0) -> None:
+        self.folder = Path(folder)
+        manifest = read_manifest(self.folder)
+        self.size = manifest["size"]
+        self.augment = augment
+        self.seed, self.epoch = seed, epoch
+
+    def _rows(self, file: str, frames: list[int]) -> dict[str, np.ndarray]:
+        path = self.folder / file
+        try:
+            pf = pq.ParquetFile(path)
+            groups = sorted({f // ROW_GROUP for f in frames})
+            table = pf.read_row_groups(groups)
+        except (OSError, ValueError) as err:
+            raise ShardError(f"{path}: cannot read shard: {err}") from err
+        take = [groups.index(f // ROW_GROUP) * ROW_GROUP + f % ROW_GROUP for f in frames]
+        table = table.take(take)
+        cols = {name: np.asarray(table.column(name).to_pylist()) for name in
+                ("frame", "crop", "q", "t", "K", "dist", "image_size", "keypoints", "visibility")}
+        cols["image"] = decode_images(table, self.size)
+        cols["sequence"] = np.asarray(table.column("sequence").to_pylist())
+        return cols
+
+    def _augment(self, rows: dict[str, np.ndarray], rng: np.random.Generator) -> None:
+        """Jitter each frame's crop inside the stored one and change exposure for the clip, in place."""
+        a, S = self.augment, self.size
+        images = []
+        for i in range(len(rows["frame"])):
+            center = np.full(2, (S - 1) / 2) + rng.uniform(-a.jitter_shift, a.jitter_shift, 2) * S
+            jitter = square_crop(center, S * (1 + rng.uniform(-a.jitter_scale, a.jitter_scale)), S)
+            images.append(jitter.warp(rows["image"][i]))
+            crop = CropTransform.from_array(rows["crop"][i], S)
+            rows["crop"][i] = [crop.scale * jitter.scale, *(jitter.forward(np.asarray(crop.offset)))]
+            rows["keypoints"][i] = jitter.forward(rows["keypoints"][i].reshape(-1, 2)).ravel()
+        gain = 1 + rng.uniform(-a.gain, a.gain)
+        noisy = np.stack(images).astype(np.float32) * gain + rng.normal(0, a.noise, rows["image"].shape)
+        rows["image"] = np.clip(noisy, 0, 255).astype(np.uint8)
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out: dict[str, list] = {}
+        for clip_id, file, frames, counted in zip(batch["clip_id"], batch["file"], batch["frames"], batch["counted"],
+                                                  strict=True):
+            rows = self._rows(str(file), [int(f) for f in frames])
+            if self.augment is not None:
+                self._augment(rows, _rng(self.seed, self.epoch, 2, int(clip_id)))
+            k = rows["visibility"].shape[1]
+            rows["keypoints"] = normalize(rows["keypoints"].reshape(-1, k, 2), self.size).astype(np.float32)
+            rows["counted"] = np.asarray(counted, bool)
+            rows["clip_id"] = np.asarray(clip_id)
+            for key, value in rows.items():
+                out.setdefault(key, []).append(value)
+        return {key: np.stack(values) for key, values in out.items()}
+
+
+def clip_dataset(folder: Path, clips: list[dict], augment: Augment | None = None, seed: int = 0, epoch: int = 0,
+                 concurrency: int = 1, clips_per_task: int = 2):
+    """A Ray Data stream of loaded clips (order preserved, so a rank's batches are reproducible)."""
+    import ray.data
+
+    ctx = ray.data.DataContext.get_current()
+    ctx.execution_options.preserve_order = True
+    items = [{"clip_id": c["clip_id"], "file": c["file"], "frames": c["frames"], "counted": c["counted"]}
+             for c in clips]
+    return ray.data.from_items(items, override_num_blocks=max(1, len(items) // clips_per_task)).map_batches(
+        ClipLoader, fn_constructor_kwargs={"folder": str(folder), "augment": augment, "seed": seed, "epoch": epoch},
+        batch_size=clips_per_task, batch_format="numpy", concurrency=concurrency, num_cpus=0.5)

@@ -1,0 +1,216 @@
+"""Pre-decoded clip shards: every image decoded once, cropped, resized to `S x S` and stored as raw RGB bytes in
+Parquet beside its crop transform and labels, one file per sequence, with a manifest.
+
+Why raw pixels: training reads each frame many times (new clips every epoch); decoding a 1280 x 720 JPEG and
+warping it costs far more than reading `S * S * 3` bytes, so that work happens here, once, on both cores.
+
+Jitter: shards store the crop at the configured margin; training-time jitter (scale and shift of the box) is
+an affine re-warp of the stored crop, which stays inside the margin as long as `jitter_scale + jitter_shift
+<= crop_margin` (the defaults: 0.1 + 0.05 <= 0.15), so no black border appears that the real crop lacks.
+
+Atomicity: the shard folder is built under a temporary name and renamed into place; a finished folder holds a
+`manifest.json` whose `key` hashes the inputs, so a rerun with the same inputs reuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from talon.data.formats.base import Dataset, KeypointModel, Sequence
+from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
+from talon.io import atomic_write_json
+
+MANIFEST = "manifest.json"
+SHARD_VERSION = 1
+ROW_GROUP = 32
+
+
+class ShardError(ValueError):
+    """A shard file or manifest that is missing, corrupt or does not match what was asked for."""
+
+
+def schema(num_keypoints: int) -> pa.Schema:
+    k = num_keypoints
+    return pa.schema([
+        ("sequence", pa.string()),
+        ("frame", pa.int32()),
+        ("image", pa.binary()),  # S * S * 3 bytes, RGB, row-major
+        ("crop", pa.list_(pa.float64(), 3)),  # scale, offset_x, offset_y: original -> crop pixels
+        ("q", pa.list_(pa.float64(), 4)),  # xyzw, body -> camera
+        ("t", pa.list_(pa.float64(), 3)),  # metres
+        ("K", pa.list_(pa.float64(), 9)),  # original camera, row-major
+        ("dist", pa.list_(pa.float64(), 5)),
+        ("image_size", pa.list_(pa.int32(), 2)),  # original width, height
+        ("keypoints", pa.list_(pa.float64(), 2 * k)),  # crop pixels, (u, v) per keypoint
+        ("visibility", pa.list_(pa.bool_(), k)),
+    ])
+
+
+@dataclass(frozen=True)
+class ShardSpec:
+    size: int = 512
+    crop: str = "bbox"
+    margin: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.crop not in CROPS:
+            raise ShardError(f"crop {self.crop!r}: not one of {list(CROPS)}")
+        if self.size < 16 or self.size % 16:
+            raise ShardError(f"size {self.size}: must be a positive multiple of 16")
+
+
+CROPS = {
+    "bbox": lambda frame, cam, spec: crop_from_bbox(frame.bbox, spec.size, spec.margin),
+    "full": lambda frame, cam, spec: full_frame_crop(cam.width, cam.height, spec.size),
+}
+
+
+def _sequence_table(seq: Sequence, spec: ShardSpec, k: int) -> pa.Table:
+    cam = seq.camera
+    rows: dict[str, list] = {name: [] for name in schema(k).names}
+    for f in seq.frames:
+        bgr = cv2.imread(str(f.image), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ShardError(f"{f.image}: cannot decode image")
+        if bgr.shape[:2] != (cam.height, cam.width):
+            raise ShardError(f"{f.image}: image is {bgr.shape[1]}x{bgr.shape[0]}, camera says {cam.width}x{cam.height}")
+        crop: CropTransform = CROPS[spec.crop](f, cam, spec)
+        rgb = cv2.cvtColor(crop.warp(bgr), cv2.COLOR_BGR2RGB)
+        rows["sequence"].append(seq.id)
+        rows["frame"].append(f.index)
+        rows["image"].append(rgb.tobytes())
+        rows["crop"].append(crop.to_array().tolist())
+        rows["q"].append(f.q.tolist())
+        rows["t"].append(f.t.tolist())
+        rows["K"].append(cam.K.ravel().tolist())
+        rows["dist"].append(cam.dist.tolist())
+        rows["image_size"].append([cam.width, cam.height])
+        rows["keypoints"].append(crop.forward(f.keypoints_2d).ravel().tolist())
+        rows["visibility"].append(f.visibility.tolist())
+    return pa.table(rows, schema=schema(k))
+
+
+def _write_sequence(args: tuple[Sequence, ShardSpec, int, Path]) -> tuple[str, int, str]:
+    seq, spec, k, path = args
+    table = _sequence_table(seq, spec, k)
+    pq.write_table(table, path, row_group_size=ROW_GROUP, compression="zstd")
+    return path.name, table.num_rows, _sha256(path)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def input_key(ds: Dataset, spec: ShardSpec) -> str:
+    """Hash of everything the shards depend on: labels, image paths and sizes, camera, keypoints, spec."""
+    h = hashlib.sha256(json.dumps([SHARD_VERSION, spec.size, spec.crop, spec.margin, ds.keypoints.to_json()]).encode())
+    for seq in ds.sequences:
+        h.update(json.dumps([seq.id, seq.camera.to_json()]).encode())
+        for f in seq.frames:
+            h.update(f"{f.image}:{f.image.stat().st_size}:{f.q.tolist()}:{f.t.tolist()}".encode())
+    return h.hexdigest()
+
+
+def write_shards(ds: Dataset, out: Path, spec: ShardSpec, workers: int = 2) -> dict:
+    """Shard a dataset split into `out` (one Parquet file per sequence); returns the manifest."""
+    out = Path(out)
+    key = input_key(ds, spec)
+    if (out / MANIFEST).is_file():
+        manifest = read_manifest(out)
+        if manifest["key"] == key:
+            return manifest
+        raise ShardError(f"{out}: holds shards of other inputs (manifest key differs); choose another --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        k = len(ds.keypoints.names)
+        jobs = [(seq, spec, k, tmp / f"{i:05d}-{seq.id}.parquet") for i, seq in enumerate(ds.sequences)]
+        with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+            files = list(tqdm(pool.map(_write_sequence, jobs), total=len(jobs), desc=f"shard {ds.split}",
+                              unit="seq"))
+        manifest = {
+            "version": SHARD_VERSION,
+            "key": key,
+            "source": str(ds.root),
+            "format": ds.format,
+            "split": ds.split,
+            "crop": spec.crop,
+            "margin": spec.margin,
+            "size": spec.size,
+            "keypoints": ds.keypoints.to_json(),
+            "sequences": len(ds.sequences),
+            "frames": sum(n for _, n, _ in files),
+            "files": [{"path": name, "rows": n, "sha256": digest} for name, n, digest in files],
+        }
+        atomic_write_json(tmp / MANIFEST, manifest)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return manifest
+
+
+def read_manifest(folder: Path) -> dict:
+    path = Path(folder) / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise ShardError(f"{path}: no shard manifest (run `talon shard` first)") from err
+    except json.JSONDecodeError as err:
+        raise ShardError(f"{path}: corrupt manifest: {err}") from err
+    if manifest.get("version") != SHARD_VERSION:
+        raise ShardError(f"{path}: shard version {manifest.get('version')} is not {SHARD_VERSION}; reshard")
+    return manifest
+
+
+def keypoint_model(manifest: dict) -> KeypointModel:
+    kp = manifest["keypoints"]
+    return KeypointModel(points=np.asarray(kp["keypoints_3d"]), names=tuple(kp["names"]), diameter=kp["diameter"])
+
+
+def shard_paths(folder: Path, verify: bool = False) -> list[Path]:
+    """The shard files of a folder in manifest order; `verify` checks each file's size and checksum."""
+    folder = Path(folder)
+    paths = []
+    for entry in read_manifest(folder)["files"]:
+        path = folder / entry["path"]
+        if not path.is_file():
+            raise ShardError(f"{path}: shard listed in the manifest is missing")
+        if verify and _sha256(path) != entry["sha256"]:
+            raise ShardError(f"{path}: checksum mismatch (corrupt or truncated shard)")
+        paths.append(path)
+    return paths
+
+
+def read_shard(path: Path) -> pa.Table:
+    """One shard as an Arrow table; a corrupt or truncated file raises `ShardError` naming it."""
+    try:
+        return pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as err:
+        raise ShardError(f"{path}: cannot read shard: {err}") from err
+
+
+def decode_images(table: pa.Table, size: int) -> np.ndarray:
+    """The `image` column as `(N, S, S, 3)` uint8 RGB."""
+    blobs = table.column("image").to_pylist()
+    bad = [i for i, b in enumerate(blobs) if len(b) != size * size * 3]
+    if bad:
+        raise ShardError(f"rows {bad[:5]}: image bytes are not {size}x{size}x3")
+    return np.frombuffer(b"".join(blobs), np.uint8).reshape(len(blobs), size, size, 3)

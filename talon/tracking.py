@@ -1,0 +1,130 @@
+"""The one module that talks to MLflow.
+
+Default store: an SQLite file plus an artifact folder inside the work folder (MLflow 3.13+ refuses the plain
+`./mlruns` file store); `MLFLOW_TRACKING_URI` (e.g. an `http://` server) overrides it. The driver creates the
+experiment once and the run with a stable name, so a restarted driver finds and continues the same run; rank 0
+of the training workers logs per-epoch metrics (step = epoch) to that run by id.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mlflow.entities import Metric, Param, RunStatus
+from mlflow.tracking import MlflowClient
+
+MAX_PARAM_LENGTH = 6000
+BATCH = 100
+
+
+@dataclass(frozen=True)
+class Store:
+    """Where runs go: the tracking URI and, for a new experiment, its artifact root."""
+
+    tracking_uri: str
+    artifact_root: str | None
+
+    @classmethod
+    def for_workdir(cls, workdir: Path) -> Store:
+        uri = os.environ.get("MLFLOW_TRACKING_URI")
+        if uri:
+            return cls(tracking_uri=uri, artifact_root=None)
+        workdir = Path(workdir).resolve()
+        workdir.mkdir(parents=True, exist_ok=True)
+        return cls(tracking_uri=f"sqlite:///{workdir / 'mlflow.db'}", artifact_root=(workdir / "mlartifacts").as_uri())
+
+    def client(self) -> MlflowClient:
+        return MlflowClient(tracking_uri=self.tracking_uri, registry_uri=self.tracking_uri)
+
+    def ui_command(self) -> str:
+        if self.tracking_uri.startswith("http"):
+            return f"open {self.tracking_uri}"
+        return f"mlflow ui --backend-store-uri {self.tracking_uri} --host 127.0.0.1 --port 5000"
+
+
+def ensure_experiment(store: Store, name: str) -> str:
+    """The experiment's id, creating it (with the store's artifact root) if it does not exist."""
+    client = store.client()
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(name, artifact_location=store.artifact_root)
+
+
+def ensure_run(store: Store, experiment_id: str, run_name: str, tags: Mapping[str, str] | None = None,
+               parent_run_id: str | None = None) -> str:
+    """The id of the run called `run_name` (under `parent_run_id` when given), created if absent."""
+    client = store.client()
+    query = f"tags.`mlflow.runName` = '{run_name}'"
+    if parent_run_id:
+        query += f" and tags.`mlflow.parentRunId` = '{parent_run_id}'"
+    found = client.search_runs([experiment_id], filter_string=query, max_results=1)
+    if found:
+        run_id = found[0].info.run_id
+        client.update_run(run_id, status=RunStatus.to_string(RunStatus.RUNNING))
+        return run_id
+    all_tags = dict(tags or {})
+    if parent_run_id:
+        all_tags["mlflow.parentRunId"] = parent_run_id
+    return client.create_run(experiment_id, run_name=run_name, tags=all_tags).info.run_id
+
+
+def log_params(store: Store, run_id: str, params: Mapping[str, Any]) -> None:
+    """Log params not yet on the run (MLflow refuses to change a logged param, and resumes log again)."""
+    client = store.client()
+    have = client.get_run(run_id).data.params
+    items = [Param(k, str(v)[:MAX_PARAM_LENGTH]) for k, v in params.items() if k not in have]
+    for i in range(0, len(items), BATCH):
+        client.log_batch(run_id, params=items[i:i + BATCH])
+
+
+def log_metrics(store: Store, run_id: str, metrics: Mapping[str, float], step: int) -> None:
+    now = int(time.time() * 1000)
+    items = [Metric(k, float(v), now, step) for k, v in metrics.items()]
+    store.client().log_batch(run_id, metrics=items)
+
+
+def set_tags(store: Store, run_id: str, tags: Mapping[str, str]) -> None:
+    client = store.client()
+    for k, v in tags.items():
+        client.set_tag(run_id, k, str(v))
+
+
+def log_artifact(store: Store, run_id: str, path: Path, artifact_path: str | None = None) -> None:
+    """Log a file or a whole folder."""
+    client = store.client()
+    if Path(path).is_dir():
+        client.log_artifacts(run_id, str(path), artifact_path)
+    else:
+        client.log_artifact(run_id, str(path), artifact_path)
+
+
+def end_run(store: Store, run_id: str, status: str = "FINISHED") -> None:
+    store.client().set_terminated(run_id, status)
+
+
+def register_model(store: Store, run_id: str, artifact_path: str, name: str, alias: str) -> str:
+    """Register the run's artifact folder `artifact_path` as a new version of `name` and point `alias` at it."""
+    client = store.client()
+    if not client.search_registered_models(filter_string=f"name = '{name}'"):
+        client.create_registered_model(name)
+    source = f"{client.get_run(run_id).info.artifact_uri}/{artifact_path}"
+    version = client.create_model_version(name, source, run_id=run_id).version
+    client.set_registered_model_alias(name, alias, version)
+    return str(version)
+
+
+def git_commit(cwd: Path | None = None) -> str:
+    """The source's git commit, or 'unknown' outside a checkout (a `ray job submit` working dir)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd or Path(__file__).parent, capture_output=True,
+                             text=True, timeout=5, check=True)
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"

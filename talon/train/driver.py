@@ -1,0 +1,153 @@
+"""The training driver: shards the data, sets up the MLflow run and fits a Ray Train V2 `TorchTrainer`.
+
+Everything a run writes lives under one work folder: `data/` (generated data), `shards/`, `ray_results/`
+(Ray Train storage: checkpoints, restored from when a run of the same name is started again), `mlflow.db`
+and `mlartifacts/` (unless `MLFLOW_TRACKING_URI` points elsewhere). Run names are stable, never timestamped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig, UserCallback
+from ray.train.torch import TorchTrainer
+
+from talon.config import TalonConfig, dump_yaml, flatten
+from talon.data.formats import read_dataset
+from talon.data.shards import ShardSpec, write_shards
+from talon.plots import training_curves
+from talon.tracking import (
+    Store,
+    end_run,
+    ensure_experiment,
+    ensure_run,
+    git_commit,
+    log_artifact,
+    log_metrics,
+    log_params,
+    register_model,
+    set_tags,
+)
+from talon.train.checkpoint import read_state
+from talon.train.loop import train_loop_per_worker
+
+DEFAULT_EXPERIMENT = "talon"
+MODEL_NAME = "talon"
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One training run. `cpus_per_worker` below 1 leaves CPU for Ray Data on small machines."""
+
+    cfg: TalonConfig
+    workdir: Path
+    data: Path
+    format: str
+    run_name: str = "train"
+    experiment: str = DEFAULT_EXPERIMENT
+    cpus_per_worker: float = 1.0
+    max_failures: int = 2
+    keep_checkpoints: int = 2
+    torch_threads: int = 1
+    fault: dict[str, Any] = field(default_factory=dict)
+    stop_after_epoch: int | None = None
+    register_alias: str | None = None
+    callbacks: tuple = ()
+
+
+@dataclass(frozen=True)
+class TrainOutcome:
+    run_id: str
+    store: Store
+    best_checkpoint: Path
+    latest_checkpoint: Path
+    metrics: dict[str, Any]
+    history: list[dict[str, float]]
+
+
+class MlflowReportCallback(UserCallback):
+    """Logs rank 0's metrics of every committed `ray.train.report` to the run, step = epoch."""
+
+    def __init__(self, store: Store, run_id: str) -> None:
+        self.store, self.run_id = store, run_id
+
+    def after_report(self, run_context: Any, metrics: list[dict[str, Any]], checkpoint: Any) -> None:
+        values = {k: v for k, v in metrics[0].items() if k != "epoch" and isinstance(v, (int, float))}
+        log_metrics(self.store, self.run_id, values, step=int(metrics[0]["epoch"]))
+
+
+def _score(metrics: dict[str, Any]) -> float:
+    """`val/E_P` for ranking checkpoints; an epoch whose every pose failed (NaN) ranks last."""
+    value = metrics.get("val/E_P", float("nan"))
+    return float("inf") if value != value else float(value)
+
+
+def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: tuple[str, ...] = ("train", "val")
+                 ) -> dict[str, Path]:
+    """Shard each split once under `workdir/shards/` (reused when the inputs match)."""
+    spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin)
+    out = {}
+    for split in splits:
+        folder = Path(workdir) / "shards" / f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
+        write_shards(read_dataset(data, fmt, split), folder, spec)
+        out[split] = folder
+    return out
+
+
+def start_tracking(job: TrainJob, parent_run_id: str | None = None) -> tuple[Store, str]:
+    """Create (or find) the experiment and the run, with the flattened config as params."""
+    store = Store.for_workdir(job.workdir)
+    experiment_id = ensure_experiment(store, job.experiment)
+    run_id = ensure_run(store, experiment_id, job.run_name, parent_run_id=parent_run_id)
+    log_params(store, run_id, flatten(job.cfg))
+    weights = job.cfg.model.backbone.weights
+    set_tags(store, run_id, {"dataset": f"{job.format}:{Path(job.data).resolve()}", "git_commit": git_commit(),
+                             "backbone_weights": weights or "random-init"})
+    return store, run_id
+
+
+def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
+    """Run the `TorchTrainer` to the end (or early stop) and log the checkpoint and config to MLflow."""
+    shards = shard_splits(job.cfg, job.workdir, job.data, job.format)
+    t = job.cfg.train
+    trainer = TorchTrainer(
+        train_loop_per_worker,
+        train_loop_config={
+            "config_yaml": dump_yaml(job.cfg),
+            "train_shards": str(shards["train"]),
+            "val_shards": str(shards["val"]),
+            "fault": job.fault,
+            "stop_after_epoch": job.stop_after_epoch,
+            "torch_threads": job.torch_threads,
+        },
+        scaling_config=ScalingConfig(num_workers=t.num_workers, use_gpu=t.use_gpu,
+                                     resources_per_worker={"CPU": job.cpus_per_worker}),
+        run_config=RunConfig(
+            name=job.run_name,
+            storage_path=str((Path(job.workdir) / "ray_results").resolve()),
+            checkpoint_config=CheckpointConfig(num_to_keep=job.keep_checkpoints, checkpoint_score_attribute="val/E_P",
+                                               checkpoint_score_order="min"),
+            failure_config=FailureConfig(max_failures=job.max_failures),
+            callbacks=[MlflowReportCallback(store, run_id), *job.callbacks],
+        ),
+    )
+    result = trainer.fit()
+    if result.error:
+        end_run(store, run_id, "FAILED")
+        raise result.error
+    best = min(result.best_checkpoints, key=lambda cm: _score(cm[1]))[0]
+    best_dir, latest_dir = Path(best.path), Path(result.checkpoint.path)
+    state, _ = read_state(latest_dir)
+    curves = training_curves(state.history, Path(job.workdir) / "plots" / f"{job.run_name}-curves.png", job.run_name)
+    log_artifact(store, run_id, curves, "plots")
+    log_artifact(store, run_id, best_dir, "checkpoint")
+    log_artifact(store, run_id, best_dir / "config.yaml", "config")
+    set_tags(store, run_id, {"best_epoch": str(read_state(best_dir)[0].epoch),
+                             "stopped_early": str(state.stopped_early)})
+    if job.register_alias:
+        register_model(store, run_id, "checkpoint", MODEL_NAME, job.register_alias)
+    end_run(store, run_id)
+    return TrainOutcome(run_id=run_id, store=store, best_checkpoint=best_dir, latest_checkpoint=latest_dir,
+                        metrics=dict(result.metrics or {}), history=state.history)

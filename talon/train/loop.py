@@ -1,0 +1,232 @@
+"""The per-worker training loop: plain PyTorch plus `ray.train` calls (DESIGN section 7).
+
+Every rank trains on its fixed share of this epoch's clips (`talon.data.clips`), validates its share of the
+validation clips, and the per-frame results are gathered so every rank computes and reports the same metrics.
+Rank 0 writes the checkpoint; every rank calls `ray.train.report` once per epoch (it is a barrier). Metrics
+reach MLflow from the driver side (`MlflowReportCallback`), once per committed report, so an epoch redone
+after a worker failure is never logged twice.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray.train
+import ray.train.torch
+import torch
+import torch.distributed as dist
+
+from talon.config import TalonConfig, from_yaml_text
+from talon.data.clips import Augment, clip_dataset, eval_clips, partition, train_clips
+from talon.data.shards import keypoint_model, read_manifest
+from talon.geometry.camera import Camera
+from talon.geometry.crop import CropTransform
+from talon.geometry.metrics import frame_metrics, summarize
+from talon.model.losses import talon_loss, token_weight
+from talon.model.pose import FramePose, recover_poses
+from talon.model.talon import TalonModel, build_model
+from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
+
+REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
+
+
+def lr_factor(epoch: int, warmup_epochs: int, epochs: int) -> float:
+    """Linear warm-up over `warmup_epochs` (from 1/warmup to 1), then cosine to 0 at the last epoch."""
+    if epoch < warmup_epochs:
+        return (epoch + 1) / warmup_epochs
+    progress = (epoch - warmup_epochs) / max(1, epochs - warmup_epochs)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _autocast(cfg: TalonConfig, device: torch.device):
+    if cfg.optim.precision == "bf16":
+        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+    return nullcontext()
+
+
+def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
+    """Ray Data numpy batch -> clip `(B, T, 3, S, S)` float in [0, 1], keypoints `(B, T, K, 2)`, visibility."""
+    clip = torch.from_numpy(batch["image"]).to(device).permute(0, 1, 4, 2, 3).float().div_(255.0)
+    keypoints = torch.from_numpy(batch["keypoints"]).to(device)
+    visibility = torch.from_numpy(batch["visibility"]).to(device)
+    return clip, keypoints, visibility
+
+
+def batch_poses(coords: np.ndarray, confidence: np.ndarray, batch: dict[str, np.ndarray], keypoints_3d: np.ndarray,
+                size: int) -> list[list[FramePose]]:
+    """PnP for every frame of a clip batch: coords `(B, T, K, 2)` normalised -> `[B][T]` poses, using each
+    frame's stored crop transform and original camera."""
+    n_clips, frames = coords.shape[:2]
+    crops = [CropTransform.from_array(c, size) for c in batch["crop"].reshape(-1, 3)]
+    cams = [Camera(K=k.reshape(3, 3), width=int(wh[0]), height=int(wh[1]), dist=d)
+            for k, d, wh in zip(batch["K"].reshape(-1, 9), batch["dist"].reshape(-1, 5),
+                                batch["image_size"].reshape(-1, 2), strict=True)]
+    poses = recover_poses(coords, crops, cams, keypoints_3d, confidence)
+    return [poses[b * frames:(b + 1) * frames] for b in range(n_clips)]
+
+
+def _mean_across_ranks(values: dict[str, float], device: torch.device) -> dict[str, float]:
+    keys = sorted(values)
+    t = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=device)
+    if dist.is_available() and dist.is_initialized():
+        dist.all_reduce(t)
+        t /= dist.get_world_size()
+    return dict(zip(keys, t.tolist(), strict=True))
+
+
+def _gather(obj: Any) -> list[Any]:
+    if dist.is_available() and dist.is_initialized():
+        out: list[Any] = [None] * dist.get_world_size()
+        dist.all_gather_object(out, obj)
+        return out
+    return [obj]
+
+
+class Worker:
+    """One rank's training state and the epoch it runs."""
+
+    def __init__(self, config: dict[str, Any]) -> None:
+        self.cfg: TalonConfig = from_yaml_text(config["config_yaml"], source="train_loop_config")
+        self.train_dir, self.val_dir = Path(config["train_shards"]), Path(config["val_shards"])
+        self.fault = config.get("fault") or {}
+        self.stop_after = config.get("stop_after_epoch")
+        ctx = ray.train.get_context()
+        self.rank, self.world = ctx.get_world_rank(), ctx.get_world_size()
+        self.device = ray.train.torch.get_device()
+        self.keypoints = keypoint_model(read_manifest(self.train_dir))
+        self.size = read_manifest(self.train_dir)["size"]
+        torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
+        model = build_model(self.cfg.model, len(self.keypoints.names), seed=self.cfg.train.seed)
+        self.model: TalonModel = model
+        self.ddp = ray.train.torch.prepare_model(model) if self.world > 1 else model.to(self.device)
+        trainable = [p for p in model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.AdamW(trainable, lr=self.cfg.optim.lr, weight_decay=self.cfg.optim.weight_decay)
+        o = self.cfg.optim
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda e: lr_factor(e, o.warmup_epochs, o.epochs))
+        torch.manual_seed(self.cfg.train.seed + 1000 * (self.rank + 1))  # per-rank dropout streams
+        self.state = TrainState()
+        checkpoint = ray.train.get_checkpoint()
+        if checkpoint is not None:
+            with checkpoint.as_directory() as folder:
+                self.state = load_training_state(Path(folder), model, self.optimizer, self.scheduler, self.rank)
+
+    def _loader(self, clips: list[dict], augment: Augment | None, epoch: int):
+        ds = clip_dataset(self.train_dir if augment else self.val_dir, clips, augment=augment,
+                          seed=self.cfg.train.seed, epoch=epoch)
+        return ds.iter_batches(batch_size=self.cfg.train.batch_size, batch_format="numpy", prefetch_batches=2)
+
+    def _maybe_fail(self, epoch: int, step: int) -> None:
+        """Fault injection for tests: die once, mid-epoch, on the configured rank and epoch."""
+        marker = self.fault.get("marker")
+        if (marker and epoch == self.fault.get("epoch") and self.rank == self.fault.get("rank", 0) and step == 1
+                and not Path(marker).exists()):
+            Path(marker).touch()
+            os._exit(1)
+
+    def train_epoch(self, epoch: int) -> dict[str, float]:
+        d = self.cfg.data
+        clips = partition(train_clips(self.train_dir, d.clip_len, d.train_strides, self.cfg.train.seed, epoch),
+                          self.rank, self.world, self.cfg.train.batch_size)
+        augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift)
+        lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
+        self.ddp.train()
+        sums: dict[str, float] = {}
+        steps = 0
+        for steps, batch in enumerate(self._loader(clips, augment, epoch), start=1):
+            self._maybe_fail(epoch, steps)
+            clip, keypoints, visibility = _to_tensors(batch, self.device)
+            with _autocast(self.cfg, self.device):
+                out = self.ddp(clip)
+            terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok)
+            self.optimizer.zero_grad(set_to_none=True)
+            terms.total.backward()
+            if self.cfg.optim.grad_clip:
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.optim.grad_clip)
+            self.optimizer.step()
+            self.state.step += 1
+            for k, v in terms.as_dict().items():
+                sums[k] = sums.get(k, 0.0) + v
+        self.scheduler.step()
+        means = {f"train/{k}": v / max(1, steps) for k, v in sums.items()}
+        return {**_mean_across_ranks(means, self.device), "train/lambda_tok": lam_tok,
+                "train/lr": self.optimizer.param_groups[0]["lr"]}
+
+    @torch.no_grad()
+    def validate(self, epoch: int) -> dict[str, float]:
+        clips = partition(eval_clips(self.val_dir, self.cfg.data.clip_len), self.rank, self.world)
+        lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
+        self.model.eval()
+        frames: list[dict] = []
+        sums: dict[str, float] = {}
+        batches = 0
+        for batch in self._loader(clips, None, epoch):
+            clip, keypoints, visibility = _to_tensors(batch, self.device)
+            with _autocast(self.cfg, self.device):
+                out = self.model(clip)
+            for k, v in talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok).as_dict().items():
+                sums[k] = sums.get(k, 0.0) + v
+            batches += 1
+            poses = batch_poses(out.coords.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
+                                self.keypoints.points, self.size)
+            for b, t in zip(*np.nonzero(batch["counted"]), strict=True):
+                pose = poses[b][t]
+                frames.append({"sequence": str(batch["sequence"][b, t]), "frame": int(batch["frame"][b, t]),
+                               "q_gt": batch["q"][b, t], "t_gt": batch["t"][b, t], "q": pose.q, "t": pose.t,
+                               "ok": pose.ok})
+        totals = _gather((sums, batches))
+        losses = {f"val/{k}": sum(s.get(k, 0.0) for s, _ in totals) / max(1, sum(n for _, n in totals))
+                  for k in sums or totals[0][0]}
+        rows = sorted((r for part in _gather(frames) for r in part), key=lambda r: (r["sequence"], r["frame"]))
+        if not rows:
+            return losses
+        stack = {k: np.stack([r[k] for r in rows]) for k in ("q_gt", "t_gt", "q", "t", "ok")}
+        per = frame_metrics(self.keypoints.points, stack["q_gt"], stack["t_gt"], stack["q"], stack["t"], stack["ok"])
+        s = summarize(per, stack["ok"], self.keypoints.diameter, stack["t_gt"][:, 2])
+        metrics = {f"val/{k}": s[k] for k in ("E_t_norm", "E_R_deg", "E_P", "E_P_speedplus", "ADD_0.1d", "failures")}
+        return {**losses, **metrics, "val/frames": len(rows)}
+
+    def checkpoint_and_report(self, epoch: int, metrics: dict[str, float]) -> None:
+        rng = _gather(torch.get_rng_state())
+        with tempfile.TemporaryDirectory() as tmp:
+            checkpoint = None
+            if self.rank == 0:
+                folder = save_checkpoint(Path(tmp) / "checkpoint", self.model, self.optimizer, self.scheduler,
+                                         self.state, self.cfg, self.keypoints, rng)
+                checkpoint = ray.train.Checkpoint.from_directory(str(folder))
+            ray.train.report(metrics, checkpoint=checkpoint, checkpoint_dir_name=f"epoch_{epoch:04d}")
+
+    def run(self) -> None:
+        for epoch in range(self.state.epoch + 1, self.cfg.optim.epochs):
+            metrics = {"epoch": epoch, **self.train_epoch(epoch), **self.validate(epoch)}
+            self._early_stopping(metrics)
+            self.state.epoch = epoch
+            self.state.history.append({k: float(v) for k, v in metrics.items()})
+            if self.rank == 0:
+                print(f"epoch {epoch}: " + ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()
+                                                       if k in (*REPORTED, "train/loss", "val/loss_hm")), flush=True)
+            self.checkpoint_and_report(epoch, metrics)
+            if self.state.stopped_early or (self.stop_after is not None and epoch >= self.stop_after):
+                break
+
+    def _early_stopping(self, metrics: dict[str, float]) -> None:
+        """Patience on `val/loss_hm` (identical on every rank, so every rank stops at the same epoch)."""
+        loss = metrics.get("val/loss_hm", float("inf"))
+        if loss < self.state.best_val_loss_hm:
+            self.state.best_val_loss_hm, self.state.bad_epochs = loss, 0
+        else:
+            self.state.bad_epochs += 1
+        self.state.stopped_early = self.state.bad_epochs >= self.cfg.train.patience
+        metrics["val/best_loss_hm"] = self.state.best_val_loss_hm
+
+
+def train_loop_per_worker(config: dict[str, Any]) -> None:
+    """Ray Train entry point; `config` carries the resolved config YAML, shard folders and the MLflow run."""
+    torch.set_num_threads(int(config.get("torch_threads", 1)))
+    Worker(config).run()

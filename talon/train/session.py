@@ -1,0 +1,21 @@
+"""Connecting to Ray: the cluster a job was submitted to, or a local Ray started in-process."""
+
+from __future__ import annotations
+
+import os
+
+import ray
+
+# Logical CPUs for an in-process Ray on a small machine: Train workers, Ray Data tasks and a Tune trial each
+# claim CPUs, and with only the physical count (2 here) Data gets none and the stream stalls.
+LOCAL_CPUS = 6
+
+
+def connect(num_cpus: int = LOCAL_CPUS) -> None:
+    """`ray.init` against `RAY_ADDRESS` (set by `ray job submit`) or a new local instance."""
+    if ray.is_initialized():
+        return
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(log_to_driver=True)
+    else:
+        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=True)
