@@ -79,15 +79,30 @@ def partition(clips: list[dict], rank: int, world: int, batch_size: int | None =
     return clips[rank * per_rank:(rank + 1) * per_rank]
 
 
+def pad_to_batches(clips: list[dict], batch_size: int) -> list[dict]:
+    """Repeat the last clip, counting none of its frames, until the list fills whole batches (evaluation
+    streams then stay aligned to epochs)."""
+    missing = -len(clips) % batch_size
+    if not clips or not missing:
+        return clips
+    filler = {**clips[-1], "counted": [False] * len(clips[-1]["counted"])}
+    return clips + [filler] * missing
+
+
+def epochs_of(clips_by_epoch: dict[int, list[dict]]) -> list[dict]:
+    """One stream for several epochs: each clip tagged with its epoch (augmentation is seeded by it)."""
+    return [{**c, "epoch": e} for e, clips in sorted(clips_by_epoch.items()) for c in clips]
+
+
 class ClipLoader:
     """Ray Data `map_batches` callable: clip references -> pixels and labels, `(n, T, ...)` arrays."""
 
-    def __init__(self, folder: str, augment: Augment | None = None, seed: int = 0, epoch: int = 0) -> None:
+    def __init__(self, folder: str, augment: Augment | None = None, seed: int = 0) -> None:
         self.folder = Path(folder)
         manifest = read_manifest(self.folder)
         self.size = manifest["size"]
         self.augment = augment
-        self.seed, self.epoch = seed, epoch
+        self.seed = seed
 
     def _rows(self, file: str, frames: list[int]) -> dict[str, np.ndarray]:
         path = self.folder / file
@@ -122,11 +137,12 @@ class ClipLoader:
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out: dict[str, list] = {}
-        for clip_id, file, frames, counted in zip(batch["clip_id"], batch["file"], batch["frames"], batch["counted"],
-                                                  strict=True):
+        epochs = batch.get("epoch", np.zeros(len(batch["clip_id"]), int))
+        for clip_id, file, frames, counted, epoch in zip(batch["clip_id"], batch["file"], batch["frames"],
+                                                         batch["counted"], epochs, strict=True):
             rows = self._rows(str(file), [int(f) for f in frames])
             if self.augment is not None:
-                self._augment(rows, _rng(self.seed, self.epoch, 2, int(clip_id)))
+                self._augment(rows, _rng(self.seed, int(epoch), 2, int(clip_id)))
             k = rows["visibility"].shape[1]
             rows["keypoints"] = normalize(rows["keypoints"].reshape(-1, k, 2), self.size).astype(np.float32)
             rows["counted"] = np.asarray(counted, bool)
@@ -136,15 +152,18 @@ class ClipLoader:
         return {key: np.stack(values) for key, values in out.items()}
 
 
-def clip_dataset(folder: Path, clips: list[dict], augment: Augment | None = None, seed: int = 0, epoch: int = 0,
+def clip_dataset(folder: Path, clips: list[dict], augment: Augment | None = None, seed: int = 0,
                  concurrency: int = 1, clips_per_task: int = 2):
-    """A Ray Data stream of loaded clips (order preserved, so a rank's batches are reproducible)."""
+    """A Ray Data stream of loaded clips, in order (so a rank's batches are reproducible). `clips` may span
+    several epochs (`epochs_of`): one stream for a whole run saves the pipeline start-up at every epoch."""
     import ray.data
 
     ctx = ray.data.DataContext.get_current()
     ctx.execution_options.preserve_order = True
-    items = [{"clip_id": c["clip_id"], "file": c["file"], "frames": c["frames"], "counted": c["counted"]}
-             for c in clips]
+    ctx.enable_progress_bars = False  # one line per epoch from the loop is the progress report
+    items = [{"clip_id": c["clip_id"], "file": c["file"], "frames": c["frames"], "counted": c["counted"],
+              "epoch": c.get("epoch", 0)} for c in clips]
     return ray.data.from_items(items, override_num_blocks=max(1, len(items) // clips_per_task)).map_batches(
-        ClipLoader, fn_constructor_kwargs={"folder": str(folder), "augment": augment, "seed": seed, "epoch": epoch},
-        batch_size=clips_per_task, batch_format="numpy", concurrency=concurrency, num_cpus=0.5)
+        ClipLoader, fn_constructor_kwargs={"folder": str(folder), "augment": augment, "seed": seed},
+        batch_size=clips_per_task, batch_format="numpy", compute=ray.data.ActorPoolStrategy(size=concurrency),
+        num_cpus=0.5)

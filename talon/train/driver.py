@@ -90,7 +90,8 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
     spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin)
     out = {}
     for split in splits:
-        folder = Path(workdir) / "shards" / f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
+        # Absolute: Ray workers run in other folders than the driver.
+        folder = Path(workdir).resolve() / "shards" / f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
         write_shards(read_dataset(data, fmt, split), folder, spec)
         out[split] = folder
     return out

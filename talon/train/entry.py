@@ -9,8 +9,6 @@ from pathlib import Path
 from talon.config import load_config
 from talon.data.embedded import SMOKE, ensure_synthetic
 from talon.data.formats import FORMATS
-from talon.train.driver import TrainJob, fit, start_tracking
-from talon.train.session import connect
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
+    from talon.train.session import connect
+
     overrides = list(args.overrides)
     if args.smoke_test:
         overrides = ["optim.epochs=2", "optim.warmup_epochs=1", "train.num_workers=2", *overrides]

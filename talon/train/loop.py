@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import time
+from collections.abc import Iterator
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
@@ -23,7 +25,7 @@ import torch
 import torch.distributed as dist
 
 from talon.config import TalonConfig, from_yaml_text
-from talon.data.clips import Augment, clip_dataset, eval_clips, partition, train_clips
+from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform
@@ -33,6 +35,7 @@ from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 
+EPOCHS_PER_STREAM = 10
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
 
@@ -52,9 +55,10 @@ def _autocast(cfg: TalonConfig, device: torch.device):
 
 def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
     """Ray Data numpy batch -> clip `(B, T, 3, S, S)` float in [0, 1], keypoints `(B, T, K, 2)`, visibility."""
-    clip = torch.from_numpy(batch["image"]).to(device).permute(0, 1, 4, 2, 3).float().div_(255.0)
-    keypoints = torch.from_numpy(batch["keypoints"]).to(device)
-    visibility = torch.from_numpy(batch["visibility"]).to(device)
+    # Ray Data hands out read-only views of its object store; copy once into memory torch may own.
+    clip = torch.from_numpy(batch["image"].copy()).to(device).permute(0, 1, 4, 2, 3).float().div_(255.0)
+    keypoints = torch.from_numpy(batch["keypoints"].copy()).to(device)
+    visibility = torch.from_numpy(batch["visibility"].copy()).to(device)
     return clip, keypoints, visibility
 
 
@@ -117,10 +121,29 @@ class Worker:
             with checkpoint.as_directory() as folder:
                 self.state = load_training_state(Path(folder), model, self.optimizer, self.scheduler, self.rank)
 
-    def _loader(self, clips: list[dict], augment: Augment | None, epoch: int):
-        ds = clip_dataset(self.train_dir if augment else self.val_dir, clips, augment=augment,
-                          seed=self.cfg.train.seed, epoch=epoch)
-        return ds.iter_batches(batch_size=self.cfg.train.batch_size, batch_format="numpy", prefetch_batches=2)
+    def _train_clips(self, epoch: int) -> list[dict]:
+        d = self.cfg.data
+        return partition(train_clips(self.train_dir, d.clip_len, d.train_strides, self.cfg.train.seed, epoch),
+                         self.rank, self.world, self.cfg.train.batch_size)
+
+    def _val_clips(self) -> list[dict]:
+        clips = partition(eval_clips(self.val_dir, self.cfg.data.clip_len), self.rank, self.world)
+        return pad_to_batches(clips, self.cfg.train.batch_size)
+
+    def _streams(self, first_epoch: int) -> tuple[Iterator, Iterator, int]:
+        """Train and validation batches of the next `EPOCHS_PER_STREAM` epochs, each from one Ray Data stream
+        (its start-up is paid once per chunk, not per epoch; the chunk bounds the clip list in memory).
+        Returns the two iterators and the first epoch after the chunk."""
+        end = min(first_epoch + EPOCHS_PER_STREAM, self.cfg.optim.epochs)
+        epochs = range(first_epoch, end)
+        d = self.cfg.data
+        augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift)
+        train = clip_dataset(self.train_dir, epochs_of({e: self._train_clips(e) for e in epochs}), augment=augment,
+                             seed=self.cfg.train.seed)
+        val = clip_dataset(self.val_dir, epochs_of({e: self._val_clips() for e in epochs}))
+        batch = self.cfg.train.batch_size
+        return (iter(train.iter_batches(batch_size=batch, batch_format="numpy", prefetch_batches=2)),
+                iter(val.iter_batches(batch_size=batch, batch_format="numpy", prefetch_batches=2)), end)
 
     def _maybe_fail(self, epoch: int, step: int) -> None:
         """Fault injection for tests: die once, mid-epoch, on the configured rank and epoch."""
@@ -130,17 +153,18 @@ class Worker:
             Path(marker).touch()
             os._exit(1)
 
-    def train_epoch(self, epoch: int) -> dict[str, float]:
-        d = self.cfg.data
-        clips = partition(train_clips(self.train_dir, d.clip_len, d.train_strides, self.cfg.train.seed, epoch),
-                          self.rank, self.world, self.cfg.train.batch_size)
-        augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift)
+    def train_epoch(self, epoch: int, stream: Iterator) -> dict[str, float]:
+        clips = self._train_clips(epoch)
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.ddp.train()
         sums: dict[str, float] = {}
-        steps = 0
-        for steps, batch in enumerate(self._loader(clips, augment, epoch), start=1):
-            self._maybe_fail(epoch, steps)
+        waited, started = 0.0, time.perf_counter()
+        steps = len(clips) // self.cfg.train.batch_size
+        for step in range(1, steps + 1):
+            before = time.perf_counter()
+            batch = next(stream)
+            waited += time.perf_counter() - before
+            self._maybe_fail(epoch, step)
             clip, keypoints, visibility = _to_tensors(batch, self.device)
             with _autocast(self.cfg, self.device):
                 out = self.ddp(clip)
@@ -153,26 +177,30 @@ class Worker:
             self.state.step += 1
             for k, v in terms.as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
+        elapsed = time.perf_counter() - started
+        lr = self.optimizer.param_groups[0]["lr"]
         self.scheduler.step()
         means = {f"train/{k}": v / max(1, steps) for k, v in sums.items()}
-        return {**_mean_across_ranks(means, self.device), "train/lambda_tok": lam_tok,
-                "train/lr": self.optimizer.param_groups[0]["lr"]}
+        # Throughput of this rank (summed over ranks below) and the share of the epoch spent waiting for data.
+        means.update({"train/clips_per_s": len(clips) / elapsed, "train/data_wait_frac": waited / elapsed})
+        means = _mean_across_ranks(means, self.device)
+        means["train/clips_per_s"] *= self.world
+        return {**means, "train/lambda_tok": lam_tok, "train/lr": lr}
 
     @torch.no_grad()
-    def validate(self, epoch: int) -> dict[str, float]:
-        clips = partition(eval_clips(self.val_dir, self.cfg.data.clip_len), self.rank, self.world)
+    def validate(self, epoch: int, stream: Iterator) -> dict[str, float]:
+        n_batches = len(self._val_clips()) // self.cfg.train.batch_size
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.model.eval()
         frames: list[dict] = []
         sums: dict[str, float] = {}
-        batches = 0
-        for batch in self._loader(clips, None, epoch):
+        for _ in range(n_batches):
+            batch = next(stream)
             clip, keypoints, visibility = _to_tensors(batch, self.device)
             with _autocast(self.cfg, self.device):
                 out = self.model(clip)
             for k, v in talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok).as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
-            batches += 1
             poses = batch_poses(out.coords.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)
             for b, t in zip(*np.nonzero(batch["counted"]), strict=True):
@@ -180,7 +208,7 @@ class Worker:
                 frames.append({"sequence": str(batch["sequence"][b, t]), "frame": int(batch["frame"][b, t]),
                                "q_gt": batch["q"][b, t], "t_gt": batch["t"][b, t], "q": pose.q, "t": pose.t,
                                "ok": pose.ok})
-        totals = _gather((sums, batches))
+        totals = _gather((sums, n_batches))
         losses = {f"val/{k}": sum(s.get(k, 0.0) for s, _ in totals) / max(1, sum(n for _, n in totals))
                   for k in sums or totals[0][0]}
         rows = sorted((r for part in _gather(frames) for r in part), key=lambda r: (r["sequence"], r["frame"]))
@@ -203,8 +231,11 @@ class Worker:
             ray.train.report(metrics, checkpoint=checkpoint, checkpoint_dir_name=f"epoch_{epoch:04d}")
 
     def run(self) -> None:
+        chunk_end = self.state.epoch + 1
         for epoch in range(self.state.epoch + 1, self.cfg.optim.epochs):
-            metrics = {"epoch": epoch, **self.train_epoch(epoch), **self.validate(epoch)}
+            if epoch == chunk_end:
+                train_stream, val_stream, chunk_end = self._streams(epoch)
+            metrics = {"epoch": epoch, **self.train_epoch(epoch, train_stream), **self.validate(epoch, val_stream)}
             self._early_stopping(metrics)
             self.state.epoch = epoch
             self.state.history.append({k: float(v) for k, v in metrics.items()})

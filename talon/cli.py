@@ -1,0 +1,127 @@
+"""`talon` command line: one sub-command per job; each sub-command's options are in its `--help`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from talon.data.formats import FORMATS, read_dataset
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from talon.data.preview import contact_sheet
+    from talon.data.summary import format_summary, summarize_dataset
+
+    ds = read_dataset(args.data, args.format, args.split)
+    summary = summarize_dataset(ds)
+    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    if args.preview:
+        print(f"preview: {contact_sheet(ds, Path(args.preview))}")
+    return 0
+
+
+def _params(args: argparse.Namespace) -> int:
+    from talon.config import load_config
+    from talon.model.summary import format_table, parameter_table
+
+    cfg = load_config(args.config, args.overrides)
+    rows = parameter_table(cfg, num_keypoints=args.keypoints)
+    print(json.dumps(rows, indent=2) if args.json else format_table(rows))
+    return 0
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from talon.data.synthetic import run_from_args
+
+    run_from_args(args)
+    return 0
+
+
+def _shard(args: argparse.Namespace) -> int:
+    from talon.data.shards import ShardSpec, write_shards
+
+    ds = read_dataset(args.data, args.format, args.split)
+    manifest = write_shards(ds, Path(args.out), ShardSpec(size=args.size, crop=args.crop, margin=args.margin),
+                            workers=args.workers)
+    print(f"{args.out}: {manifest['frames']} frames of {manifest['sequences']} sequences, "
+          f"{manifest['crop']} crops at {manifest['size']}x{manifest['size']}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from talon.demo import run_demo
+
+    return run_demo(Path(args.workdir), smoke_test=args.smoke_test)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from talon.train.entry import run
+
+    return run(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from talon.data.synthetic import add_cli_arguments
+
+    parser = argparse.ArgumentParser(prog="talon", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("synth", help="generate the synthetic spacecraft dataset in a published layout")
+    add_cli_arguments(p)
+    p.set_defaults(func=_synth)
+
+    p = sub.add_parser("inspect", help="read a dataset split and print its summary (and a labelled preview)")
+    p.add_argument("--data", required=True, help="dataset root folder")
+    p.add_argument("--format", required=True, choices=FORMATS)
+    p.add_argument("--split", default="train")
+    p.add_argument("--preview", help="write a PNG contact sheet of labelled frames here")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_inspect)
+
+    p = sub.add_parser("shard", help="decode, crop and resize a split once into Parquet clip shards")
+    p.add_argument("--data", required=True, help="dataset root folder")
+    p.add_argument("--format", required=True, choices=FORMATS)
+    p.add_argument("--split", default="train")
+    p.add_argument("--out", required=True, help="shard folder to create (reused when the inputs match)")
+    p.add_argument("--size", type=int, default=512, help="crop side S in pixels")
+    p.add_argument("--crop", choices=("bbox", "full"), default="bbox")
+    p.add_argument("--margin", type=float, default=0.15, help="box margin on each side, fraction of its side")
+    p.add_argument("--workers", type=int, default=2, help="processes (one sequence each at a time)")
+    p.set_defaults(func=_shard)
+
+    p = sub.add_parser("params", help="trainable / frozen / total parameters per part of a configuration")
+    p.add_argument("--config", default="vitb16_paper", help="preset name or YAML path")
+    p.add_argument("--keypoints", type=int, default=11, help="number of keypoints K (decoder output)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. model.adapter.depth=4")
+    p.set_defaults(func=_params)
+
+    from talon.train.entry import add_arguments as add_train_arguments
+
+    p = sub.add_parser("train", help="train one run on Ray (local or the cluster of `ray job submit`)")
+    add_train_arguments(p)
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("demo", help="the main job on the embedded default (synthetic data, local work folder)")
+    p.add_argument("--workdir", default="work", help="folder for data, runs and MLflow store")
+    p.add_argument("--smoke-test", action="store_true", help="a tiny dataset, for tests")
+    p.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    # Every input error of the project (ConfigError, DatasetError, ShardError, CameraError) is a ValueError
+    # whose message names the input; show it without a traceback.
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"talon {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

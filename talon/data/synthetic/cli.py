@@ -1,0 +1,74 @@
+"""Command-line flags of `talon synth`: one flag per `SynthConfig` field (`--hard-rate` for `hard_rate`, ...)
+plus `--out`, `--workers`, `--overwrite` and `--quiet`."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from talon.data.synthetic.config import FORMATS, PROFILES, SynthConfig
+from talon.data.synthetic.generator import generate_dataset
+
+HELP = {
+    "format": "layout to write",
+    "sequences": "number of sequences (split ~70/15/15 by sequence)",
+    "frames": "frames per sequence",
+    "seed": "dataset seed (sequence i draws from (seed, i))",
+    "width": "image width in pixels",
+    "height": "image height in pixels",
+    "focal": "focal length in pixels; unset: SPADES' field of view, 1258.6 * width / 1280",
+    "fps": "frame rate of the trajectories",
+    "range_min": "nearest range, in spacecraft diameters",
+    "range_max": "farthest range, in spacecraft diameters",
+    "profiles": "range profiles to draw from",
+    "fly_around_deg": "angle swept by a fly-around",
+    "tumble_rate_deg_s": "tumble rate",
+    "nutation_deg": "angle between the spin and a principal axis",
+    "sun_phase_deg": "sun - target - camera angle",
+    "drift": "pointing drift, fraction of the half image",
+    "earth_rate": "fraction of sequences with the Earth's limb behind the target",
+    "star_density": "stars per megapixel",
+    "hard_rate": "fraction of hard frames (glare or eclipse)",
+    "eclipse_share": "fraction of hard frames that are eclipses (the rest glare)",
+    "exposure_jitter": "log-range of per-sequence exposure",
+    "read_noise": "read noise, digital numbers",
+    "shot_noise": "shot noise factor (sigma = read + shot * sqrt(signal))",
+    "jpeg_quality": "JPEG quality 1-100",
+    "visibility_tolerance": "keypoint occlusion tolerance, in diameters",
+    "split_fractions": "fractions of sequences per split",
+}
+
+
+def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the generator's flags to `parser` (defaults from `SynthConfig`)."""
+    parser.add_argument("--out", required=True, type=Path, help="dataset folder to create")
+    for f in dataclasses.fields(SynthConfig):
+        flag, default = "--" + f.name.replace("_", "-"), f.default
+        kwargs: dict = {"default": default, "help": f"{HELP[f.name]} (default: %(default)s)"}
+        if f.name == "format":
+            kwargs["choices"] = FORMATS
+        elif f.name == "profiles":
+            kwargs.update(nargs="+", choices=PROFILES)
+        elif isinstance(default, tuple):
+            kwargs.update(nargs=len(default), type=float,
+                          metavar=("TRAIN", "VAL", "TEST") if len(default) == 3 else ("LOW", "HIGH"))
+        else:
+            kwargs["type"] = float if f.name == "focal" else type(default)
+        parser.add_argument(flag, **kwargs)
+    parser.add_argument("--workers", type=int, default=2, help="processes rendering sequences (default: 2)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def config_from_args(args: argparse.Namespace) -> SynthConfig:
+    """The `SynthConfig` of parsed flags."""
+    return SynthConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(SynthConfig)})
+
+
+def run_from_args(args: argparse.Namespace) -> Path:
+    """Generate the dataset the flags describe; print and return where it went."""
+    cfg = config_from_args(args)
+    out = generate_dataset(args.out, cfg, workers=args.workers, progress=not args.quiet, overwrite=args.overwrite)
+    print(f"{out}: {cfg.sequences} sequences x {cfg.frames} frames, {cfg.width}x{cfg.height}, {cfg.format} layout")
+    return out

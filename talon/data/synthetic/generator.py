@@ -1,0 +1,180 @@
+"""`generate`: render every sequence (in parallel over sequences) and write a complete dataset atomically.
+
+The dataset is built in `<out>.partial` and renamed to `<out>` only once every image and label file and,
+last, `dataset_card.json` are written, so a crash never leaves a folder that looks complete. The same
+config gives byte-identical files whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import shutil
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from talon.data.synthetic.config import SynthConfig
+from talon.data.synthetic.layouts import (
+    SPLITS,
+    SequenceLabels,
+    atomic_write,
+    image_path,
+    sequence_id,
+    write_json,
+    write_layout,
+)
+from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, assets
+
+GENERATOR_VERSION = "1.0"
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def assign_splits(sequences: int, seed: int, fractions: tuple[float, float, float]) -> dict[str, list[str]]:
+    """Split sequence ids into train / val / test by `fractions`, at least one each when `sequences >= 3`
+    (two sequences: train and val; one: train). The assignment is a seeded permutation, sorted per split."""
+    if sequences >= 3:
+        n_val = max(1, round(sequences * fractions[1]))
+        n_test = max(1, round(sequences * fractions[2]))
+        while n_val + n_test > sequences - 1:  # keep at least one training sequence
+            n_val, n_test = (n_val - 1, n_test) if n_val >= n_test else (n_val, n_test - 1)
+    else:
+        n_val, n_test = sequences - 1, 0
+    order = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SPLIT_STREAM,))).permutation(sequences)
+    n_train = sequences - n_val - n_test
+    parts = (order[:n_train], order[n_train:n_train + n_val], order[n_train + n_val:])
+    return {split: [sequence_id(int(i)) for i in sorted(part)] for split, part in zip(SPLITS, parts, strict=True)}
+
+
+@contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Spawned workers inherit the environment and read these at import: one BLAS thread each, since the
+    processes already fill the cores (spinning BLAS threads of two workers on two cores halved throughput)."""
+    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, "1"))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _init_worker() -> None:
+    cv2.setNumThreads(1)  # one process per core already; OpenCV's own threads would only contend
+
+
+def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> SequenceLabels:
+    """Render sequence `index`, write its JPEGs under `root` in `cfg.format`'s layout, return its labels."""
+    renderer = SequenceRenderer(cfg, index)
+    seq = sequence_id(index)
+    R, t, q, vis = [], [], [], []
+    for frame in renderer:
+        ok, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+        if not ok:
+            raise RuntimeError(f"{seq} frame {frame.index}: JPEG encoding failed")
+        atomic_write(image_path(root, cfg.format, split, seq, frame.index), jpeg.tobytes())
+        R.append(frame.R)
+        t.append(frame.t)
+        q.append(frame.q)
+        vis.append(frame.visibility)
+    return SequenceLabels(sequence=seq, R=np.array(R), t=np.array(t), q=np.array(q), visibility=np.array(vis),
+                          summary={"split": split, **renderer.summary()})
+
+
+def _card(cfg: SynthConfig, splits: dict[str, list[str]], labels: dict[str, SequenceLabels]) -> dict:
+    craft, _ = assets()
+    edges = np.geomspace(cfg.range_min, cfg.range_max, 4)
+    frames_in = {s: sum(len(labels[q].t) for q in splits[s]) for s in SPLITS}
+    hard = [k for lab in labels.values() for k in lab.summary["hard_frames"].values()]
+    visible = np.concatenate([lab.visibility for lab in labels.values()])
+    return {
+        "generator": "talon.data.synthetic", "version": GENERATOR_VERSION, "format": cfg.format, "seed": cfg.seed,
+        "config": cfg.to_dict(), "camera": cfg.camera.to_json(),
+        "keypoints": {"names": list(craft.names), "count": len(craft.names)}, "diameter_m": craft.diameter,
+        "range_m": [cfg.range_min * craft.diameter, cfg.range_max * craft.diameter],
+        "range_bins_diameters": {"near": edges[:2].tolist(), "medium": edges[1:3].tolist(), "far": edges[2:].tolist()},
+        "splits": splits,
+        "counts": {"sequences": cfg.sequences, "frames": cfg.sequences * cfg.frames,
+                   "per_split": {s: {"sequences": len(splits[s]), "frames": frames_in[s]} for s in SPLITS},
+                   "hard_frames": {"glare": hard.count("glare"), "eclipse": hard.count("eclipse")},
+                   "visible_keypoint_fraction": float(visible.mean())},
+        "sequences": {seq: labels[seq].summary for seq in sorted(labels)},
+    }
+
+
+def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, progress: bool = True,
+                     overwrite: bool = False) -> Path:
+    """Write the dataset described by `cfg` to `out_dir` and return its path.
+
+    workers: processes rendering sequences in parallel (1 renders in this process). An existing non-empty
+    `out_dir` raises FileExistsError unless `overwrite`, and is replaced only once the new dataset is complete.
+    """
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers <= 0:
+        raise ValueError(f"workers: must be a positive integer, got {workers!r}")
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+        raise FileExistsError(f"out_dir {out}: exists and is not empty (pass overwrite=True to replace it)")
+    partial = out.with_name(out.name + ".partial")
+    if partial.exists():
+        shutil.rmtree(partial)  # left by a crashed run: never complete, safe to discard
+    partial.mkdir(parents=True)
+    try:
+        splits = assign_splits(cfg.sequences, cfg.seed, cfg.split_fractions)
+        split_of = {seq: split for split, seqs in splits.items() for seq in seqs}
+        jobs = [(cfg, i, split_of[sequence_id(i)], partial) for i in range(cfg.sequences)]
+        labels: dict[str, SequenceLabels] = {}
+        with tqdm(total=cfg.sequences, unit="seq", desc=f"synth {out.name}", disable=not progress) as bar:
+            if workers == 1 or cfg.sequences == 1:
+                for job in jobs:
+                    lab = render_sequence_to(*job)
+                    labels[lab.sequence] = lab
+                    bar.update()
+            else:
+                # spawn, not fork: a forked child inherits OpenCV's thread pool in an undefined state.
+                ctx = multiprocessing.get_context("spawn")
+                with _single_threaded_children(), ProcessPoolExecutor(min(workers, cfg.sequences), mp_context=ctx,
+                                                                      initializer=_init_worker) as pool:
+                    for fut in as_completed([pool.submit(render_sequence_to, *job) for job in jobs]):
+                        lab = fut.result()
+                        labels[lab.sequence] = lab
+                        bar.update()
+        craft, _ = assets()
+        write_layout(partial, cfg.format, cfg.camera, craft, splits, labels)
+        write_json(partial / "dataset_card.json", _card(cfg, splits, labels))  # last: it marks completeness
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    if out.exists():
+        old = out.with_name(out.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out, old)
+        os.replace(partial, out)
+        shutil.rmtree(old)
+    else:
+        os.replace(partial, out)
+    return out
+
+
+def generate(out_dir: str | Path, format: str | SynthConfig = "spades", sequences: int | None = None,
+             frames: int | None = None, seed: int | None = None, width: int | None = None, height: int | None = None,
+             *, workers: int = 2, progress: bool = True, overwrite: bool = False, **params: object) -> Path:
+    """Generate a synthetic dataset at `out_dir` and return its path.
+
+    `format` is a layout name (`spark`, `spades`, `bop`) or a whole `SynthConfig`; the other arguments and any
+    `SynthConfig` field given in `params` (e.g. `focal=1000.0`, `hard_rate=0.2`) override it. Unset arguments
+    keep `SynthConfig`'s defaults (20 sequences x 100 frames, seed 0, 1280 x 720). Bad values raise ValueError
+    naming the parameter; see `generate_dataset` for `workers`, `progress` and `overwrite`.
+    """
+    base = format if isinstance(format, SynthConfig) else SynthConfig(format=format)
+    given = {k: v for k, v in {"sequences": sequences, "frames": frames, "seed": seed, "width": width,
+                               "height": height}.items() if v is not None}
+    cfg = base.replace(**given, **params)
+    return generate_dataset(out_dir, cfg, workers=workers, progress=progress, overwrite=overwrite)

@@ -1,0 +1,98 @@
+"""Clip sampling (pure functions of seed and epoch), loading and the Ray Data stream."""
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from talon.data.clips import Augment, ClipLoader, clip_dataset, eval_clips, partition, train_clips
+from talon.data.formats import read_dataset
+from talon.data.shards import ShardSpec, read_manifest, write_shards
+from talon.geometry.crop import CropTransform, denormalize
+
+T = 4
+
+
+@pytest.fixture(scope="module")
+def shards(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("clip-shards") / "train"
+    write_shards(read_dataset(tiny_dataset, "spades", "train"), out, ShardSpec(size=64, margin=0.15))
+    return out
+
+
+@pytest.fixture(scope="module")
+def originals(tiny_dataset):
+    ds = read_dataset(tiny_dataset, "spades", "train")
+    return {(s.id, f.index): f for s in ds.sequences for f in s.frames}
+
+
+def test_eval_clips_cover_every_frame_exactly_once(shards):
+    clips = eval_clips(shards, T)
+    files = {e["path"]: e["rows"] for e in read_manifest(shards)["files"]}
+    counts = Counter((c["file"], f) for c in clips for f, n in zip(c["frames"], c["counted"], strict=True) if n)
+    assert counts == Counter({(p, f): 1 for p, n in files.items() for f in range(n)})
+    assert all(len(c["frames"]) == T for c in clips)
+
+
+def test_eval_clips_when_a_sequence_is_shorter_than_the_clip(shards):
+    clips = eval_clips(shards, 100)
+    rows = read_manifest(shards)["files"][0]["rows"]
+    assert sum(clips[0]["counted"]) == rows and clips[0]["frames"][-1] == rows - 1
+
+
+def test_train_clips_are_seeded_per_epoch_with_constant_strides(shards):
+    a, b = train_clips(shards, T, (1, 2, 3), 0, 0), train_clips(shards, T, (1, 2, 3), 0, 0)
+    assert a == b
+    assert a != train_clips(shards, T, (1, 2, 3), 0, 1)
+    rows = {e["path"]: e["rows"] for e in read_manifest(shards)["files"]}
+    strides = set()
+    for c in a:
+        steps = set(np.diff(c["frames"]).tolist())
+        assert len(steps) == 1 and steps <= {1, 2, 3}
+        strides |= steps
+        assert 0 <= c["frames"][0] and c["frames"][-1] < rows[c["file"]]
+    assert len(strides) > 1
+    assert len(a) == sum(n // T for n in rows.values())
+
+
+def test_partition_gives_equal_whole_batches():
+    clips = [{"clip_id": i} for i in range(23)]
+    parts = [partition(clips, r, 2, batch_size=4) for r in range(2)]
+    assert [len(p) for p in parts] == [8, 8]
+    assert not {c["clip_id"] for c in parts[0]} & {c["clip_id"] for c in parts[1]}
+    assert sum(len(partition(clips, r, 3)) for r in range(3)) == 23
+
+
+def test_loader_returns_the_frames_asked_for(shards, originals):
+    clip = eval_clips(shards, T)[1]
+    batch = ClipLoader(str(shards))({k: np.array([clip[k]], dtype=object) for k in clip})
+    assert batch["image"].shape == (1, T, 64, 64, 3) and batch["image"].dtype == np.uint8
+    for t in range(T):
+        f = originals[(batch["sequence"][0, t], int(batch["frame"][0, t]))]
+        np.testing.assert_allclose(batch["t"][0, t], f.t)
+        crop = CropTransform.from_array(batch["crop"][0, t], 64)
+        np.testing.assert_allclose(crop.inverse(denormalize(batch["keypoints"][0, t], 64)), f.keypoints_2d,
+                                   atol=1e-3)
+
+
+def test_augmented_keypoints_still_map_back_to_the_original_image(shards, originals):
+    clip = train_clips(shards, T, (1, 2), 0, 0)[0]
+    loader = ClipLoader(str(shards), augment=Augment(), seed=0)
+    batch = loader({k: np.array([clip[k]], dtype=object) for k in clip})
+    plain = ClipLoader(str(shards))({k: np.array([clip[k]], dtype=object) for k in clip})
+    assert not np.array_equal(batch["image"], plain["image"])
+    for t in range(T):
+        f = originals[(batch["sequence"][0, t], int(batch["frame"][0, t]))]
+        crop = CropTransform.from_array(batch["crop"][0, t], 64)
+        np.testing.assert_allclose(crop.inverse(denormalize(batch["keypoints"][0, t], 64)), f.keypoints_2d,
+                                   atol=1e-3)
+
+
+@pytest.mark.integration
+def test_ray_data_stream_equals_the_loader(ray_head, shards):
+    clips = eval_clips(shards, T)
+    got = list(clip_dataset(shards, clips).iter_batches(batch_size=2, batch_format="numpy"))
+    direct = ClipLoader(str(shards))({k: np.array([c[k] for c in clips], dtype=object) for k in clips[0]})
+    images = np.concatenate([b["image"] for b in got])
+    np.testing.assert_array_equal(images, direct["image"])
+    np.testing.assert_array_equal(np.concatenate([b["clip_id"] for b in got]), [c["clip_id"] for c in clips])

@@ -1,0 +1,97 @@
+"""Shards: pixels and labels round-trip, keypoints map back through the inverse crop, corruption is named."""
+
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from talon.data.formats import read_dataset
+from talon.data.shards import (
+    ShardError,
+    ShardSpec,
+    decode_images,
+    keypoint_model,
+    read_manifest,
+    read_shard,
+    shard_paths,
+    write_shards,
+)
+from talon.data.synthetic import SynthConfig, generate
+from talon.geometry.crop import CropTransform, crop_from_bbox
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("shard-src") / "spades"
+    generate(root, SynthConfig(format="spades", sequences=3, frames=5, width=320, height=180, seed=5))
+    return read_dataset(root, "spades", "train")
+
+
+@pytest.fixture(scope="module")
+def shards(dataset, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("shards") / "train"
+    write_shards(dataset, out, ShardSpec(size=64, crop="bbox", margin=0.15), workers=2)
+    return out
+
+
+def test_pixels_and_labels_round_trip(dataset, shards):
+    manifest = read_manifest(shards)
+    assert manifest["frames"] == dataset.num_frames and manifest["size"] == 64
+    assert keypoint_model(manifest).names == dataset.keypoints.names
+    paths = shard_paths(shards, verify=True)
+    assert len(paths) == len(dataset.sequences)
+    for seq, path in zip(dataset.sequences, paths, strict=True):
+        table = read_shard(path)
+        images = decode_images(table, 64)
+        for f, row, img in zip(seq.frames, table.to_pylist(), images, strict=True):
+            assert (row["sequence"], row["frame"]) == (seq.id, f.index)
+            np.testing.assert_allclose(row["q"], f.q)
+            np.testing.assert_allclose(row["t"], f.t)
+            assert row["visibility"] == f.visibility.tolist()
+            expected = crop_from_bbox(f.bbox, 64, 0.15)
+            ref = cv2.cvtColor(expected.warp(cv2.imread(str(f.image))), cv2.COLOR_BGR2RGB)
+            np.testing.assert_array_equal(img, ref)
+
+
+def test_keypoints_map_back_onto_the_original_image(dataset, shards):
+    table = read_shard(shard_paths(shards)[0])
+    for f, row in zip(dataset.sequences[0].frames, table.to_pylist(), strict=True):
+        crop = CropTransform.from_array(np.array(row["crop"]), 64)
+        back = crop.inverse(np.array(row["keypoints"]).reshape(-1, 2))
+        np.testing.assert_allclose(back, f.keypoints_2d, atol=1e-9)
+
+
+def test_rerun_reuses_and_other_inputs_are_refused(dataset, shards):
+    before = {p: p.stat().st_mtime_ns for p in shard_paths(shards)}
+    write_shards(dataset, shards, ShardSpec(size=64, crop="bbox", margin=0.15))
+    assert {p: p.stat().st_mtime_ns for p in shard_paths(shards)} == before
+    with pytest.raises(ShardError, match="manifest key differs"):
+        write_shards(dataset, shards, ShardSpec(size=32, crop="full"))
+
+
+def test_truncated_shard_is_named(shards, tmp_path):
+    victim = tmp_path / "broken.parquet"
+    data = shard_paths(shards)[0].read_bytes()
+    victim.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ShardError, match=rf"{victim}: cannot read shard"):
+        read_shard(victim)
+
+
+def test_checksum_catches_a_flipped_byte(shards, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(shards, copy)
+    first = shard_paths(copy)[0]
+    data = bytearray(first.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    first.write_bytes(bytes(data))
+    with pytest.raises(ShardError, match=rf"{first}: checksum mismatch"):
+        shard_paths(copy, verify=True)
+
+
+def test_bad_spec_is_rejected():
+    with pytest.raises(ShardError, match="crop 'tight'"):
+        ShardSpec(crop="tight")
+    with pytest.raises(ShardError, match="size 100"):
+        ShardSpec(size=100)

@@ -1,0 +1,24 @@
+"""Every benchmark script runs its `--smoke-test` path and prints figures, so none of them rots."""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted((REPO / "benchmarks").glob("*.py"))
+RAY_SCRIPTS = {"data_pipeline.py", "train_throughput.py"}
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
+def test_benchmark_smoke_test_prints_figures(script, request):
+    env = {**os.environ}
+    if script.name in RAY_SCRIPTS:
+        env["RAY_ADDRESS"] = request.getfixturevalue("ray_head").address  # join the session's Ray
+    done = subprocess.run([sys.executable, str(script), "--smoke-test"], capture_output=True, text=True,
+                          timeout=600, cwd=REPO, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert re.search(r"\d+\.\d+", done.stdout), done.stdout

@@ -1,0 +1,83 @@
+"""Training on the real Ray (2 DDP workers) and MLflow: metrics, checkpoints, exact resume, worker failure."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from talon.config import load_config
+from talon.train.checkpoint import load_model, read_state
+from talon.train.driver import TrainJob, fit, start_tracking
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _job(workdir: Path, data: Path, name: str, epochs: int = 2, **kwargs) -> TrainJob:
+    cfg = load_config("tiny_cpu", [f"optim.epochs={epochs}", "optim.warmup_epochs=1", "train.num_workers=2",
+                                   "optim.lr=1e-3"])
+    return TrainJob(cfg=cfg, workdir=workdir, data=data, format="spades", run_name=name, **kwargs)
+
+
+def _weights(folder: Path) -> dict[str, torch.Tensor]:
+    return torch.load(folder / "model.pt", weights_only=True)
+
+
+def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlflow_server, tiny_dataset, tmp_path,
+                                                                   monkeypatch):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
+    job = _job(tmp_path, tiny_dataset, "two-epochs", register_alias="champion")
+    store, run_id = start_tracking(job)
+    outcome = fit(job, store, run_id)
+    client = store.client()
+    loss = client.get_metric_history(run_id, "train/loss_hm")
+    assert [m.step for m in loss] == [0, 1]
+    assert loss[1].value < loss[0].value
+    for key in ("val/E_P", "val/E_R_deg", "val/E_t_norm", "val/E_P_speedplus", "val/ADD_0.1d", "val/loss_hm"):
+        assert [m.step for m in client.get_metric_history(run_id, key)] == [0, 1], key
+    run = client.get_run(run_id)
+    assert run.data.params["model.adapter.depth"] == "2" and run.data.tags["backbone_weights"] == "random-init"
+    assert run.info.status == "FINISHED"
+    names = {a.path for a in client.list_artifacts(run_id, "checkpoint")}
+    assert {"checkpoint/model.pt", "checkpoint/config.yaml", "checkpoint/state.json"} <= names
+    assert client.get_model_version_by_alias("talon", "champion").run_id == run_id
+    model, cfg, keypoints = load_model(outcome.best_checkpoint)
+    assert not model.training and cfg.model.adapter.depth == 2 and len(keypoints.names) >= 8
+
+
+def test_resume_continues_exactly_where_it_stopped(ray_head, tiny_dataset, tmp_path):
+    straight = _job(tmp_path, tiny_dataset, "straight", epochs=3)
+    full = fit(straight, *start_tracking(straight))
+    interrupted = _job(tmp_path, tiny_dataset, "interrupted", epochs=3, stop_after_epoch=1)
+    first = fit(interrupted, *start_tracking(interrupted))
+    assert read_state(first.latest_checkpoint)[0].epoch == 1
+    resumed_job = _job(tmp_path, tiny_dataset, "interrupted", epochs=3)
+    resumed = fit(resumed_job, *start_tracking(resumed_job))
+    assert [row["epoch"] for row in resumed.history] == [0, 1, 2]
+    a, b = _weights(full.latest_checkpoint), _weights(resumed.latest_checkpoint)
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
+    assert resumed.history[-1]["train/loss"] == pytest.approx(full.history[-1]["train/loss"], rel=1e-5)
+
+
+def test_a_killed_worker_is_replaced_and_every_epoch_is_reported_once(ray_head, tiny_dataset, tmp_path):
+    marker = tmp_path / "killed-once"
+    job = _job(tmp_path, tiny_dataset, "fault", max_failures=2, fault={"epoch": 1, "rank": 1, "marker": str(marker)})
+    store, run_id = start_tracking(job)
+    outcome = fit(job, store, run_id)
+    assert marker.exists()
+    assert [m.step for m in store.client().get_metric_history(run_id, "val/E_P")] == [0, 1]
+    assert [row["epoch"] for row in outcome.history] == [0, 1]
+
+
+def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path):
+    cmd = [str(Path(sys.executable).parent / "ray"), "job", "submit", "--address", ray_head.dashboard,
+           "--working-dir", str(REPO), "--", "python", "ray_jobs/train.py", "--smoke-test",
+           "--workdir", str(tmp_path / "work")]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "epoch 1:" in done.stdout and "MLflow store: sqlite:///" in done.stdout
+    assert (tmp_path / "work" / "mlflow.db").is_file()
