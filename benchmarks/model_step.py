@@ -1,0 +1,113 @@
+"""Seconds per clip of the TALON model: forward and forward + backward, full model vs suffix only.
+
+Backbones ViT-S/16 and ViT-B/16 with RANDOM weights (the architecture, not the checkpoint, sets the cost),
+adapter depths L, fp32 and bf16 autocast. "suffix" starts from cached prefix tokens (the blocks before the
+first adapter are skipped), as a training loop with a token cache would. Forward runs in `eval()` under
+`torch.no_grad()`; forward + backward runs in `train()` with the full loss (token loss on) and `backward()`.
+
+    python benchmarks/model_step.py                       # 512 x 512, T = 8, B = 1, L in {2, 4, 8}
+    python benchmarks/model_step.py --repeats 1 --depths 8
+    python benchmarks/model_step.py --smoke-test          # tiny config, seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import time
+from collections.abc import Callable, Iterator
+
+import torch
+
+from talon.config import LossConfig, ModelConfig, load_config
+from talon.model import TalonModel, build_model
+from talon.model.losses import talon_loss
+
+NUM_KEYPOINTS = 11
+PRESETS = {"vits16": "vits16_paper", "vitb16": "vitb16_paper", "tiny": "tiny_cpu"}
+
+
+def _precision(name: str) -> contextlib.AbstractContextManager:
+    return torch.autocast("cpu", dtype=torch.bfloat16) if name == "bf16" else contextlib.nullcontext()
+
+
+def _seconds(fn: Callable[[], None], repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _cases(args: argparse.Namespace) -> Iterator[tuple[str, int, ModelConfig]]:
+    for backbone in args.backbones:
+        for depth in args.depths:
+            yield backbone, depth, load_config(PRESETS[backbone], {"model.adapter.depth": depth}).model
+
+
+def measure(model: TalonModel, clip: torch.Tensor, precision: str, mode: str, repeats: int,
+            warmup: int) -> tuple[float, float]:
+    """(forward, forward + backward) seconds per clip for one configuration."""
+    batch, frames = clip.shape[:2]
+    keypoints = torch.rand(batch, frames, NUM_KEYPOINTS, 2) * 1.6 - 0.8
+    visibility = torch.ones(batch, frames, NUM_KEYPOINTS, dtype=torch.bool)
+    with _precision(precision):
+        tokens = model.prefix(clip) if mode == "suffix" else None
+
+    def run() -> object:
+        return model.suffix(tokens) if tokens is not None else model(clip)
+
+    def forward() -> None:
+        model.eval()
+        with torch.no_grad(), _precision(precision):
+            run()
+
+    def step() -> None:
+        model.train()
+        model.zero_grad(set_to_none=True)
+        with _precision(precision):
+            loss = talon_loss(run(), keypoints, visibility, LossConfig(), tok_weight=0.3)
+        loss.total.backward()
+
+    return (_seconds(forward, repeats, warmup) / batch, _seconds(step, repeats, warmup) / batch)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--size", type=int, default=512, help="crop size S (multiple of 16)")
+    parser.add_argument("--frames", type=int, default=8, help="clip length T")
+    parser.add_argument("--batch", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per cell (median reported)")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell")
+    parser.add_argument("--backbones", nargs="+", default=["vits16", "vitb16"], choices=sorted(PRESETS))
+    parser.add_argument("--depths", nargs="+", type=int, default=[2, 4, 8])
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    parser.add_argument("--modes", nargs="+", default=["full", "suffix"], choices=["full", "suffix"])
+    parser.add_argument("--smoke-test", action="store_true", help="tiny config, 32 x 32, T = 2, one repeat")
+    args = parser.parse_args(argv)
+    if args.smoke_test:
+        args.size, args.frames, args.repeats, args.warmup = 32, 2, 1, 0
+        args.backbones, args.depths = ["tiny"], [2]
+
+    print(f"TALON model step, RANDOM backbone weights; S={args.size}, T={args.frames}, B={args.batch}, "
+          f"{NUM_KEYPOINTS} keypoints, torch {torch.__version__}, {torch.get_num_threads()} threads; "
+          f"median of {args.repeats}, {args.warmup} warm-up")
+    header = f"{'backbone':<9}{'L':>3}  {'precision':<10}{'mode':<8}{'forward s/clip':>16}{'fwd+bwd s/clip':>16}"
+    print(header)
+    print("-" * len(header))
+    torch.manual_seed(0)
+    clip = torch.rand(args.batch, args.frames, 3, args.size, args.size)
+    for backbone, depth, cfg in _cases(args):
+        model = build_model(cfg, NUM_KEYPOINTS)
+        for precision in args.precisions:
+            for mode in args.modes:
+                fwd, step = measure(model, clip, precision, mode, args.repeats, args.warmup)
+                print(f"{backbone:<9}{depth:>3}  {precision:<10}{mode:<8}{fwd:>16.3f}{step:>16.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

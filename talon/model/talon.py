@@ -1,0 +1,147 @@
+"""TALON assembled: frozen DINOv3 backbone, spatiotemporal adapters in its last `L` blocks, temporal decoder, DSNT.
+
+The backbone is split at the first adapted block `12 - L`: `prefix` runs the blocks before it without autograd
+(its output can be cached across epochs, the images never change), `suffix` runs the adapted blocks, the final
+norm, the decoder and DSNT. `forward(clip) == suffix(prefix(clip))`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from talon.config import ModelConfig
+from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks, build_adapters
+from talon.model.backbone import DinoV3ViT, build_backbone
+from talon.model.decoder import HeatmapDecoder
+from talon.model.dsnt import dsnt, mass_near
+from talon.model.tokens import TokenGrid, fold_time, unfold_time
+from talon.model.weights import load_backbone_weights, weights_sha256
+
+TRAINABLE_PREFIXES = ("adapters.", "decoder.")
+
+
+@dataclass
+class TalonOutput:
+    """Model outputs for a clip of `B x T` frames with `K` keypoints and a `Hp x Wp` patch grid.
+
+    logits `(B, T, K, 8 Hp, 8 Wp)` (compute dtype), heatmaps: their spatial softmax (float32), coords
+    `(B, T, K, 2)` DSNT `(x, y)` in [-1, 1] (float32), confidence `(B, T, K)` heatmap mass within 3 heatmap
+    pixels of `coords` (no gradient), adapter_tokens: the patch tokens `(B, T, P, D)` each adapter outputs,
+    in block order (empty without adapters), grid `(Hp, Wp)`.
+    """
+
+    logits: Tensor
+    heatmaps: Tensor
+    coords: Tensor
+    confidence: Tensor
+    adapter_tokens: list[Tensor]
+    grid: tuple[int, int]
+
+
+class TalonModel(nn.Module):
+    def __init__(self, cfg: ModelConfig, num_keypoints: int, backbone: DinoV3ViT, backbone_seed: int = 0) -> None:
+        super().__init__()
+        if num_keypoints < 1:
+            raise ValueError(f"num_keypoints: {num_keypoints} must be >= 1")
+        self.cfg = cfg
+        self.num_keypoints = num_keypoints
+        self.backbone_seed = backbone_seed
+        self.backbone = backbone.requires_grad_(False).eval()
+        adapted = adapted_blocks(cfg.backbone, cfg.adapter)
+        self.first_adapted = adapted[0] if adapted else cfg.backbone.depth
+        self.slot = WIRING[cfg.adapter.placement]  # the Block hook the adapters fill; None: no adapters
+        self.adapters = build_adapters(cfg.backbone, cfg.adapter)
+        self.decoder = HeatmapDecoder(cfg.backbone.embed_dim, num_keypoints, cfg.decoder)
+
+    def train(self, mode: bool = True) -> TalonModel:
+        """Adapters and decoder follow `mode`; the frozen backbone always stays in `eval()`."""
+        super().train(mode)
+        self.backbone.eval()
+        return self
+
+    @torch.no_grad()
+    def prefix(self, clip: Tensor) -> Tensor:
+        """`clip (B, T, 3, S, S)` RGB in [0, 1] -> tokens `(B, T, n_prefix + P, D)` entering block `12 - L`."""
+        if clip.ndim != 5 or clip.shape[2] != 3:
+            raise ValueError(f"clip: expected (B, T, 3, H, W) RGB in [0, 1], got shape {tuple(clip.shape)}")
+        x, rope, _ = self.backbone.embed(fold_time(clip))
+        for block in self.backbone.blocks[: self.first_adapted]:
+            x = block(x, rope)
+        return unfold_time(x, clip.shape[1])
+
+    def suffix(self, tokens: Tensor, grid: tuple[int, int] | None = None) -> TalonOutput:
+        """Prefix tokens `(B, T, n_prefix + P, D)` (any float dtype) -> outputs. `grid (Hp, Wp)` defaults to a
+        square grid."""
+        batch, frames, length, _ = tokens.shape
+        grid = grid or self._square_grid(length)
+        layout = self.backbone.token_grid(frames, grid)
+        rope = self.backbone.rope_embed(*grid)
+        adapter_tokens: list[Tensor] = []
+        # A cache may hold bf16 tokens; the frozen weights' dtype keeps LayerNorm and residual adds consistent.
+        x = fold_time(tokens).to(self.backbone.norm.weight.dtype)  # (B * T, n_prefix + P, D)
+        for block, adapter in zip(self.backbone.blocks[self.first_adapted :], self.adapters, strict=True):
+            hook = partial(self._adapt, adapter, layout, adapter_tokens)
+            x = block(x, rope, **{self.slot: hook})
+        x = self.backbone.norm(x)
+        patches = unfold_time(x[:, layout.n_prefix :], frames)  # (B, T, P, D)
+        logits = self.decoder(patches, grid)  # (B, T, K, 8 Hp, 8 Wp)
+        heatmaps, coords = dsnt(logits)
+        return TalonOutput(logits=logits, heatmaps=heatmaps, coords=coords, confidence=mass_near(heatmaps, coords),
+                           adapter_tokens=adapter_tokens, grid=grid)
+
+    def forward(self, clip: Tensor) -> TalonOutput:
+        """`clip (B, T, 3, S, S)` RGB in [0, 1], `S` a multiple of 16 -> `TalonOutput`."""
+        size = self.backbone.patch_size
+        return self.suffix(self.prefix(clip), (clip.shape[-2] // size, clip.shape[-1] // size))
+
+    @staticmethod
+    def _adapt(adapter: SpatioTemporalAdapter, layout: TokenGrid, sink: list[Tensor], x: Tensor) -> Tensor:
+        """Run one adapter on `(B * T, L, D)` tokens and keep its patch tokens `(B, T, P, D)` for `L_tok`."""
+        y = adapter(x, layout)
+        sink.append(unfold_time(y[:, layout.n_prefix :], layout.frames))
+        return y
+
+    def _square_grid(self, length: int) -> tuple[int, int]:
+        patches = length - self.backbone.n_prefix
+        side = math.isqrt(max(patches, 0))
+        if side * side != patches or patches == 0:
+            raise ValueError(f"suffix: {patches} patch tokens do not form a square grid; pass grid=(Hp, Wp)")
+        return side, side
+
+    def trainable_state_dict(self) -> dict[str, Tensor]:
+        """Adapter and decoder weights only (the frozen backbone is named by `backbone_identity`)."""
+        return {k: v for k, v in self.state_dict().items() if k.startswith(TRAINABLE_PREFIXES)}
+
+    def load_trainable_state_dict(self, state: dict[str, Tensor]) -> None:
+        """Load what `trainable_state_dict` returned; missing, unexpected or mis-shaped keys raise `ValueError`."""
+        expected = self.trainable_state_dict()
+        missing, unexpected = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
+        shapes = [k for k in set(expected) & set(state) if tuple(expected[k].shape) != tuple(state[k].shape)]
+        if missing or unexpected or shapes:
+            raise ValueError(f"trainable state dict: missing keys {missing}, unexpected keys {unexpected}, "
+                             f"shape mismatches {sorted(shapes)}")
+        self.load_state_dict(state, strict=False)
+
+    def backbone_identity(self) -> dict[str, Any]:
+        """`{'weights': path, 'sha256': ...}`, or the seed of a randomly initialised backbone."""
+        weights = self.cfg.backbone.weights
+        if weights is None:
+            return {"weights": None, "sha256": None, "random_seed": self.backbone_seed}
+        return {"weights": str(Path(weights).resolve()), "sha256": weights_sha256(weights), "random_seed": None}
+
+
+def build_model(cfg: ModelConfig, num_keypoints: int, *, load_weights: bool = True, seed: int = 0) -> TalonModel:
+    """TALON from config. The backbone loads `cfg.backbone.weights` when set (and `load_weights`), otherwise it
+    is randomly initialised from `seed` (the same seed gives the same backbone). Adapters and decoder use
+    PyTorch's default initialisation from the global RNG. Works under `torch.device('meta')` for counting."""
+    backbone = build_backbone(cfg.backbone, seed)
+    if cfg.backbone.weights is not None and load_weights:
+        load_backbone_weights(backbone, cfg.backbone.weights, cfg.backbone)
+    return TalonModel(cfg, num_keypoints, backbone, backbone_seed=seed)

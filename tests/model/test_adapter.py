@@ -1,0 +1,41 @@
+"""The spatiotemporal adapter: residual on patch tokens only, factorised space-time mixing, placement table."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from talon.config import AdapterConfig, BackboneConfig
+from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks
+from talon.model.tokens import TokenGrid
+
+
+def test_adapter_changes_patch_tokens_only_and_mixes_neighbouring_frames() -> None:
+    torch.manual_seed(0)
+    adapter = SpatioTemporalAdapter(dim=16, bottleneck=4, temporal_kernel=3, dropout=0.0, alpha_init=1e-3)
+    assert float(adapter.alpha.detach()) == pytest.approx(1e-3)
+    grid = TokenGrid(frames=4, height=3, width=3, n_prefix=5)
+    x = torch.randn(2 * 4, 5 + 9, 16)  # (B * T, n_prefix + P, D)
+    y = adapter(x, grid)
+    assert y.shape == x.shape
+    assert torch.equal(y[:, :5], x[:, :5])
+    assert 0 < (y[:, 5:] - x[:, 5:]).abs().max() < 1e-2  # alpha = 1e-3 keeps it close to identity
+    changed = x.clone()
+    changed[0, 5 + 4] += 10.0  # clip 0, frame 0, centre patch
+    delta = (adapter(changed, grid) - y).abs().amax(dim=-1)  # (B * T, L)
+    assert delta[1, 5 + 4] > 0  # temporal 3x1x1 branch: frame 1, same patch
+    assert delta[0, 5 + 0] > 0  # spatial 1x3x3 branch: frame 0, neighbouring patch
+    assert delta[1, 5 + 0] == 0  # no diagonal (3x3x3) coupling: the branches are factorised
+    assert delta[2:].max() == 0  # frame 2 is out of reach; clip 1 (rows 4-7) is a separate clip
+
+
+@pytest.mark.parametrize(("placement", "depth", "want"), [
+    ("pre_mhsa", 2, [10, 11]), ("post_mhsa", 8, list(range(4, 12))), ("pre_mhsa", 0, list(range(12))),
+    ("pre_mhsa", 20, list(range(12))), ("none", 8, []),
+])
+def test_adapted_blocks_are_the_last_depth(placement: str, depth: int, want: list[int]) -> None:
+    assert adapted_blocks(BackboneConfig(), AdapterConfig(placement=placement, depth=depth)) == want
+
+
+def test_placement_table_names_block_slots() -> None:
+    assert WIRING == {"pre_mhsa": "pre_attn", "post_mhsa": "post_attn", "none": None}
