@@ -105,6 +105,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_train_arguments(p)
     p.set_defaults(func=_train)
 
+    from talon.train.sweep_cli import add_report_arguments, add_sweep_arguments, run_report_command, run_sweep_command
+
+    p = sub.add_parser("sweep", help="sweep a search space on Ray Tune (ASHA), nested MLflow runs, ablation table")
+    add_sweep_arguments(p)
+    p.set_defaults(func=run_sweep_command)
+
+    p = sub.add_parser("report", help="the ablation table of a sweep from its MLflow runs (markdown, CSV, plot)")
+    add_report_arguments(p)
+    p.set_defaults(func=run_report_command)
+
     p = sub.add_parser("demo", help="the main job on the embedded default (synthetic data, local work folder)")
     p.add_argument("--workdir", default="work", help="folder for data, runs and MLflow store")
     p.add_argument("--smoke-test", action="store_true", help="a tiny dataset, for tests")

@@ -57,16 +57,21 @@ def ensure_experiment(store: Store, name: str) -> str:
     return client.create_experiment(name, artifact_location=store.artifact_root)
 
 
+def find_run(store: Store, experiment_id: str, run_name: str, parent_run_id: str | None = None) -> str | None:
+    """The id of the run called `run_name` (under `parent_run_id` when given), or None."""
+    query = f"tags.`mlflow.runName` = '{run_name}'"
+    if parent_run_id:
+        query += f" and tags.`mlflow.parentRunId` = '{parent_run_id}'"
+    found = store.client().search_runs([experiment_id], filter_string=query, max_results=1)
+    return found[0].info.run_id if found else None
+
+
 def ensure_run(store: Store, experiment_id: str, run_name: str, tags: Mapping[str, str] | None = None,
                parent_run_id: str | None = None) -> str:
     """The id of the run called `run_name` (under `parent_run_id` when given), created if absent."""
     client = store.client()
-    query = f"tags.`mlflow.runName` = '{run_name}'"
-    if parent_run_id:
-        query += f" and tags.`mlflow.parentRunId` = '{parent_run_id}'"
-    found = client.search_runs([experiment_id], filter_string=query, max_results=1)
-    if found:
-        run_id = found[0].info.run_id
+    run_id = find_run(store, experiment_id, run_name, parent_run_id)
+    if run_id is not None:
         client.update_run(run_id, status=RunStatus.to_string(RunStatus.RUNNING))
         return run_id
     all_tags = dict(tags or {})

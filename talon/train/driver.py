@@ -39,7 +39,8 @@ MODEL_NAME = "talon"
 
 @dataclass(frozen=True)
 class TrainJob:
-    """One training run. `cpus_per_worker` below 1 leaves CPU for Ray Data on small machines."""
+    """One training run. `cpus_per_worker` below 1 leaves CPU for Ray Data on small machines;
+    `gpus_per_worker` applies when `cfg.train.use_gpu`."""
 
     cfg: TalonConfig
     workdir: Path
@@ -48,6 +49,7 @@ class TrainJob:
     run_name: str = "train"
     experiment: str = DEFAULT_EXPERIMENT
     cpus_per_worker: float = 1.0
+    gpus_per_worker: float = 1.0
     max_failures: int = 2
     keep_checkpoints: int = 2
     torch_threads: int = 1
@@ -123,8 +125,8 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
             "stop_after_epoch": job.stop_after_epoch,
             "torch_threads": job.torch_threads,
         },
-        scaling_config=ScalingConfig(num_workers=t.num_workers, use_gpu=t.use_gpu,
-                                     resources_per_worker={"CPU": job.cpus_per_worker}),
+        scaling_config=ScalingConfig(num_workers=t.num_workers, use_gpu=t.use_gpu, resources_per_worker={
+            "CPU": job.cpus_per_worker, **({"GPU": job.gpus_per_worker} if t.use_gpu else {})}),
         run_config=RunConfig(
             name=job.run_name,
             storage_path=str((Path(job.workdir) / "ray_results").resolve()),

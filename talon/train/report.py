@@ -1,0 +1,128 @@
+"""The paper's ablation table (`tab:ablation`) built from a sweep's MLflow runs, as markdown and CSV, and a
+plot of the sweep metric per epoch for every trial.
+
+Each row is one trial (a child run of the sweep's parent run): Injection, N_ad, Token, Crop from its params,
+then `E_t_norm`, `E_R_deg`, `E_P` at the trial's best epoch by the sweep metric (what its best checkpoint holds).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+
+from talon.io import atomic_write_text
+from talon.plots import save_figure
+from talon.tracking import Store, log_artifact
+
+INJECTION = {"pre_mhsa": "Pre-MHSA", "post_mhsa": "Post-MHSA", "none": "Frozen"}
+COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "E_t_norm", "E_R_deg", "E_P", "best epoch", "epochs")
+METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
+
+
+@dataclass(frozen=True)
+class Row:
+    run_id: str
+    trial: str
+    injection: str
+    n_ad: int
+    token: bool
+    crop: bool
+    values: dict[str, float]
+    best_epoch: int
+    epochs: int
+    curve: list[tuple[int, float]]
+
+    def cells(self) -> list[str]:
+        mark = {True: "yes", False: "no"}
+        return [self.trial, self.injection, str(self.n_ad), mark[self.token], mark[self.crop],
+                f"{self.values['val/E_t_norm']:.4f}", f"{self.values['val/E_R_deg']:.2f}",
+                f"{self.values['val/E_P']:.4f}", str(self.best_epoch), str(self.epochs)]
+
+
+@dataclass(frozen=True)
+class Table:
+    metric: str
+    mode: str
+    rows: list[Row]
+
+    def best_run_id(self) -> str | None:
+        if not self.rows:
+            return None
+        pick = min if self.mode == "min" else max
+        return pick(self.rows, key=lambda r: r.values[self.metric]).run_id
+
+    def markdown(self) -> str:
+        lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+        lines += ["| " + " | ".join(r.cells()) + " |" for r in self.rows]
+        return "\n".join(lines) + "\n"
+
+    def csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow(["run_id", *COLUMNS])
+        writer.writerows([r.run_id, *r.cells()] for r in self.rows)
+        return buf.getvalue()
+
+
+def _row(store: Store, run, metric: str, mode: str) -> Row | None:
+    client = store.client()
+    history = client.get_metric_history(run.info.run_id, metric)
+    if not history:
+        return None
+    pick = min if mode == "min" else max
+    best = pick(history, key=lambda m: m.value)
+    values = {}
+    for key in METRICS:
+        at = [m.value for m in client.get_metric_history(run.info.run_id, key) if m.step == best.step]
+        values[key] = at[-1] if at else float("nan")
+    values[metric] = best.value
+    p = run.data.params
+    placement = p.get("model.adapter.placement", "pre_mhsa")
+    depth, blocks = int(p.get("model.adapter.depth", 0)), int(p.get("model.backbone.depth", 12))
+    n_ad = 0 if placement == "none" else (blocks if depth <= 0 or depth >= blocks else depth)
+    return Row(run_id=run.info.run_id, trial=run.info.run_name, injection=INJECTION.get(placement, placement),
+               n_ad=n_ad, token=p.get("loss.token.enabled") == "True" and n_ad > 0,
+               crop=p.get("data.crop", "bbox") == "bbox", values=values, best_epoch=best.step,
+               epochs=len(history), curve=sorted((m.step, m.value) for m in history))
+
+
+def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric: str = "val/E_P",
+                   mode: str = "min") -> Table:
+    """One row per child run of `parent_run_id` that reported `metric`, in the paper's row order."""
+    runs = store.client().search_runs([experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent_run_id}'",
+                                      max_results=1000)
+    rows = [r for r in (_row(store, run, metric, mode) for run in runs) if r is not None]
+    order = list(INJECTION.values())[::-1]
+    rows.sort(key=lambda r: (order.index(r.injection) if r.injection in order else 9, r.n_ad, r.token, r.crop,
+                             r.trial))
+    return Table(metric=metric, mode=mode, rows=rows)
+
+
+def curves_plot(table: Table, path: Path, title: str) -> Path:
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for r in table.rows:
+        steps, values = zip(*r.curve, strict=True)
+        ax.plot(steps, values, marker="o", label=f"{r.injection} L={r.n_ad} tok={'y' if r.token else 'n'} "
+                f"crop={'y' if r.crop else 'n'} ({r.trial[-5:]})")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel(table.metric)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> dict[str, Path]:
+    """Write `ablation.md`, `ablation.csv` and `curves.png` into `folder` and log them to the parent run."""
+    folder = Path(folder)
+    files = {"md": atomic_write_text(folder / "ablation.md", table.markdown()),
+             "csv": atomic_write_text(folder / "ablation.csv", table.csv())}
+    if table.rows:
+        files["png"] = curves_plot(table, folder / "curves.png", f"{table.metric} per epoch")
+    for path in files.values():
+        log_artifact(store, parent_run_id, path, "report")
+    return files

@@ -1,0 +1,81 @@
+"""`ray_jobs/sweep.py`, `talon sweep` and `talon report`: run a search space on Ray Tune, print its table."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+from talon.config import parse_overrides
+from talon.train.space import load_space
+
+SMOKE_SPACE = Path(__file__).resolve().parents[2] / "search_spaces" / "smoke.yaml"
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--space", type=Path, help="search space YAML (see search_spaces/README.md)")
+    p.add_argument("--workdir", type=Path, default=Path("work"),
+                   help="holds data, shards, Ray storage, mlflow.db, mlartifacts/, reports/")
+    p.add_argument("--storage", help="Tune/Train storage URI shared by the cluster (default: <workdir>/ray_results)")
+    p.add_argument("--experiment", default="talon")
+    p.add_argument("--alias", default="champion", help="alias given to the best trial's registered model")
+    p.add_argument("--resume", action="store_true", help="finish an interrupted sweep; finished trials are kept")
+    p.add_argument("--smoke-test", action="store_true",
+                   help="the smallest synthetic data; search_spaces/smoke.yaml unless --space is given")
+    p.add_argument("overrides", nargs="*", help="dotted config overrides applied to every trial")
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    from talon.train.session import connect  # Ray loads here, not for `--help`
+    from talon.train.tune import Sweep, run_sweep
+
+    path = args.space or (SMOKE_SPACE if args.smoke_test else None)
+    if path is None:
+        raise ValueError("--space: a search space file is required (or --smoke-test)")
+    space = load_space(path)
+    if args.smoke_test:  # the smallest embedded data, whatever the space says
+        space = dataclasses.replace(space, dataset=dataclasses.replace(space.dataset, root=None, synthetic="smoke"))
+    sweep = Sweep(space=space, workdir=args.workdir, overrides=parse_overrides(args.overrides),
+                  experiment=args.experiment, alias=args.alias, storage=args.storage)
+    connect()
+    out = run_sweep(sweep, resume=args.resume)
+    print(f"\nsweep {space.name}: {len(out['table'].rows)} trials, {out['errors']} errored "
+          f"(MLflow parent run {out['parent_run_id']})\n")
+    print(out["table"].markdown())
+    print(f"report: {args.workdir / 'reports' / space.name}")
+    from talon.tracking import Store
+
+    print(f"open MLflow with: {Store.for_workdir(args.workdir).ui_command()}")
+    return 1 if out["errors"] else 0
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sweep", required=True, help="the sweep's name (its search space's `name`)")
+    p.add_argument("--workdir", type=Path, default=Path("work"))
+    p.add_argument("--experiment", default="talon")
+    p.add_argument("--metric", default="val/E_P")
+    p.add_argument("--mode", default="min", choices=("min", "max"))
+
+
+def run_report_command(args: argparse.Namespace) -> int:
+    from talon.tracking import Store, ensure_experiment, find_run
+    from talon.train.report import ablation_table, log_report
+
+    store = Store.for_workdir(args.workdir)
+    experiment_id = ensure_experiment(store, args.experiment)
+    parent = find_run(store, experiment_id, f"sweep/{args.sweep}")
+    if parent is None:
+        raise ValueError(f"--sweep {args.sweep!r}: no sweep run of that name in experiment {args.experiment!r} "
+                         f"at {store.tracking_uri}")
+    table = ablation_table(store, experiment_id, parent, args.metric, args.mode)
+    files = log_report(store, parent, table, args.workdir / "reports" / args.sweep)
+    print(table.markdown())
+    print("\n".join(f"{kind}: {path}" for kind, path in files.items()))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ray_jobs/sweep.py", description="Sweep a TALON search space on Ray Tune.")
+    add_sweep_arguments(parser)
+    return run_sweep_command(parser.parse_args(argv))

@@ -1,0 +1,129 @@
+"""Sweeps: one Ray Tune function trial per configuration of a search space, each fitting a `TorchTrainer`.
+
+Train V2 style (DESIGN section 10): the trial function builds the trainer and Train's metrics reach Tune through
+`TuneReportCallback`, so ASHA can stop a weak trial at any epoch; the loop's own early stopping stays. MLflow: one
+parent run per sweep (stable name `sweep/<name>`), one nested run per trial with the sampled keys and the full
+resolved config as params; the results table is an artifact of the parent and the best trial's checkpoint is
+registered as `talon` with an alias.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ray import tune
+from ray.tune.integration.ray_train import TuneReportCallback
+from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
+
+from talon.config import load_config
+from talon.data.embedded import DEMO, SMOKE, ensure_synthetic
+from talon.tracking import Store, end_run, ensure_experiment, ensure_run, log_params, register_model
+from talon.train.driver import MODEL_NAME, TrainJob, fit, start_tracking
+from talon.train.report import ablation_table, log_report
+from talon.train.space import ROW_KEY, SearchSpace
+
+SYNTHETIC_SIZES = {"smoke": SMOKE, "demo": DEMO}
+TRIAL_CPUS = 0.25  # the trial function only waits on its trainer; its workers claim their own CPUs
+
+
+@dataclass(frozen=True)
+class Sweep:
+    space: SearchSpace
+    workdir: Path
+    overrides: dict[str, Any]
+    experiment: str = "talon"
+    alias: str = "champion"
+    storage: str | None = None  # a shared URI on a cluster; default: <workdir>/ray_results
+
+    @property
+    def parent_name(self) -> str:
+        return f"sweep/{self.space.name}"
+
+    @property
+    def storage_path(self) -> str:
+        return self.storage or str((self.workdir / "ray_results").resolve())
+
+
+def tune_space(space: SearchSpace) -> dict[str, Any]:
+    """The search space in Tune's terms (explicit rows become a grid over their indices)."""
+    makers = {"grid": tune.grid_search, "choice": tune.choice, "uniform": lambda a: tune.uniform(*a),
+              "loguniform": lambda a: tune.loguniform(*a), "randint": lambda a: tune.randint(*a)}
+    out = {key: makers[kind](args) for key, spec in space.param_space.items() for kind, args in spec.items()}
+    if space.configs:
+        out[ROW_KEY] = tune.grid_search(list(range(len(space.configs))))
+    return out
+
+
+def trial_count(space: SearchSpace) -> int:
+    """How many trials the sweep runs: grid sizes (and rows) multiplied, times `num_samples`."""
+    sizes = [len(args) for spec in space.param_space.values() for kind, args in spec.items() if kind == "grid"]
+    if space.configs:
+        sizes.append(len(space.configs))
+    return space.num_samples * (1 if not sizes else list(itertools.accumulate(sizes, lambda a, b: a * b))[-1])
+
+
+def _data_root(sweep: Sweep) -> Path:
+    ds = sweep.space.dataset
+    if ds.root:
+        return Path(ds.root)
+    return ensure_synthetic(sweep.workdir, SYNTHETIC_SIZES[ds.synthetic], fmt=ds.format)
+
+
+def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: str) -> None:
+    """The Tune function trainable: build this trial's config, its MLflow child run and its `TorchTrainer`."""
+    space = sweep.space
+    res = space.resources
+    resources = {"train.num_workers": res.workers, "train.use_gpu": res.gpus_per_worker > 0}
+    cfg = load_config(space.base, {**space.trial_overrides(sampled), **sweep.overrides, **resources})
+    name = tune.get_context().get_trial_name()
+    job = TrainJob(cfg=cfg, workdir=sweep.workdir, data=Path(data), format=space.dataset.format,
+                   run_name=f"{space.name}-{name}", experiment=sweep.experiment, cpus_per_worker=res.cpus_per_worker,
+                   gpus_per_worker=res.gpus_per_worker, callbacks=(TuneReportCallback(),))
+    store, run_id = start_tracking(job, parent_run_id=parent_run_id)
+    log_params(store, run_id, {f"sampled.{k}": v for k, v in space.trial_overrides(sampled).items()})
+    fit(job, store, run_id)
+
+
+def _scheduler(space: SearchSpace):
+    s = space.scheduler
+    if s.type == "fifo":
+        return FIFOScheduler()
+    return ASHAScheduler(time_attr=s.time_attr, max_t=s.max_t, grace_period=s.grace_period,
+                         reduction_factor=s.reduction_factor)
+
+
+def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
+    """Run (or, with `resume`, finish) a sweep; returns the parent run id, the table and the best trial."""
+    space = sweep.space
+    store = Store.for_workdir(sweep.workdir)
+    experiment_id = ensure_experiment(store, sweep.experiment)
+    parent = ensure_run(store, experiment_id, sweep.parent_name, tags={"sweep": space.name})
+    log_params(store, parent, {"space": str(space.path), "base": space.base, "metric": space.metric,
+                               "trials": trial_count(space)})
+    data = _data_root(sweep)
+    trainable = tune.with_resources(tune.with_parameters(run_trial, sweep=sweep, parent_run_id=parent, data=str(data)),
+                                    {"cpu": TRIAL_CPUS})
+    path = f"{sweep.storage_path}/{sweep.parent_name.replace('/', '-')}"
+    if resume and tune.Tuner.can_restore(path):
+        tuner = tune.Tuner.restore(path, trainable=trainable, resume_errored=True)
+    else:
+        tuner = tune.Tuner(
+            trainable,
+            param_space=tune_space(space),
+            tune_config=tune.TuneConfig(metric=space.metric, mode=space.mode, num_samples=space.num_samples,
+                                        scheduler=_scheduler(space),
+                                        max_concurrent_trials=space.max_concurrent_trials),
+            run_config=tune.RunConfig(name=sweep.parent_name.replace("/", "-"), storage_path=sweep.storage_path),
+        )
+    results = tuner.fit()
+    table = ablation_table(store, experiment_id, parent, space.metric, space.mode)
+    log_report(store, parent, table, sweep.workdir / "reports" / space.name)
+    best = table.best_run_id()
+    if best is not None:
+        register_model(store, best, "checkpoint", MODEL_NAME, sweep.alias)
+    end_run(store, parent, "FINISHED" if not results.errors else "FAILED")
+    return {"parent_run_id": parent, "table": table, "best_run_id": best, "errors": len(results.errors)}
+
