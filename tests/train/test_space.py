@@ -1,0 +1,63 @@
+"""Search-space files: the shipped ones load, and every kind of mistake names the file and the key."""
+
+from pathlib import Path
+
+import pytest
+
+from talon.config import ConfigError
+from talon.train.space import ROW_KEY, load_space
+from talon.train.tune import trial_count
+
+SPACES = Path(__file__).resolve().parents[2] / "search_spaces"
+
+
+@pytest.mark.parametrize("path", sorted(SPACES.glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_spaces_load(path):
+    space = load_space(path)
+    assert space.name == path.stem and trial_count(space) >= 2
+
+
+def test_paper_ablation_has_the_eight_rows_of_the_table():
+    space = load_space(SPACES / "paper_ablation.yaml")
+    assert trial_count(space) == 8
+    rows = {(r["model.adapter.placement"], r.get("model.adapter.depth", 8), r["loss.token.enabled"], r["data.crop"])
+            for r in space.configs}
+    assert ("none", 8, False, "bbox") in rows and ("post_mhsa", 8, True, "bbox") in rows
+    assert ("pre_mhsa", 8, True, "full") in rows and len(rows) == 8
+    assert space.trial_overrides({ROW_KEY: 1})["model.adapter.depth"] == 8
+
+
+def test_trial_overrides_layer_rows_and_samples(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("base: tiny_cpu\noverrides: {optim.epochs: 2, model.adapter.depth: 1}\n"
+                 "param_space:\n  model.adapter.depth: {grid: [1, 2]}\n  loss.token.sigma: {uniform: [0.2, 0.5]}\n"
+                 "configs:\n  - {data.crop: full}\n  - {data.crop: bbox}\n")
+    space = load_space(f)
+    assert trial_count(space) == 4
+    assert space.trial_overrides({ROW_KEY: 0, "model.adapter.depth": 2}) == {
+        "optim.epochs": 2, "model.adapter.depth": 2, "data.crop": "full"}
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("base: tiny_cpu\nparam_space:\n  model.adapter.dpth: {grid: [1, 2]}\n",
+         r"s\.yaml: param_space/configs key 'model\.adapter\.dpth': .*unknown key"),
+        ("base: tiny_cpu\nparam_space:\n  model.adapter.depth: {gaussian: [1, 2]}\n",
+         r"s\.yaml: param_space\.model\.adapter\.depth: unknown distribution 'gaussian'"),
+        ("base: tiny_cpu\nparam_space:\n  model.adapter.depth: {grid: [two]}\n",
+         r"s\.yaml: param_space/configs key 'model\.adapter\.depth': .*expected an integer"),
+        ("base: tiny_cpu\nparam_space:\n  loss.token.tau: {uniform: [0.3, 0.1]}\n",
+         r"s\.yaml: param_space\.loss\.token\.tau\.uniform: expected \[low, high\]"),
+        ("base: tiny_cpu\nscheduler: {type: asha, max_t: ten}\n", r"s\.yaml: scheduler: max_t: expected an integer"),
+        ("base: tiny_cpu\nresources: {gpu: 1}\n", r"s\.yaml: resources: unknown key 'gpu'"),
+        ("base: tiny_cpu\nconfigs:\n  - {data.crop: tight}\n", r"s\.yaml: configs\[0\]: .*data\.crop: 'tight'"),
+        ("base: tiny_cpu\nmetrc: val/E_P\n", r"s\.yaml: unknown keys \['metrc'\]"),
+        ("param_space: {}\n", r"s\.yaml: missing key 'base'"),
+    ],
+)
+def test_mistakes_name_the_file_and_the_key(tmp_path, text, message):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_space(f)

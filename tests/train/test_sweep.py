@@ -1,0 +1,99 @@
+"""Sweeps on the real Ray Tune and MLflow: the smoke sweep through `ray job submit`, ASHA, driver kill + resume."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from talon.tracking import Store, find_run
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+
+
+def _children(store: Store, parent: str):
+    exp = store.client().get_experiment_by_name("talon")
+    return store.client().search_runs([exp.experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'")
+
+
+def _parent(store: Store, name: str) -> str:
+    return find_run(store, store.client().get_experiment_by_name("talon").experiment_id, f"sweep/{name}")
+
+
+def _space(tmp_path: Path, name: str, body: str) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(f"name: {name}\nbase: tiny_cpu\ndataset: {{root: null, format: spades, synthetic: smoke}}\n"
+                    f"resources: {{workers: 1, cpus_per_worker: 1.0}}\nmax_concurrent_trials: 1\n{body}")
+    return path
+
+
+def test_smoke_sweep_through_ray_job_submit(ray_head, tmp_path):
+    work = tmp_path / "work"
+    cmd = [str(BIN / "ray"), "job", "submit", "--address", ray_head.dashboard, "--working-dir", str(REPO), "--",
+           "python", "ray_jobs/sweep.py", "--smoke-test", "--workdir", str(work)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, cwd=REPO)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "| Trial | Injection | N_ad | Token | Crop |" in done.stdout
+    store = Store.for_workdir(work)
+    parent = _parent(store, "smoke")
+    children = _children(store, parent)
+    assert len(children) == 2 and {c.data.params["model.adapter.placement"] for c in children} == {"pre_mhsa", "none"}
+    with open(work / "reports" / "smoke" / "ablation.csv") as fh:
+        rows = {r["run_id"]: r for r in csv.DictReader(fh)}
+    for child in children:
+        history = store.client().get_metric_history(child.info.run_id, "val/E_P")
+        best = min(history, key=lambda m: m.value)
+        assert float(rows[child.info.run_id]["E_P"]) == pytest.approx(best.value, abs=5e-5)
+        assert int(rows[child.info.run_id]["best epoch"]) == best.step
+    artifacts = {a.path for a in store.client().list_artifacts(parent, "report")}
+    assert {"report/ablation.md", "report/ablation.csv", "report/curves.png"} <= artifacts
+    version = store.client().get_model_version_by_alias("talon", "champion")
+    assert version.run_id in rows
+
+
+def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path):
+    from talon.train.space import load_space
+    from talon.train.tune import Sweep, run_sweep
+
+    space = load_space(_space(tmp_path, "asha", (
+        "metric: train/loss_hm\noverrides: {optim.epochs: 4, optim.warmup_epochs: 1}\n"
+        "scheduler: {type: asha, time_attr: epoch, max_t: 4, grace_period: 1, reduction_factor: 2}\n"
+        "param_space:\n  optim.lr: {grid: [1.0e-3, 0.0]}\n")))
+    out = run_sweep(Sweep(space=space, workdir=tmp_path / "work", overrides={}))
+    client = Store.for_workdir(tmp_path / "work").client()
+    epochs = {float(client.get_run(r.run_id).data.params["optim.lr"]): r.epochs for r in out["table"].rows}
+    assert epochs == {0.001: 4, 0.0: epochs[0.0]} and epochs[0.0] < 4
+
+
+def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head, tmp_path):
+    space = _space(tmp_path, "resume", "overrides: {optim.epochs: 2, optim.warmup_epochs: 1}\nscheduler: {type: fifo}\n"
+                                       "param_space:\n  model.adapter.depth: {grid: [1, 2, 3]}\n")
+    work = tmp_path / "work"
+    cmd = [sys.executable, "ray_jobs/sweep.py", "--space", str(space), "--workdir", str(work)]
+    env = {**os.environ, "RAY_ADDRESS": ray_head.address}
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    store = Store.for_workdir(work)
+    deadline = time.monotonic() + 600
+    first = None
+    while time.monotonic() < deadline and first is None:
+        time.sleep(2)
+        parent = (work / "mlflow.db").exists() and _parent(store, "resume")
+        finished = [c for c in _children(store, parent) if c.info.status == "FINISHED"] if parent else []
+        first = finished[0] if finished else None
+    assert first is not None, "no trial finished in time"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    steps_before = [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")]
+    done = subprocess.run([*cmd, "--resume"], cwd=REPO, env=env, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    children = _children(store, _parent(store, "resume"))
+    assert sorted(c.data.params["model.adapter.depth"] for c in children) == ["1", "2", "3"]
+    assert all(c.info.status == "FINISHED" for c in children)
+    assert [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")] == steps_before == [0, 1]
