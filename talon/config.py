@@ -97,10 +97,9 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class DataConfig:
-    """Where the frames come from and how clips are cut. `root=None` means the embedded synthetic dataset."""
+    """How frames become model inputs: crop, size, clip length, training strides and jitter. Which dataset is
+    read is a property of the run (`--data`, `--format`, a search space's `dataset`), not of the model."""
 
-    root: str | None = None
-    format: Literal["spark", "spades", "bop"] = "spades"
     image_size: int = 512
     clip_len: int = 8
     train_strides: tuple[int, ...] = (4, 8, 12, 16)

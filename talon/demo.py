@@ -30,6 +30,6 @@ def run_demo(workdir: Path, smoke_test: bool = False, fmt: str = "spades") -> in
         print(f"  preview: {contact_sheet(ds, workdir / 'previews' / f'{split}.png')}")
     entrypoint = ["python", "ray_jobs/sweep.py", "--space", "search_spaces/smoke.yaml", "--workdir", str(workdir),
                   *(["--smoke-test"] if smoke_test else [])]
-    with local_head() as address:
-        print(f"local Ray head: dashboard {address}; submitting {' '.join(entrypoint)}", flush=True)
-        return submit(address, REPO, entrypoint)
+    with local_head() as head:
+        print(f"local Ray head: dashboard {head.dashboard}; submitting {' '.join(entrypoint)}", flush=True)
+        return submit(head.dashboard, REPO, entrypoint)

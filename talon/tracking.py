@@ -2,8 +2,8 @@
 
 Default store: an SQLite file plus an artifact folder inside the work folder (MLflow 3.13+ refuses the plain
 `./mlruns` file store); `MLFLOW_TRACKING_URI` (e.g. an `http://` server) overrides it. The driver creates the
-experiment once and the run with a stable name, so a restarted driver finds and continues the same run; rank 0
-of the training workers logs per-epoch metrics (step = epoch) to that run by id.
+experiment once and the run with a stable name, so a restarted driver finds and continues the same run; the
+driver's Ray Train callback logs each committed epoch's metrics (step = epoch) to that run by id.
 """
 
 from __future__ import annotations
@@ -64,6 +64,12 @@ def find_run(store: Store, experiment_id: str, run_name: str, parent_run_id: str
         query += f" and tags.`mlflow.parentRunId` = '{parent_run_id}'"
     found = store.client().search_runs([experiment_id], filter_string=query, max_results=1)
     return found[0].info.run_id if found else None
+
+
+def children(store: Store, experiment_id: str, parent_run_id: str) -> list:
+    """The runs nested under `parent_run_id` (a sweep's trials)."""
+    return store.client().search_runs([experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent_run_id}'",
+                                      max_results=5000)
 
 
 def ensure_run(store: Store, experiment_id: str, run_name: str, tags: Mapping[str, str] | None = None,

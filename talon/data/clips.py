@@ -55,15 +55,26 @@ def train_clips(folder: Path, clip_len: int, strides: tuple[int, ...], seed: int
     return [{"clip_id": i, **clips[j]} for i, j in enumerate(order)]
 
 
+def clip_windows(n: int, clip_len: int) -> list[tuple[list[int], list[bool]]]:
+    """Consecutive windows `(frames, counted)` of `clip_len` indices into `n` frames, covering each frame exactly
+    once in `counted`. The last window is shifted back to end on frame `n - 1` and counts only the frames no
+    earlier window had; with `n < clip_len` the one window repeats the last frame (repeats are not counted)."""
+    if n < 1 or clip_len < 1:
+        raise ValueError(f"clip_windows: need n >= 1 and clip_len >= 1, got n={n}, clip_len={clip_len}")
+    windows = []
+    for start in range(0, n, clip_len):
+        first = max(0, min(start, n - clip_len))
+        frames = [min(first + i, n - 1) for i in range(clip_len)]
+        counted = [start <= f and (i == 0 or f != frames[i - 1]) for i, f in enumerate(frames)]
+        windows.append((frames, counted))
+    return windows
+
+
 def eval_clips(folder: Path, clip_len: int) -> list[dict]:
     """Consecutive windows covering every frame of every sequence exactly once (in `counted`)."""
     clips = []
     for entry in read_manifest(folder)["files"]:
-        n = entry["rows"]
-        for start in range(0, n, clip_len):
-            first = max(0, min(start, n - clip_len))
-            frames = [min(first + i, n - 1) for i in range(clip_len)]
-            counted = [start <= f and (i == 0 or f != frames[i - 1]) for i, f in enumerate(frames)]
+        for frames, counted in clip_windows(entry["rows"], clip_len):
             clips.append({"clip_id": len(clips), "file": entry["path"], "frames": frames, "counted": counted})
     return clips
 
@@ -116,24 +127,29 @@ class ClipLoader:
         table = table.take(take)
         cols = {name: np.asarray(table.column(name).to_pylist()) for name in
                 ("frame", "crop", "q", "t", "K", "dist", "image_size", "keypoints", "visibility")}
-        cols["image"] = decode_images(table, self.size)
+        cols["image"] = decode_images(table, self.size, path)
         cols["sequence"] = np.asarray(table.column("sequence").to_pylist())
         return cols
 
     def _augment(self, rows: dict[str, np.ndarray], rng: np.random.Generator) -> None:
-        """Jitter each frame's crop inside the stored one and change exposure for the clip, in place."""
+        """One jitter and one exposure change for the whole clip (a detector's box drifts slowly; a box jumping
+        every frame would make the keypoint trajectories non-physical), in place. The jittered box always lies
+        inside the stored crop: it zooms in by up to `jitter_scale` and shifts by up to `jitter_shift` of S
+        within the slack that leaves, so no black border appears that evaluation crops never have."""
         a, S = self.augment, self.size
+        side = S * (1 - rng.uniform(0, a.jitter_scale))
+        slack = (S - side) / 2
+        center = np.full(2, (S - 1) / 2) + np.clip(rng.uniform(-a.jitter_shift, a.jitter_shift, 2) * S, -slack, slack)
+        jitter = square_crop(center, side, S)
         images = []
         for i in range(len(rows["frame"])):
-            center = np.full(2, (S - 1) / 2) + rng.uniform(-a.jitter_shift, a.jitter_shift, 2) * S
-            jitter = square_crop(center, S * (1 + rng.uniform(-a.jitter_scale, a.jitter_scale)), S)
             images.append(jitter.warp(rows["image"][i]))
             crop = CropTransform.from_array(rows["crop"][i], S)
             rows["crop"][i] = [crop.scale * jitter.scale, *(jitter.forward(np.asarray(crop.offset)))]
             rows["keypoints"][i] = jitter.forward(rows["keypoints"][i].reshape(-1, 2)).ravel()
-        gain = 1 + rng.uniform(-a.gain, a.gain)
-        noisy = np.stack(images).astype(np.float32) * gain + rng.normal(0, a.noise, rows["image"].shape)
-        rows["image"] = np.clip(noisy, 0, 255).astype(np.uint8)
+        gain = np.float32(1 + rng.uniform(-a.gain, a.gain))
+        noise = rng.standard_normal(rows["image"].shape, dtype=np.float32) * np.float32(a.noise)
+        rows["image"] = np.clip(np.stack(images).astype(np.float32) * gain + noise, 0, 255).astype(np.uint8)
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out: dict[str, list] = {}

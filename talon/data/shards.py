@@ -4,9 +4,10 @@ Parquet beside its crop transform and labels, one file per sequence, with a mani
 Why raw pixels: training reads each frame many times (new clips every epoch); decoding a 1280 x 720 JPEG and
 warping it costs far more than reading `S * S * 3` bytes, so that work happens here, once, on both cores.
 
-Jitter: shards store the crop at the configured margin; training-time jitter (scale and shift of the box) is
-an affine re-warp of the stored crop, which stays inside the margin as long as `jitter_scale + jitter_shift
-<= crop_margin` (the defaults: 0.1 + 0.05 <= 0.15), so no black border appears that the real crop lacks.
+Jitter: shards store the crop at the configured margin; training-time jitter (`talon.data.clips.Augment`) is
+an affine re-warp inside the stored crop (zoom in by up to `jitter_scale`, shift within the slack), so it
+never samples outside the stored pixels; the margin keeps the spacecraft in view after the zoom. Jittering from
+the full frame instead would need the 1280 x 720 image at training time, which is what shards exist to avoid.
 
 Atomicity: the shard folder is built under a temporary name and renamed into place; a finished folder holds a
 `manifest.json` whose `key` hashes the inputs, so a rerun with the same inputs reuses it.
@@ -31,11 +32,13 @@ from tqdm import tqdm
 
 from talon.data.formats.base import Dataset, KeypointModel, Sequence
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
-from talon.io import atomic_write_json
+from talon.io import atomic_write_json, file_sha256
 
 MANIFEST = "manifest.json"
-SHARD_VERSION = 1
-ROW_GROUP = 32
+SHARD_VERSION = 2
+# One frame per row group, pixels uncompressed: a clip reads exactly its T frames (strides of up to 16 would
+# otherwise decompress whole groups of neighbours), and raw pixels barely compress anyway.
+ROW_GROUP = 1
 
 
 class ShardError(ValueError):
@@ -106,16 +109,9 @@ def _sequence_table(seq: Sequence, spec: ShardSpec, k: int) -> pa.Table:
 def _write_sequence(args: tuple[Sequence, ShardSpec, int, Path]) -> tuple[str, int, str]:
     seq, spec, k, path = args
     table = _sequence_table(seq, spec, k)
-    pq.write_table(table, path, row_group_size=ROW_GROUP, compression="zstd")
-    return path.name, table.num_rows, _sha256(path)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    pq.write_table(table, path, row_group_size=ROW_GROUP, compression={name: "none" if name == "image" else "zstd"
+                                                                         for name in table.column_names})
+    return path.name, table.num_rows, file_sha256(path)
 
 
 def input_key(ds: Dataset, spec: ShardSpec) -> str:
@@ -139,6 +135,20 @@ def write_shards(ds: Dataset, out: Path, spec: ShardSpec, workers: int = 2) -> d
         raise ShardError(f"{out}: holds shards of other inputs (manifest key differs); choose another --out")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    manifest = _build(ds, spec, key, tmp, workers)
+    try:
+        os.replace(tmp, out)
+    except OSError:
+        # Another process (a concurrent sweep trial) finished the same shards first: keep its copy.
+        shutil.rmtree(tmp, ignore_errors=True)
+        if (out / MANIFEST).is_file() and read_manifest(out)["key"] == key:
+            return read_manifest(out)
+        raise
+    return manifest
+
+
+def _build(ds: Dataset, spec: ShardSpec, key: str, tmp: Path, workers: int) -> dict:
+    """Write every sequence's shard and the manifest into the temporary folder `tmp`."""
     try:
         k = len(ds.keypoints.names)
         jobs = [(seq, spec, k, tmp / f"{i:05d}-{seq.id}.parquet") for i, seq in enumerate(ds.sequences)]
@@ -160,7 +170,6 @@ def write_shards(ds: Dataset, out: Path, spec: ShardSpec, workers: int = 2) -> d
             "files": [{"path": name, "rows": n, "sha256": digest} for name, n, digest in files],
         }
         atomic_write_json(tmp / MANIFEST, manifest)
-        os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -193,7 +202,7 @@ def shard_paths(folder: Path, verify: bool = False) -> list[Path]:
         path = folder / entry["path"]
         if not path.is_file():
             raise ShardError(f"{path}: shard listed in the manifest is missing")
-        if verify and _sha256(path) != entry["sha256"]:
+        if verify and file_sha256(path) != entry["sha256"]:
             raise ShardError(f"{path}: checksum mismatch (corrupt or truncated shard)")
         paths.append(path)
     return paths
@@ -207,10 +216,10 @@ def read_shard(path: Path) -> pa.Table:
         raise ShardError(f"{path}: cannot read shard: {err}") from err
 
 
-def decode_images(table: pa.Table, size: int) -> np.ndarray:
-    """The `image` column as `(N, S, S, 3)` uint8 RGB."""
+def decode_images(table: pa.Table, size: int, source: Path | str = "<table>") -> np.ndarray:
+    """The `image` column of shard rows read from `source` as `(N, S, S, 3)` uint8 RGB."""
     blobs = table.column("image").to_pylist()
     bad = [i for i, b in enumerate(blobs) if len(b) != size * size * 3]
     if bad:
-        raise ShardError(f"rows {bad[:5]}: image bytes are not {size}x{size}x3")
+        raise ShardError(f"{source}: rows {bad[:5]}: image bytes are not {size}x{size}x3")
     return np.frombuffer(b"".join(blobs), np.uint8).reshape(len(blobs), size, size, 3)

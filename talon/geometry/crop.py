@@ -46,11 +46,12 @@ class CropTransform:
         """Resample `image (H, W[, C])` into the `size x size` crop (bilinear, black outside the frame)."""
         s = self.scale
         if s < 0.5:
-            # warpAffine has no area filter: shrink with cv2.resize(INTER_AREA) first so downscaling does not alias.
-            factor = 0.5 / s
-            small = cv2.resize(image, None, fx=1 / factor, fy=1 / factor, interpolation=cv2.INTER_AREA)
+            # warpAffine has no area filter: shrink with cv2.resize(INTER_AREA) first so downscaling does not
+            # alias. An explicit size makes the resize's scale exactly `small / original` on each axis.
             h, w = image.shape[:2]
-            sx, sy = small.shape[1] / w, small.shape[0] / h
+            small_w, small_h = max(1, round(w * 2 * s)), max(1, round(h * 2 * s))
+            small = cv2.resize(image, (small_w, small_h), interpolation=cv2.INTER_AREA)
+            sx, sy = small_w / w, small_h / h
             pre = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
             A = self.matrix @ np.linalg.inv(pre)
             return cv2.warpAffine(small, A[:2], (self.size, self.size), flags=cv2.INTER_LINEAR,

@@ -1,8 +1,8 @@
 """TALON assembled: frozen DINOv3 backbone, spatiotemporal adapters in its last `L` blocks, temporal decoder, DSNT.
 
-The backbone is split at the first adapted block `12 - L`: `prefix` runs the blocks before it without autograd
-(its output can be cached across epochs, the images never change), `suffix` runs the adapted blocks, the final
-norm, the decoder and DSNT. `forward(clip) == suffix(prefix(clip))`.
+The backbone is split at the first adapted block (`depth - L`: block 4 of 12 for L = 8): `prefix` runs the
+blocks before it without autograd (its output can be cached across epochs, the images never change), `suffix`
+runs the adapted blocks, the final norm, the decoder and DSNT. `forward(clip) == suffix(prefix(clip))`.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class TalonModel(nn.Module):
 
     @torch.no_grad()
     def prefix(self, clip: Tensor) -> Tensor:
-        """`clip (B, T, 3, S, S)` RGB in [0, 1] -> tokens `(B, T, n_prefix + P, D)` entering block `12 - L`."""
+        """`clip (B, T, 3, S, S)` RGB in [0, 1] -> tokens `(B, T, n_prefix + P, D)` entering the first adapted block."""
         if clip.ndim != 5 or clip.shape[2] != 3:
             raise ValueError(f"clip: expected (B, T, 3, H, W) RGB in [0, 1], got shape {tuple(clip.shape)}")
         x, rope, _ = self.backbone.embed(fold_time(clip))

@@ -19,6 +19,7 @@ from safetensors import safe_open
 from torch import Tensor, nn
 
 from talon.config import BackboneConfig
+from talon.io import file_sha256
 
 HF_LAYER = re.compile(r"^(?:model\.)?layer\.(\d+)\.(.+)$")
 HF_TOP = {
@@ -146,20 +147,12 @@ def load_backbone_weights(backbone: nn.Module, path: str | Path, cfg: BackboneCo
     backbone.load_state_dict(state, strict=True)
 
 
-def _file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def weights_sha256(path: str | Path) -> str:
     """sha256 of a weights file; for a Hugging Face folder, of the sorted `name:sha256` lines of its
     `config.json` and `*.safetensors` files."""
     path = Path(path)
     if not path.is_dir():
-        return _file_sha256(path)
+        return file_sha256(path)
     files = sorted([path / "config.json", *path.glob("*.safetensors")])
-    lines = "".join(f"{f.name}:{_file_sha256(f)}\n" for f in files)
+    lines = "".join(f"{f.name}:{file_sha256(f)}\n" for f in files)
     return hashlib.sha256(lines.encode()).hexdigest()

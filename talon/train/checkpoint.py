@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from talon.config import TalonConfig, dump_yaml, from_yaml_text, merge
@@ -48,7 +47,7 @@ class TrainState:
 
 def save_checkpoint(folder: Path, model: TalonModel, optimizer: torch.optim.Optimizer,
                     scheduler: torch.optim.lr_scheduler.LRScheduler, state: TrainState, cfg: TalonConfig,
-                    keypoints: KeypointModel, rng_states: list[torch.Tensor]) -> Path:
+                    keypoints: KeypointModel, rng_states: list[dict[str, torch.Tensor]]) -> Path:
     """Write a complete checkpoint folder at `folder` (atomically)."""
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
@@ -60,9 +59,14 @@ def save_checkpoint(folder: Path, model: TalonModel, optimizer: torch.optim.Opti
         atomic_write_json(tmp / "state.json", {**state.__dict__, "backbone": model.backbone_identity()})
         atomic_write_text(tmp / "config.yaml", dump_yaml(cfg))
         atomic_write_json(tmp / "keypoints.json", keypoints.to_json())
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
+        if folder.exists():  # move the old one aside first, so a crash never leaves no checkpoint at all
+            old = folder.with_name(f".{folder.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(folder, old)
+            os.replace(tmp, folder)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, folder)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -119,11 +123,9 @@ def load_training_state(folder: Path, model: TalonModel, optimizer: torch.optim.
     scheduler.load_state_dict(opt["scheduler"])
     ranks = torch.load(_require(folder, "rng.pt"), weights_only=True)["ranks"]
     if rank < len(ranks):
-        torch.set_rng_state(ranks[rank])
+        torch.set_rng_state(ranks[rank]["cpu"])
+        if "cuda" in ranks[rank] and torch.cuda.is_available():
+            torch.cuda.set_rng_state(ranks[rank]["cuda"])
     state, _ = read_state(folder)
     return state
 
-
-def history_array(state: TrainState, key: str) -> np.ndarray:
-    """One metric's per-epoch values from the state history (NaN where an epoch lacks it)."""
-    return np.array([row.get(key, np.nan) for row in state.history], dtype=np.float64)

@@ -16,7 +16,7 @@ from ray.train.torch import TorchTrainer
 
 from talon.config import TalonConfig, dump_yaml, flatten
 from talon.data.formats import read_dataset
-from talon.data.shards import ShardSpec, write_shards
+from talon.data.shards import ShardSpec, shard_paths, write_shards
 from talon.plots import training_curves
 from talon.tracking import (
     Store,
@@ -56,7 +56,14 @@ class TrainJob:
     fault: dict[str, Any] = field(default_factory=dict)
     stop_after_epoch: int | None = None
     register_alias: str | None = None
+    metric: str = "val/E_P"
+    mode: str = "min"
     callbacks: tuple = ()
+
+    def __post_init__(self) -> None:
+        # Absolute paths: Ray workers and Tune trials run in other folders than the driver.
+        object.__setattr__(self, "workdir", Path(self.workdir).resolve())
+        object.__setattr__(self, "data", Path(self.data).resolve())
 
 
 @dataclass(frozen=True)
@@ -80,10 +87,12 @@ class MlflowReportCallback(UserCallback):
         log_metrics(self.store, self.run_id, values, step=int(metrics[0]["epoch"]))
 
 
-def _score(metrics: dict[str, Any]) -> float:
-    """`val/E_P` for ranking checkpoints; an epoch whose every pose failed (NaN) ranks last."""
-    value = metrics.get("val/E_P", float("nan"))
-    return float("inf") if value != value else float(value)
+def _score(metrics: dict[str, Any], metric: str, mode: str) -> float:
+    """The ranking metric as a number to minimise; a missing or NaN value ranks last."""
+    value = float(metrics.get(metric, float("nan")))
+    if value != value:
+        return float("inf")
+    return value if mode == "min" else -value
 
 
 def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: tuple[str, ...] = ("train", "val")
@@ -92,9 +101,9 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
     spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin)
     out = {}
     for split in splits:
-        # Absolute: Ray workers run in other folders than the driver.
-        folder = Path(workdir).resolve() / "shards" / f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
+        folder = Path(workdir) / "shards" / f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
         write_shards(read_dataset(data, fmt, split), folder, spec)
+        shard_paths(folder, verify=True)  # a corrupt shard fails here, naming the file, not mid-training
         out[split] = folder
     return out
 
@@ -130,17 +139,18 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
         run_config=RunConfig(
             name=job.run_name,
             storage_path=str((Path(job.workdir) / "ray_results").resolve()),
-            checkpoint_config=CheckpointConfig(num_to_keep=job.keep_checkpoints, checkpoint_score_attribute="val/E_P",
-                                               checkpoint_score_order="min"),
+            checkpoint_config=CheckpointConfig(num_to_keep=job.keep_checkpoints, checkpoint_score_attribute=job.metric,
+                                               checkpoint_score_order=job.mode),
             failure_config=FailureConfig(max_failures=job.max_failures),
             callbacks=[MlflowReportCallback(store, run_id), *job.callbacks],
         ),
     )
-    result = trainer.fit()
-    if result.error:
+    try:
+        result = trainer.fit()  # Train V2 raises TrainingFailedError when the run fails
+    except BaseException:
         end_run(store, run_id, "FAILED")
-        raise result.error
-    best = min(result.best_checkpoints, key=lambda cm: _score(cm[1]))[0]
+        raise
+    best = min(result.best_checkpoints, key=lambda cm: _score(cm[1], job.metric, job.mode))[0]
     best_dir, latest_dir = Path(best.path), Path(result.checkpoint.path)
     state, _ = read_state(latest_dir)
     curves = training_curves(state.history, Path(job.workdir) / "plots" / f"{job.run_name}-curves.png", job.run_name)

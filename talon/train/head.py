@@ -4,11 +4,16 @@ loopback, so work reaches it through `ray job submit` exactly as it would reach 
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
+import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
@@ -26,19 +31,52 @@ def ray_env() -> dict[str, str]:
     return {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
 
 
+def wait_for_jobs_api(address: str, head: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Block until the dashboard answers (any HTTP status: it needs a token) or the head process died."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if head.poll() is not None:
+            raise RuntimeError(f"ray start --head exited with status {head.returncode}")
+        try:
+            urllib.request.urlopen(f"{address}/api/version", timeout=2).close()
+            return
+        except urllib.error.HTTPError:
+            return
+        except OSError:
+            time.sleep(0.5)
+    raise TimeoutError(f"the local Ray head's dashboard at {address} did not answer within {timeout:.0f} s")
+
+
+@dataclass(frozen=True)
+class Head:
+    address: str  # GCS address, for `ray.init(address=...)`
+    dashboard: str  # http address, for `ray job submit --address`
+
+
 @contextmanager
-def local_head(num_cpus: int = HEAD_CPUS) -> Iterator[str]:
-    """Start a head on loopback, yield its dashboard address for `ray job submit`, stop it afterwards."""
+def local_head(num_cpus: int = HEAD_CPUS, temp_dir: Path | None = None) -> Iterator[Head]:
+    """Start a head on loopback, yield its addresses, stop it (and only it) afterwards."""
     env = ray_env()
+    # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
-    dash = free_port()
-    subprocess.run([str(BIN / "ray"), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={free_port()}",
-                    f"--num-cpus={num_cpus}", "--include-dashboard=true", "--dashboard-host=127.0.0.1",
-                    f"--dashboard-port={dash}", "--disable-usage-stats"], check=True, env=env)
+    port, dash = free_port(), free_port()
+    address = f"http://127.0.0.1:{dash}"
+    # `--block` keeps the head's processes under this one, so stopping it stops this head only (`ray stop`
+    # would stop every Ray on the machine).
+    head = subprocess.Popen([str(BIN / "ray"), "start", "--head", "--block", "--node-ip-address=127.0.0.1",
+                             f"--port={port}", f"--num-cpus={num_cpus}", "--num-gpus=0", "--include-dashboard=true",
+                             "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--disable-usage-stats",
+                             *([f"--temp-dir={temp_dir}"] if temp_dir else [])],
+                            env=env, start_new_session=True, stdout=subprocess.DEVNULL)
     try:
-        yield f"http://127.0.0.1:{dash}"
+        wait_for_jobs_api(address, head)
+        yield Head(address=f"127.0.0.1:{port}", dashboard=address)
     finally:
-        subprocess.run([str(BIN / "ray"), "stop"], env=env, capture_output=True)
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
 
 
 def submit(address: str, working_dir: Path, entrypoint: list[str]) -> int:

@@ -40,7 +40,8 @@ REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/
 
 
 def lr_factor(epoch: int, warmup_epochs: int, epochs: int) -> float:
-    """Linear warm-up over `warmup_epochs` (from 1/warmup to 1), then cosine to 0 at the last epoch."""
+    """Linear warm-up over `warmup_epochs` (from 1/warmup to 1), then a cosine that would reach 0 at `epochs`
+    (the last epoch, `epochs - 1`, still takes a small step)."""
     if epoch < warmup_epochs:
         return (epoch + 1) / warmup_epochs
     progress = (epoch - warmup_epochs) / max(1, epochs - warmup_epochs)
@@ -199,7 +200,9 @@ class Worker:
             clip, keypoints, visibility = _to_tensors(batch, self.device)
             with _autocast(self.cfg, self.device):
                 out = self.model(clip)
-            for k, v in talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok).as_dict().items():
+            # Padding clips and the overlap of a sequence's last window are not counted, in losses either.
+            owned = visibility & torch.from_numpy(batch["counted"].copy()).to(self.device)[..., None]
+            for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok).as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
             poses = batch_poses(out.coords.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)
@@ -221,7 +224,7 @@ class Worker:
         return {**losses, **metrics, "val/frames": len(rows)}
 
     def checkpoint_and_report(self, epoch: int, metrics: dict[str, float]) -> None:
-        rng = _gather(torch.get_rng_state())
+        rng = _gather(rng_state())
         with tempfile.TemporaryDirectory() as tmp:
             checkpoint = None
             if self.rank == 0:
@@ -255,6 +258,14 @@ class Worker:
             self.state.bad_epochs += 1
         self.state.stopped_early = self.state.bad_epochs >= self.cfg.train.patience
         metrics["val/best_loss_hm"] = self.state.best_val_loss_hm
+
+
+def rng_state() -> dict[str, torch.Tensor]:
+    """This process's torch RNG streams (dropout draws from the CUDA one on a GPU)."""
+    state = {"cpu": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state()
+    return state
 
 
 def train_loop_per_worker(config: dict[str, Any]) -> None:

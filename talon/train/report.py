@@ -14,9 +14,11 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
+from talon.config import load_config
 from talon.io import atomic_write_text
+from talon.model.adapter import adapted_blocks
 from talon.plots import save_figure
-from talon.tracking import Store, log_artifact
+from talon.tracking import Store, children, log_artifact
 
 INJECTION = {"pre_mhsa": "Pre-MHSA", "post_mhsa": "Post-MHSA", "none": "Frozen"}
 COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "E_t_norm", "E_R_deg", "E_P", "best epoch", "epochs")
@@ -35,6 +37,7 @@ class Row:
     best_epoch: int
     epochs: int
     curve: list[tuple[int, float]]
+    finished: bool
 
     def cells(self) -> list[str]:
         mark = {True: "yes", False: "no"}
@@ -50,10 +53,12 @@ class Table:
     rows: list[Row]
 
     def best_run_id(self) -> str | None:
-        if not self.rows:
+        """The best trial that finished (and so logged its checkpoint); stopped or failed trials are not."""
+        done = [r for r in self.rows if r.finished]
+        if not done:
             return None
         pick = min if self.mode == "min" else max
-        return pick(self.rows, key=lambda r: r.values[self.metric]).run_id
+        return pick(done, key=lambda r: r.values[self.metric]).run_id
 
     def markdown(self) -> str:
         lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
@@ -82,19 +87,20 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
     values[metric] = best.value
     p = run.data.params
     placement = p.get("model.adapter.placement", "pre_mhsa")
-    depth, blocks = int(p.get("model.adapter.depth", 0)), int(p.get("model.backbone.depth", 12))
-    n_ad = 0 if placement == "none" else (blocks if depth <= 0 or depth >= blocks else depth)
+    cfg = load_config(None, {"model.adapter.placement": placement, "model.adapter.depth": int(p["model.adapter.depth"]),
+                             "model.backbone.depth": int(p["model.backbone.depth"])})
+    n_ad = len(adapted_blocks(cfg.model.backbone, cfg.model.adapter))
     return Row(run_id=run.info.run_id, trial=run.info.run_name, injection=INJECTION.get(placement, placement),
                n_ad=n_ad, token=p.get("loss.token.enabled") == "True" and n_ad > 0,
                crop=p.get("data.crop", "bbox") == "bbox", values=values, best_epoch=best.step,
-               epochs=len(history), curve=sorted((m.step, m.value) for m in history))
+               epochs=len(history), curve=sorted((m.step, m.value) for m in history),
+               finished=run.info.status == "FINISHED")
 
 
 def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric: str = "val/E_P",
                    mode: str = "min") -> Table:
     """One row per child run of `parent_run_id` that reported `metric`, in the paper's row order."""
-    runs = store.client().search_runs([experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent_run_id}'",
-                                      max_results=1000)
+    runs = children(store, experiment_id, parent_run_id)
     rows = [r for r in (_row(store, run, metric, mode) for run in runs) if r is not None]
     order = list(INJECTION.values())[::-1]
     rows.sort(key=lambda r: (order.index(r.injection) if r.injection in order else 9, r.n_ad, r.token, r.crop,

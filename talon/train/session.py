@@ -19,4 +19,5 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
         ray.init(log_to_driver=True)
     else:
         # The dashboard serves the state API that Ray Train's controller polls; bind it to loopback.
-        ray.init(num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1", log_to_driver=True)
+        ray.init(num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1", log_to_driver=True,
+                 _node_ip_address="127.0.0.1")

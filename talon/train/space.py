@@ -28,11 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from talon.config import ConfigError, load_config, load_yaml, merge
+from talon.data.formats import FORMATS
 
 DISTRIBUTIONS = {"grid", "choice", "uniform", "loguniform", "randint"}
 TOP_KEYS = {"name", "base", "dataset", "overrides", "metric", "mode", "num_samples", "scheduler", "resources",
             "max_concurrent_trials", "param_space", "configs"}
 ROW_KEY = "__row"
+SYNTHETIC = {"smoke", "demo"}  # sizes of the embedded synthetic dataset (talon.data.embedded)
 
 
 @dataclass(frozen=True)
@@ -145,12 +147,19 @@ def load_space(path: str | Path) -> SearchSpace:
             load_config(base, {**overrides, **row})
         except ConfigError as err:
             raise ConfigError(f"{path}: configs[{i}]: {err}") from err
+    dataset = _section(Dataset, data.get("dataset"), path, "dataset")
+    if dataset.synthetic not in SYNTHETIC or dataset.format not in FORMATS:
+        raise ConfigError(f"{path}: dataset: synthetic must be one of {sorted(SYNTHETIC)} and format one of "
+                          f"{list(FORMATS)}, got {dataset.synthetic!r} / {dataset.format!r}")
+    metric = data.get("metric", "val/E_P")
+    if not isinstance(metric, str) or not metric.startswith(("val/", "train/")):
+        raise ConfigError(f"{path}: metric: expected a reported metric such as 'val/E_P', got {metric!r}")
     scheduler = _section(Scheduler, data.get("scheduler"), path, "scheduler")
     if scheduler.type not in ("asha", "fifo"):
         raise ConfigError(f"{path}: scheduler.type: expected 'asha' or 'fifo', got {scheduler.type!r}")
     return SearchSpace(
         path=path, name=data.get("name") or path.stem, base=base,
-        dataset=_section(Dataset, data.get("dataset"), path, "dataset"), overrides=overrides,
-        metric=data.get("metric", "val/E_P"), mode=data.get("mode", "min"), num_samples=data.get("num_samples", 1),
+        dataset=dataset, overrides=overrides, metric=metric, mode=data.get("mode", "min"),
+        num_samples=data.get("num_samples", 1),
         scheduler=scheduler, resources=_section(Resources, data.get("resources"), path, "resources"),
         max_concurrent_trials=data.get("max_concurrent_trials", 1), param_space=space, configs=list(configs))

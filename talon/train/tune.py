@@ -20,7 +20,16 @@ from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 
 from talon.config import load_config
 from talon.data.embedded import DEMO, SMOKE, ensure_synthetic
-from talon.tracking import Store, end_run, ensure_experiment, ensure_run, log_params, register_model
+from talon.tracking import (
+    Store,
+    children,
+    end_run,
+    ensure_experiment,
+    ensure_run,
+    find_run,
+    log_params,
+    register_model,
+)
 from talon.train.driver import MODEL_NAME, TrainJob, fit, start_tracking
 from talon.train.report import ablation_table, log_report
 from talon.train.space import ROW_KEY, SearchSpace
@@ -37,6 +46,10 @@ class Sweep:
     experiment: str = "talon"
     alias: str = "champion"
     storage: str | None = None  # a shared URI on a cluster; default: <workdir>/ray_results
+
+    def __post_init__(self) -> None:
+        # Tune runs each trial in its own folder: every path a trial sees must be absolute.
+        object.__setattr__(self, "workdir", Path(self.workdir).resolve())
 
     @property
     def parent_name(self) -> str:
@@ -68,7 +81,7 @@ def trial_count(space: SearchSpace) -> int:
 def _data_root(sweep: Sweep) -> Path:
     ds = sweep.space.dataset
     if ds.root:
-        return Path(ds.root)
+        return Path(ds.root).resolve()
     return ensure_synthetic(sweep.workdir, SYNTHETIC_SIZES[ds.synthetic], fmt=ds.format)
 
 
@@ -77,11 +90,12 @@ def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: s
     space = sweep.space
     res = space.resources
     resources = {"train.num_workers": res.workers, "train.use_gpu": res.gpus_per_worker > 0}
-    cfg = load_config(space.base, {**space.trial_overrides(sampled), **sweep.overrides, **resources})
+    cfg = load_config(space.base, {**resources, **space.trial_overrides(sampled), **sweep.overrides})
     name = tune.get_context().get_trial_name()
     job = TrainJob(cfg=cfg, workdir=sweep.workdir, data=Path(data), format=space.dataset.format,
                    run_name=f"{space.name}-{name}", experiment=sweep.experiment, cpus_per_worker=res.cpus_per_worker,
-                   gpus_per_worker=res.gpus_per_worker, callbacks=(TuneReportCallback(),))
+                   gpus_per_worker=res.gpus_per_worker, metric=space.metric, mode=space.mode,
+                   callbacks=(TuneReportCallback(),))
     store, run_id = start_tracking(job, parent_run_id=parent_run_id)
     log_params(store, run_id, {f"sampled.{k}": v for k, v in space.trial_overrides(sampled).items()})
     fit(job, store, run_id)
@@ -100,6 +114,10 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     space = sweep.space
     store = Store.for_workdir(sweep.workdir)
     experiment_id = ensure_experiment(store, sweep.experiment)
+    if not resume and (old := find_run(store, experiment_id, sweep.parent_name)) and children(store, experiment_id,
+                                                                                              old):
+        raise ValueError(f"sweep {space.name!r}: already has trials in MLflow ({store.tracking_uri}); pass --resume to "
+                         f"finish it, or give the space another `name`")
     parent = ensure_run(store, experiment_id, sweep.parent_name, tags={"sweep": space.name})
     log_params(store, parent, {"space": str(space.path), "base": space.base, "metric": space.metric,
                                "trials": trial_count(space)})
@@ -119,6 +137,9 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
             run_config=tune.RunConfig(name=sweep.parent_name.replace("/", "-"), storage_path=sweep.storage_path),
         )
     results = tuner.fit()
+    for run in children(store, experiment_id, parent):  # ASHA-stopped trials never return from `fit`
+        if run.info.status == "RUNNING":
+            end_run(store, run.info.run_id, "KILLED")
     table = ablation_table(store, experiment_id, parent, space.metric, space.mode)
     log_report(store, parent, table, sweep.workdir / "reports" / space.name)
     best = table.best_run_id()

@@ -81,6 +81,9 @@ def test_augmented_keypoints_still_map_back_to_the_original_image(shards, origin
     batch = loader({k: np.array([clip[k]], dtype=object) for k in clip})
     plain = ClipLoader(str(shards))({k: np.array([clip[k]], dtype=object) for k in clip})
     assert not np.array_equal(batch["image"], plain["image"])
+    ratio = batch["crop"][0, :, 0] / plain["crop"][0, :, 0]
+    np.testing.assert_allclose(ratio, ratio[0])  # one jitter for the whole clip
+    assert 1.0 <= ratio[0] <= 1.0 / (1 - Augment().jitter_scale)  # a zoom inside the stored crop
     for t in range(T):
         f = originals[(batch["sequence"][0, t], int(batch["frame"][0, t]))]
         crop = CropTransform.from_array(batch["crop"][0, t], 64)

@@ -7,6 +7,7 @@ import torch
 
 from talon.config import AdapterConfig, BackboneConfig
 from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks
+from talon.model.backbone import Block, RopePositionEmbedding
 from talon.model.tokens import TokenGrid
 
 
@@ -37,5 +38,24 @@ def test_adapted_blocks_are_the_last_depth(placement: str, depth: int, want: lis
     assert adapted_blocks(BackboneConfig(), AdapterConfig(placement=placement, depth=depth)) == want
 
 
-def test_placement_table_names_block_slots() -> None:
-    assert WIRING == {"pre_mhsa": "pre_attn", "post_mhsa": "post_attn", "none": None}
+@pytest.mark.parametrize("placement", ["pre_mhsa", "post_mhsa"])
+def test_placement_puts_the_hook_before_or_after_attention(placement: str) -> None:
+    """pre_mhsa: attention's input is the adapted `norm1(x)`; post_mhsa: attention sees plain `norm1(x)` and its
+    output is adapted before the residual add."""
+    torch.manual_seed(0)
+    cfg = BackboneConfig(name="tiny", embed_dim=16, depth=1, num_heads=2)
+    block = Block(cfg)
+    seen: dict[str, torch.Tensor] = {}
+    block.attn.register_forward_hook(lambda mod, args, out: seen.update(inp=args[0], out=out))
+    x = torch.randn(2, 7, 16)
+    rope = RopePositionEmbedding(8, cfg.rope_base)(1, 2)
+    bump = torch.full((16,), 0.5)
+    y = block(x, rope, **{WIRING[placement]: lambda t: t + bump})
+    plain = block.norm1(x)
+    if placement == "pre_mhsa":
+        torch.testing.assert_close(seen["inp"], plain + bump)
+    else:
+        torch.testing.assert_close(seen["inp"], plain)
+        expected = x + block.ls1(seen["out"] + bump)
+        torch.testing.assert_close(y, expected + block.ls2(block.mlp(block.norm2(expected))))
+    assert WIRING["none"] is None

@@ -57,18 +57,24 @@ def test_smoke_sweep_through_ray_job_submit(ray_head, tmp_path):
     assert version.run_id in rows
 
 
-def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path):
+def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch):
     from talon.train.space import load_space
     from talon.train.tune import Sweep, run_sweep
+
+    monkeypatch.chdir(tmp_path)  # a relative work folder, as `--workdir work` gives: trials run elsewhere
 
     space = load_space(_space(tmp_path, "asha", (
         "metric: train/loss_hm\noverrides: {optim.epochs: 4, optim.warmup_epochs: 1}\n"
         "scheduler: {type: asha, time_attr: epoch, max_t: 4, grace_period: 1, reduction_factor: 2}\n"
         "param_space:\n  optim.lr: {grid: [1.0e-3, 0.0]}\n")))
-    out = run_sweep(Sweep(space=space, workdir=tmp_path / "work", overrides={}))
+    out = run_sweep(Sweep(space=space, workdir=Path("work"), overrides={}))
     client = Store.for_workdir(tmp_path / "work").client()
-    epochs = {float(client.get_run(r.run_id).data.params["optim.lr"]): r.epochs for r in out["table"].rows}
+    runs = {float(client.get_run(r.run_id).data.params["optim.lr"]): client.get_run(r.run_id) for r in
+            out["table"].rows}
+    epochs = {lr: r.epochs for lr, r in zip(runs, out["table"].rows, strict=True)}
     assert epochs == {0.001: 4, 0.0: epochs[0.0]} and epochs[0.0] < 4
+    assert runs[0.001].info.status == "FINISHED" and runs[0.0].info.status == "KILLED"
+    assert out["best_run_id"] == runs[0.001].info.run_id
 
 
 def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head, tmp_path):

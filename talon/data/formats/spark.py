@@ -15,6 +15,9 @@ def _locate(images: Path, filename: str, where: str) -> tuple[str, Path]:
     matches = sorted(images.glob(f"*/{filename}"))
     if not matches:
         raise DatasetError(f"{where}: image {filename!r} not found under {images}/<sequence>/")
+    if len(matches) > 1:
+        raise DatasetError(f"{where}: image {filename!r} is in several sequences ({[m.parent.name for m in matches]}); "
+                           f"add a `sequence` column")
     return matches[0].parent.name, matches[0]
 
 

@@ -23,13 +23,12 @@ from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.layouts import (
     SPLITS,
     SequenceLabels,
-    atomic_write,
     image_path,
     sequence_id,
-    write_json,
     write_layout,
 )
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, assets
+from talon.io import atomic_write_json
 
 GENERATOR_VERSION = "1.0"
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -80,7 +79,10 @@ def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> 
         ok, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
         if not ok:
             raise RuntimeError(f"{seq} frame {frame.index}: JPEG encoding failed")
-        atomic_write(image_path(root, cfg.format, split, seq, frame.index), jpeg.tobytes())
+        # Plain writes: the whole dataset is built in `<out>.partial` and renamed into place when complete.
+        path = image_path(root, cfg.format, split, seq, frame.index)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(jpeg.tobytes())
         R.append(frame.R)
         t.append(frame.t)
         q.append(frame.q)
@@ -148,7 +150,8 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
                         bar.update()
         craft, _ = assets()
         write_layout(partial, cfg.format, cfg.camera, craft, splits, labels)
-        write_json(partial / "dataset_card.json", _card(cfg, splits, labels))  # last: it marks completeness
+        # Last: the card marks a complete dataset.
+        atomic_write_json(partial / "dataset_card.json", _card(cfg, splits, labels))
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

@@ -7,8 +7,6 @@ BOP's conversion to millimetres. Sequence ids are `seq_000`, ...; frame files `0
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +14,7 @@ import numpy as np
 
 from talon.data.synthetic.spacecraft import Spacecraft
 from talon.geometry.camera import Camera
+from talon.io import atomic_write_json, atomic_write_text
 
 SPLITS = ("train", "val", "test")
 POSE_COLUMNS = "Tx,Ty,Tz,Qx,Qy,Qz,Qw,visibility"
@@ -53,18 +52,6 @@ def image_path(root: Path, fmt: str, split: str, sequence: str, frame: int) -> P
     return root / "scenes" / sequence / "rgb" / frame_name(frame)
 
 
-def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write to `<path>.tmp-<pid>` and rename over `path`: readers never see a partial file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, obj: object) -> None:
-    atomic_write(path, json.dumps(obj, indent=1) + "\n")
-
-
 def _f(x: float) -> str:
     return repr(float(x))
 
@@ -75,10 +62,10 @@ def _pose_row(labels: SequenceLabels, i: int) -> str:
 
 
 def write_common(root: Path, camera: Camera, craft: Spacecraft, splits: dict[str, list[str]]) -> None:
-    write_json(root / "camera.json", camera.to_json())
-    write_json(root / "keypoints.json", {"keypoints_3d": craft.keypoints.tolist(), "names": list(craft.names),
+    atomic_write_json(root / "camera.json", camera.to_json())
+    atomic_write_json(root / "keypoints.json", {"keypoints_3d": craft.keypoints.tolist(), "names": list(craft.names),
                                          "diameter": craft.diameter})
-    write_json(root / "splits.json", splits)
+    atomic_write_json(root / "splits.json", splits)
 
 
 def write_spark(root: Path, splits: dict[str, list[str]], labels: dict[str, SequenceLabels], camera: Camera,
@@ -89,7 +76,7 @@ def write_spark(root: Path, splits: dict[str, list[str]], labels: dict[str, Sequ
         for seq in splits[split]:
             lab = labels[seq]
             lines += [f"{seq},{frame_name(i)},{_pose_row(lab, i)}" for i in range(len(lab.t))]
-        atomic_write(root / split / f"{split}.csv", "\n".join(lines) + "\n")
+        atomic_write_text(root / split / f"{split}.csv", "\n".join(lines) + "\n")
 
 
 def write_spades(root: Path, splits: dict[str, list[str]], labels: dict[str, SequenceLabels], camera: Camera,
@@ -99,7 +86,7 @@ def write_spades(root: Path, splits: dict[str, list[str]], labels: dict[str, Seq
         for seq in splits[split]:
             lab = labels[seq]
             lines = [f"filename,{POSE_COLUMNS}"] + [f"{frame_name(i)},{_pose_row(lab, i)}" for i in range(len(lab.t))]
-            atomic_write(root / split / seq / "labels.csv", "\n".join(lines) + "\n")
+            atomic_write_text(root / split / seq / "labels.csv", "\n".join(lines) + "\n")
 
 
 def write_bop(root: Path, splits: dict[str, list[str]], labels: dict[str, SequenceLabels], camera: Camera,
@@ -112,17 +99,18 @@ def write_bop(root: Path, splits: dict[str, list[str]], labels: dict[str, Sequen
         gt = {str(i): [{"cam_R_m2c": [float(r) for r in lab.R[i].ravel()],
                         "cam_t_m2c": [float(x) * MM for x in lab.t[i]], "obj_id": BOP_OBJ_ID}]
               for i in range(len(lab.t))}
-        write_json(scene / "scene_gt.json", gt)
-        write_json(scene / "scene_camera.json", {str(i): {"cam_K": K, "depth_scale": 1.0} for i in range(len(lab.t))})
+        atomic_write_json(scene / "scene_gt.json", gt)
+        cams = {str(i): {"cam_K": K, "depth_scale": 1.0} for i in range(len(lab.t))}
+        atomic_write_json(scene / "scene_camera.json", cams)
     verts = craft.mesh.vertices * MM
     lo, hi = verts.min(axis=0), verts.max(axis=0)
     info = {"diameter": craft.diameter * MM, **{f"min_{a}": float(v) for a, v in zip("xyz", lo, strict=True)},
             **{f"size_{a}": float(v) for a, v in zip("xyz", hi - lo, strict=True)}}
-    write_json(root / "models" / "models_info.json", {str(BOP_OBJ_ID): info})
-    atomic_write(root / "models" / f"obj_{BOP_OBJ_ID:06d}.ply", _ply(craft))
+    atomic_write_json(root / "models" / "models_info.json", {str(BOP_OBJ_ID): info})
+    atomic_write_text(root / "models" / f"obj_{BOP_OBJ_ID:06d}.ply", _ply(craft))
     for split in SPLITS:
         lines = [f"scenes/{seq}/rgb/{frame_name(i)}" for seq in splits[split] for i in range(len(labels[seq].t))]
-        atomic_write(root / f"{split}.txt", "".join(line + "\n" for line in lines))
+        atomic_write_text(root / f"{split}.txt", "".join(line + "\n" for line in lines))
 
 
 def _ply(craft: Spacecraft) -> str:

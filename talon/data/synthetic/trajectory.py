@@ -34,10 +34,6 @@ class Trajectory:
     profile: str
 
 
-def _skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
 def tumble(rng: np.random.Generator, frames: int, fps: float, rate_deg_s: tuple[float, float],
            nutation_deg: tuple[float, float]) -> np.ndarray:
     """Target attitudes `R_ib (F, 3, 3)` of a torque-free rigid body (Euler's equations, RK4).
