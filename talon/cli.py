@@ -63,6 +63,12 @@ def _train(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _serve(args: argparse.Namespace) -> int:
+    from talon.serve.cli import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from talon.data.synthetic import add_cli_arguments
 
@@ -114,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="the ablation table of a sweep from its MLflow runs (markdown, CSV, plot)")
     add_report_arguments(p)
     p.set_defaults(func=run_report_command)
+
+    from talon.serve.cli import add_arguments as add_serve_arguments
+
+    p = sub.add_parser("serve", help="the pose HTTP service (Ray Serve, FastAPI) for a registered model or checkpoint")
+    add_serve_arguments(p)
+    p.set_defaults(func=_serve)
 
     p = sub.add_parser("demo", help="the main job on the embedded default (synthetic data, local work folder)")
     p.add_argument("--workdir", default="work", help="folder for data, runs and MLflow store")

@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 # model_step.py and synth_speed.py have tests of their own output next to their subjects' tests.
 DEDICATED = {"model_step.py", "synth_speed.py"}
 SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py") if p.name not in DEDICATED)
-RAY_SCRIPTS = {"data_pipeline.py", "train_throughput.py"}
+RAY_SCRIPTS = {"data_pipeline.py", "serve_load.py", "train_throughput.py"}
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)

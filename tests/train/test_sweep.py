@@ -90,7 +90,9 @@ def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head,
     first = None
     while time.monotonic() < deadline and first is None:
         time.sleep(2)
-        parent = (work / "mlflow.db").exists() and _parent(store, "resume")
+        # The driver creates the MLflow store before it generates data: touching the store earlier would race
+        # its schema migration.
+        parent = (work / "data").exists() and _parent(store, "resume")
         finished = [c for c in _children(store, parent) if c.info.status == "FINISHED"] if parent else []
         first = finished[0] if finished else None
     assert first is not None, "no trial finished in time"

@@ -1,0 +1,169 @@
+"""The Ray Serve deployment: a FastAPI ingress whose replicas batch model windows across concurrent requests,
+and its application builders (`build_app` is the Serve config's `import_path: talon.serve:build_app`).
+
+Each request is read and checked (`talon.serve.requests`), cropped and cut into windows of `T` frames by the
+shared `PoseEstimator`; its model calls go through one `@serve.batch` queue, so windows of concurrent requests
+share a forward pass (up to `max_batch_clips` windows; `max_ongoing_requests` must be at least that, or the
+replica could never fill a batch). Auth: with `TALON_API_TOKEN` set in the replica's environment, `/v1/*` needs
+`Authorization: Bearer <token>`; `/healthz`, `/docs` and `/openapi.json` stay open (they reveal no model data).
+"""
+
+import asyncio
+import hmac
+import logging
+import math
+import os
+from typing import Any
+
+import numpy as np
+import torch
+from fastapi import FastAPI, Request
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse
+from ray import serve
+from ray.serve import Application
+
+from talon.inference import ModelOutput, PoseEstimate, PoseEstimator
+from talon.serve.model_source import resolve_model
+from talon.serve.options import ServeOptions
+from talon.serve.requests import Limits, RequestError, parse_pose_request
+from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseResponse
+
+logger = logging.getLogger("ray.serve")
+TOKEN_ENV = "TALON_API_TOKEN"
+ERRORS = {status: {"model": ErrorResponse} for status in (400, 401, 413, 415, 422)}
+MULTIPART = {"type": "object", "required": ["frames", "camera"], "properties": {
+    "frames": {"type": "array", "items": {"type": "string", "format": "binary"}},
+    "camera": {"type": "string", "description": "CameraIn as JSON"},
+    "boxes": {"type": "string", "description": "[[x0, y0, x1, y1], ...] as JSON, one box per frame"}}}
+
+app = FastAPI(title="TALON pose service", version="1", description=(
+    "6-DoF spacecraft pose from image sequences. Pose is body -> camera, quaternion (x, y, z, w) with w >= 0, "
+    "translation in metres; pixels follow OpenCV. Without boxes the crop comes from a first pass over the "
+    "letterboxed full frames. Any number of frames up to the limit: windows of the model's clip length cover "
+    "every frame once (fewer frames are padded with the last one)."))
+
+
+@app.exception_handler(RequestError)
+async def _request_error(_: Request, err: RequestError) -> JSONResponse:
+    headers = {"WWW-Authenticate": "Bearer"} if err.status == 401 else None
+    return JSONResponse({"detail": [{"field": f, "message": m} for f, m in err.problems]}, err.status,
+                        headers=headers)
+
+
+def _openapi() -> dict:
+    """FastAPI's schema plus the request body (read by hand to accept both JSON and multipart)."""
+    if app.openapi_schema is None:
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        request = PoseRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        components.update(request.pop("$defs", {}))
+        components["PoseRequest"] = request
+        app.openapi_schema = schema
+    return app.openapi_schema
+
+
+app.openapi = _openapi
+
+
+def _clip_count(items: list[np.ndarray]) -> int:
+    return sum(len(clips) for clips in items)
+
+
+def response_body(estimate: PoseEstimate, model: dict, decode_s: float) -> dict:
+    """The JSON body of a pose response (`PoseResponse`)."""
+    frames = [{"q": p.q.tolist(), "t": p.t.tolist(),
+               "keypoints": np.column_stack([p.keypoints_px, p.confidence]).tolist(),
+               "reprojection_error_px": p.reprojection_error_px if math.isfinite(p.reprojection_error_px) else None,
+               "pnp_ok": bool(p.ok)} for p in estimate.poses]
+    timings = {"decode": decode_s, **estimate.timings}
+    return {"model": model, "frames": frames, "timings_ms": {k: 1000.0 * v for k, v in timings.items()}}
+
+
+@serve.deployment
+@serve.ingress(app)
+class PoseService:
+    """One replica: the model, loaded from `options.model`, warmed up before it takes traffic."""
+
+    def __init__(self, options: dict) -> None:
+        self.options = ServeOptions.model_validate(options)
+        torch.set_num_threads(self.options.threads)
+        self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir)
+        overrides = {"model.backbone.weights": self.options.backbone_weights} if self.options.backbone_weights else {}
+        self.estimator = PoseEstimator.from_checkpoint(self.source.folder, overrides)
+        windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
+        if windows > self.options.max_batch_clips:
+            raise ValueError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
+                             f"T={self.estimator.clip_len} that max_frames={self.options.max_frames} needs")
+        self._predict_batch.set_max_batch_size(self.options.max_batch_clips)
+        self._predict_batch.set_batch_wait_timeout_s(self.options.batch_wait_s)
+        self.limits = Limits(self.options.max_frames, int(self.options.max_payload_mb * 1e6))
+        self.token = os.environ.get(TOKEN_ENV) or None
+        self.model_ref = {"name": self.source.name, "version": self.source.version, "uri": self.source.uri}
+        warm = self.estimator.warm_up()
+        self.estimator.self_check()
+        logger.info("TALON model %s (version %s) from %s ready; warm-up %.2f s, auth %s", self.source.name,
+                    self.source.version, self.source.folder, warm, "on" if self.token else "off")
+
+    def check_health(self) -> None:
+        """Serve's periodic probe: raises (and the replica is replaced) when the model cannot run."""
+        self.estimator.self_check()
+
+    def _authorize(self, request: Request) -> None:
+        if self.token is None:
+            return
+        scheme, _, given = request.headers.get("authorization", "").partition(" ")
+        if scheme.lower() != "bearer" or not hmac.compare_digest(given.strip().encode(), self.token.encode()):
+            raise RequestError.one(401, "authorization", "missing or wrong bearer token")
+
+    @serve.batch(max_batch_size=16, batch_wait_timeout_s=0.01, batch_size_fn=_clip_count)
+    async def _predict_batch(self, batch: list[np.ndarray]) -> list[ModelOutput]:
+        """Windows `(W_i, T, S, S, 3)` of several requests -> one forward pass (in a thread, so the event loop
+        keeps reading requests) -> each request's outputs."""
+        out = await asyncio.to_thread(self.estimator.predict, np.concatenate(batch))
+        ends = np.cumsum([len(clips) for clips in batch])
+        return [ModelOutput(coords=out.coords[e - len(c):e], confidence=out.confidence[e - len(c):e])
+                for c, e in zip(batch, ends, strict=True)]
+
+    @app.post("/v1/pose", response_model=PoseResponse, responses=ERRORS, openapi_extra={"requestBody": {
+        "required": True, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/PoseRequest"}},
+                                      "multipart/form-data": {"schema": MULTIPART}}}})
+    async def pose(self, request: Request) -> JSONResponse:
+        """Poses of posted frames: JSON (`PoseRequest`) or multipart/form-data (`frames` files, `camera` JSON)."""
+        self._authorize(request)
+        data = await parse_pose_request(request, self.limits)
+        estimate = await self.estimator.estimate(data.images, data.camera, data.boxes, predict=self._predict_batch)
+        return JSONResponse(response_body(estimate, self.model_ref, data.decode_s))
+
+    @app.get("/v1/model", response_model=ModelInfo, responses=ERRORS)
+    async def model_info(self, request: Request) -> dict:
+        """The served model: registry name and version, keypoint model, input size and clip length."""
+        self._authorize(request)
+        cfg, kp = self.estimator.cfg, self.estimator.keypoints
+        return {"model": self.model_ref, "keypoints": {"names": list(kp.names), "points_3d": kp.points.tolist(),
+                                                       "diameter": kp.diameter},
+                "input_size": self.estimator.size, "clip_len": self.estimator.clip_len,
+                "backbone": cfg.model.backbone.name,
+                "adapter": {"placement": cfg.model.adapter.placement, "depth": cfg.model.adapter.depth},
+                "precision": cfg.optim.precision, "max_frames": self.limits.max_frames,
+                "max_payload_bytes": self.limits.max_payload_bytes,
+                "crop_without_boxes": "full" if cfg.data.crop == "full" else "two-pass"}
+
+    @app.get("/healthz")
+    async def healthz(self) -> dict:
+        """Liveness and readiness (open without a token): the replica is up and its model ran at start-up."""
+        return {"status": "ok", "model": self.model_ref, "replica": serve.get_replica_context().replica_id.unique_id}
+
+
+def pose_app(options: ServeOptions, runtime_env: dict[str, Any] | None = None) -> Application:
+    """The pose service with `options.replicas` replicas of `options.cpus_per_replica` CPUs each;
+    `runtime_env` (e.g. `env_vars`) applies to the replicas."""
+    actor = {"num_cpus": options.cpus_per_replica, **({"runtime_env": runtime_env} if runtime_env else {})}
+    return PoseService.options(num_replicas=options.replicas, max_ongoing_requests=options.max_ongoing_requests,
+                               health_check_period_s=options.health_check_period_s,
+                               ray_actor_options=actor).bind(options.model_dump())
+
+
+def build_app(args: dict[str, Any]) -> Application:
+    """Serve's application builder: `args` are `ServeOptions` fields (e.g. `model: models:/talon@champion`)."""
+    return pose_app(ServeOptions.model_validate(args))

@@ -1,0 +1,38 @@
+"""Settings of the pose service: the application builder's `args` (Serve config YAML) and `talon serve` flags."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class ServeOptions(BaseModel):
+    """Where the model comes from, request limits, batching and capacity. Unknown keys are rejected."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    model: str = Field(description="models:/<name>@<alias>, models:/<name>/<version>, an artifact URI or a "
+                       "checkpoint folder")
+    tracking_uri: str | None = Field(default=None, description="MLflow tracking URI (default MLFLOW_TRACKING_URI)")
+    backbone_weights: str | None = Field(default=None, description="override the checkpoint's "
+                                         "model.backbone.weights (the checksum must still match)")
+    cache_dir: str | None = Field(default=None, description="download cache (default ~/.cache/talon/models)")
+    max_frames: int = Field(default=64, ge=1, description="frames per request")
+    max_payload_mb: float = Field(default=50.0, gt=0, description="request body limit in MB (10^6 bytes)")
+    max_batch_clips: int = Field(default=16, ge=1, description="model windows of T frames per forward pass")
+    batch_wait_s: float = Field(default=0.01, ge=0, description="how long a batch waits for more windows")
+    max_ongoing_requests: int = Field(default=16, ge=1, description="concurrent requests per replica")
+    replicas: int = Field(default=1, ge=1)
+    cpus_per_replica: float = Field(default=1.0, gt=0)
+    torch_threads: int | None = Field(default=None, ge=1, description="default: cpus_per_replica, at least 1")
+    health_check_period_s: float = Field(default=10.0, gt=0)
+
+    @model_validator(mode="after")
+    def _capacity(self) -> ServeOptions:
+        if self.max_ongoing_requests < self.max_batch_clips:
+            raise ValueError(f"max_ongoing_requests ({self.max_ongoing_requests}) must be at least max_batch_clips "
+                             f"({self.max_batch_clips}), or a replica can never fill a batch")
+        return self
+
+    @property
+    def threads(self) -> int:
+        return self.torch_threads or max(1, int(self.cpus_per_replica))

@@ -1,0 +1,46 @@
+"""Service settings: the Serve config YAML resolves and validates, bad options fail early, the CLI's defaults."""
+
+import importlib
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from pydantic import ValidationError
+
+from talon.cli import build_parser
+from talon.serve.options import ServeOptions
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_serve_config_import_path_is_the_builder_and_its_args_validate():
+    config = yaml.safe_load((REPO / "deploy" / "serve_config.yaml").read_text())
+    assert config["http_options"]["host"] == "127.0.0.1"
+    (app,) = config["applications"]
+    module, _, attr = app["import_path"].partition(":")
+    builder = getattr(importlib.import_module(module), attr)
+    from talon.serve.deployment import build_app
+
+    assert builder is build_app
+    options = ServeOptions.model_validate(app["args"])
+    assert options.model == "models:/talon@champion" and options.max_payload_mb == 50
+    assert options.max_ongoing_requests >= options.max_batch_clips
+
+
+def test_unknown_or_inconsistent_options_are_rejected():
+    with pytest.raises(ValidationError, match="max_bach_clips"):
+        ServeOptions(model="m", max_bach_clips=4)
+    with pytest.raises(ValidationError, match="max_ongoing_requests"):
+        ServeOptions(model="m", max_batch_clips=32, max_ongoing_requests=8)
+    assert ServeOptions(model="m", cpus_per_replica=0.5).threads == 1
+
+
+def test_serve_command_binds_loopback_by_default_without_importing_ray():
+    args = build_parser().parse_args(["serve", "--model", "models:/talon@champion"])
+    assert (args.host, args.port, args.replicas) == ("127.0.0.1", 8000, 1)
+    code = ("import sys; from talon.cli import build_parser; build_parser().parse_args(['serve', '--model', 'x']); "
+            "print(sorted(m for m in ('ray', 'torch') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert done.stdout.strip() == "[]"
