@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -42,3 +43,28 @@ def file_sha256(path: str | Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+def read_json(path: str | Path, error: type[Exception] = ValueError, what: str = "file") -> Any:
+    """Parse a JSON file; a missing or malformed one raises `error` naming the path (`what` says what it is)."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise error(f"{path}: {what} not found") from err
+    except json.JSONDecodeError as err:
+        raise error(f"{path}: {what} is not valid JSON: {err}") from err
+
+
+def replace_dir(finished: Path, dest: Path) -> Path:
+    """Move the complete folder `finished` to `dest`. An existing `dest` is moved aside first and removed last,
+    so at every moment either the old or the new folder is in place, never neither."""
+    if dest.exists():
+        old = dest.with_name(f".{dest.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(dest, old)
+        os.replace(finished, dest)
+        shutil.rmtree(old)
+    else:
+        os.replace(finished, dest)
+    return dest

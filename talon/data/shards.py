@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from talon.data.formats.base import Dataset, KeypointModel, Sequence
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
-from talon.io import atomic_write_json, file_sha256
+from talon.io import atomic_write_json, file_sha256, read_json
 
 MANIFEST = "manifest.json"
 SHARD_VERSION = 2
@@ -178,12 +178,7 @@ def _build(ds: Dataset, spec: ShardSpec, key: str, tmp: Path, workers: int) -> d
 
 def read_manifest(folder: Path) -> dict:
     path = Path(folder) / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError as err:
-        raise ShardError(f"{path}: no shard manifest (run `talon shard` first)") from err
-    except json.JSONDecodeError as err:
-        raise ShardError(f"{path}: corrupt manifest: {err}") from err
+    manifest = read_json(path, ShardError, "shard manifest (run `talon shard` first)")
     if manifest.get("version") != SHARD_VERSION:
         raise ShardError(f"{path}: shard version {manifest.get('version')} is not {SHARD_VERSION}; reshard")
     return manifest

@@ -5,11 +5,12 @@ Pixels follow OpenCV: the centre of pixel (0, 0) is at (0, 0). Pose is body -> c
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from talon.io import read_json
 
 # SPADES' camera.json: 1280 x 720, f = 1258.6 px, principal point at the centre, no distortion.
 SPADES_K = np.array([[1258.6, 0.0, 640.0], [0.0, 1258.6, 360.0], [0.0, 0.0, 1.0]])
@@ -52,12 +53,7 @@ class Camera:
     def from_json(cls, path: str | Path) -> Camera:
         """SPADES / SPARK `camera.json`: `Nu`, `Nv`, `cameraMatrix` (3x3), `distCoeffs`."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError as err:
-            raise CameraError(f"{path}: camera file not found") from err
-        except json.JSONDecodeError as err:
-            raise CameraError(f"{path}: not valid JSON: {err}") from err
+        data = read_json(path, CameraError, "camera file")
         missing = [k for k in ("Nu", "Nv", "cameraMatrix") if k not in data]
         if missing:
             raise CameraError(f"{path}: missing keys {missing}")

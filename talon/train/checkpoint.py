@@ -14,7 +14,6 @@ A folder is written under a temporary name and renamed, so a crash never leaves 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -25,7 +24,7 @@ import torch
 
 from talon.config import TalonConfig, dump_yaml, from_yaml_text, merge
 from talon.data.formats.base import KeypointModel
-from talon.io import atomic_write_json, atomic_write_text
+from talon.io import atomic_write_json, atomic_write_text, replace_dir
 from talon.model.talon import TalonModel, build_model
 
 
@@ -59,14 +58,7 @@ def save_checkpoint(folder: Path, model: TalonModel, optimizer: torch.optim.Opti
         atomic_write_json(tmp / "state.json", {**state.__dict__, "backbone": model.backbone_identity()})
         atomic_write_text(tmp / "config.yaml", dump_yaml(cfg))
         atomic_write_json(tmp / "keypoints.json", keypoints.to_json())
-        if folder.exists():  # move the old one aside first, so a crash never leaves no checkpoint at all
-            old = folder.with_name(f".{folder.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(folder, old)
-            os.replace(tmp, folder)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, folder)
+        replace_dir(tmp, folder)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -6,7 +6,6 @@ camera, and 2D keypoints / visibility / bbox derived from the 3D keypoint model 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 from talon.geometry.camera import Camera, in_image, project
 from talon.geometry.crop import bbox_from_points
 from talon.geometry.rotations import canonical_quat, is_unit, quat_to_matrix
+from talon.io import read_json as read_json_file
 
 
 class DatasetError(ValueError):
@@ -87,12 +87,7 @@ class Dataset:
 
 
 def read_json(path: Path) -> dict:
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError as err:
-        raise DatasetError(f"{path}: file not found") from err
-    except json.JSONDecodeError as err:
-        raise DatasetError(f"{path}: not valid JSON: {err}") from err
+    return read_json_file(path, DatasetError)
 
 
 def parse_floats(row: dict, columns: tuple[str, ...], where: str) -> np.ndarray:

@@ -28,7 +28,7 @@ from talon.data.synthetic.layouts import (
     write_layout,
 )
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, assets
-from talon.io import atomic_write_json
+from talon.io import atomic_write_json, replace_dir
 
 GENERATOR_VERSION = "1.0"
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -155,15 +155,7 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
-    if out.exists():
-        old = out.with_name(out.name + ".old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(partial, out)
-        shutil.rmtree(old)
-    else:
-        os.replace(partial, out)
-    return out
+    return replace_dir(partial, out)
 
 
 def generate(out_dir: str | Path, format: str | SynthConfig = "spades", sequences: int | None = None,
