@@ -109,6 +109,17 @@ def _scheduler(space: SearchSpace):
                          reduction_factor=s.reduction_factor)
 
 
+def _close_stopped_runs(store: Store, experiment_id: str, parent: str, results: Any) -> None:
+    """A trial the scheduler stopped is interrupted inside `fit`, which may leave its run RUNNING or mark it
+    FAILED; Tune knows it ended without error, so its run is KILLED (stopped early), not failed."""
+    errored = [str(r.path) for r in results if r.error is not None]  # trial folders name their trial ids
+    for run in children(store, experiment_id, parent):
+        if run.info.status in ("RUNNING", "FAILED"):
+            trial_id = "_".join(run.info.run_name.rsplit("_", 2)[-2:])  # `<space>-<trainable>_<exp>_<index>`
+            failed = any(trial_id in path for path in errored)
+            end_run(store, run.info.run_id, "FAILED" if failed else "KILLED")
+
+
 def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     """Run (or, with `resume`, finish) a sweep; returns the parent run id, the table and the best trial."""
     space = sweep.space
@@ -137,9 +148,7 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
             run_config=tune.RunConfig(name=sweep.parent_name.replace("/", "-"), storage_path=sweep.storage_path),
         )
     results = tuner.fit()
-    for run in children(store, experiment_id, parent):  # ASHA-stopped trials never return from `fit`
-        if run.info.status == "RUNNING":
-            end_run(store, run.info.run_id, "KILLED")
+    _close_stopped_runs(store, experiment_id, parent, results)
     table = ablation_table(store, experiment_id, parent, space.metric, space.mode)
     log_report(store, parent, table, sweep.workdir / "reports" / space.name)
     best = table.best_run_id()
