@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -31,12 +32,12 @@ def ray_env() -> dict[str, str]:
     return {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
 
 
-def wait_for_jobs_api(address: str, head: subprocess.Popen, timeout: float = 120.0) -> None:
+def wait_for_jobs_api(address: str, head: subprocess.Popen, log: str, timeout: float = 120.0) -> None:
     """Block until the dashboard answers (any HTTP status: it needs a token) or the head process died."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if head.poll() is not None:
-            raise RuntimeError(f"ray start --head exited with status {head.returncode}")
+            raise RuntimeError(f"ray start --head exited with status {head.returncode}; its output is in {log}")
         try:
             urllib.request.urlopen(f"{address}/api/version", timeout=2).close()
             return
@@ -61,15 +62,17 @@ def local_head(num_cpus: int = HEAD_CPUS, temp_dir: Path | None = None) -> Itera
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
     port, dash = free_port(), free_port()
     address = f"http://127.0.0.1:{dash}"
+    # The head's own output (and its shutdown noise on SIGTERM) goes to a log, named if it fails to start.
+    log = tempfile.NamedTemporaryFile(prefix="talon-ray-head-", suffix=".log", delete=False)
     # `--block` keeps the head's processes under this one, so stopping it stops this head only (`ray stop`
     # would stop every Ray on the machine).
     head = subprocess.Popen([str(BIN / "ray"), "start", "--head", "--block", "--node-ip-address=127.0.0.1",
                              f"--port={port}", f"--num-cpus={num_cpus}", "--num-gpus=0", "--include-dashboard=true",
                              "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--disable-usage-stats",
                              *([f"--temp-dir={temp_dir}"] if temp_dir else [])],
-                            env=env, start_new_session=True, stdout=subprocess.DEVNULL)
+                            env=env, start_new_session=True, stdout=log, stderr=subprocess.STDOUT)
     try:
-        wait_for_jobs_api(address, head)
+        wait_for_jobs_api(address, head, log.name)
         yield Head(address=f"127.0.0.1:{port}", dashboard=address)
     finally:
         os.killpg(head.pid, signal.SIGTERM)
@@ -77,6 +80,7 @@ def local_head(num_cpus: int = HEAD_CPUS, temp_dir: Path | None = None) -> Itera
             head.wait(timeout=60)
         except subprocess.TimeoutExpired:
             os.killpg(head.pid, signal.SIGKILL)
+        log.close()
 
 
 def submit(address: str, working_dir: Path, entrypoint: list[str]) -> int:
