@@ -34,8 +34,8 @@ from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
 from talon.inference import PoseEstimator
+from talon.model_source import random_init_checkpoint
 from talon.serve.deployment import response_body
-from talon.serve.model_source import random_init_checkpoint
 from talon.serve.requests import decode_image
 
 PRESETS = {"tiny": ("tiny_cpu", {}), "vits16": ("vits16_paper", {"data.image_size": 512})}

@@ -63,6 +63,12 @@ def _train(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from talon.evaluate.cli import run
+
+    return run(args)
+
+
 def _serve(args: argparse.Namespace) -> int:
     from talon.serve.cli import run
 
@@ -120,6 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="the ablation table of a sweep from its MLflow runs (markdown, CSV, plot)")
     add_report_arguments(p)
     p.set_defaults(func=run_report_command)
+
+    from talon.evaluate.cli import add_arguments as add_evaluate_arguments
+
+    p = sub.add_parser("evaluate", help="a model on a dataset split: per-frame CSV, summary, plots, MLflow run")
+    add_evaluate_arguments(p, actors=0)
+    p.set_defaults(func=_evaluate)
 
     from talon.serve.cli import add_arguments as add_serve_arguments
 

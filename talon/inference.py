@@ -109,23 +109,38 @@ class PoseEstimator:
         self.predict(np.zeros((1, self.clip_len, self.size, self.size, 3), np.uint8))
         return time.perf_counter() - start
 
-    async def _keypoints(self, images: Sequence[np.ndarray], crops: Sequence[CropTransform], predict: Predict,
-                         timings: dict[str, float]) -> ModelOutput:
-        """Per-frame model outputs `(n, K, 2)`, `(n, K)` for `n` frames seen through `crops`, in windows of T."""
-        start = time.perf_counter()
+    def _clips(self, images: Sequence[np.ndarray], crops: Sequence[CropTransform]
+               ) -> tuple[np.ndarray, list[tuple[list[int], list[bool]]]]:
+        """`n` frames seen through `crops` -> model input `clips (W, T, S, S, 3)` and its `clip_windows`."""
         warped = np.stack([crop.warp(image) for crop, image in zip(crops, images, strict=True)])  # (n, S, S, 3)
         windows = clip_windows(len(images), self.clip_len)
-        clips = warped[np.array([frames for frames, _ in windows])]  # (W, T, S, S, 3)
-        start = _add_time(timings, "crop", start)
-        out = await predict(clips)
-        _add_time(timings, "model", start)
-        coords = np.empty((len(images), *out.coords.shape[2:]), np.float32)
-        confidence = np.empty((len(images), out.confidence.shape[2]), np.float32)
+        return warped[np.array([frames for frames, _ in windows])], windows
+
+    @staticmethod
+    def _per_frame(out: ModelOutput, windows: list[tuple[list[int], list[bool]]], n: int) -> ModelOutput:
+        """Window outputs `(W, T, K, 2)`, `(W, T, K)` -> per-frame `(n, K, 2)`, `(n, K)` from each frame's owner."""
+        coords = np.empty((n, *out.coords.shape[2:]), np.float32)
+        confidence = np.empty((n, out.confidence.shape[2]), np.float32)
         for w, (frames, counted) in enumerate(windows):
             for i, (f, owns) in enumerate(zip(frames, counted, strict=True)):
                 if owns:
                     coords[f], confidence[f] = out.coords[w, i], out.confidence[w, i]
         return ModelOutput(coords=coords, confidence=confidence)
+
+    async def _keypoints(self, images: Sequence[np.ndarray], crops: Sequence[CropTransform], predict: Predict,
+                         timings: dict[str, float]) -> ModelOutput:
+        """Per-frame model outputs `(n, K, 2)`, `(n, K)` for `n` frames seen through `crops`, in windows of T."""
+        start = time.perf_counter()
+        clips, windows = self._clips(images, crops)
+        start = _add_time(timings, "crop", start)
+        out = await predict(clips)
+        _add_time(timings, "model", start)
+        return self._per_frame(out, windows, len(images))
+
+    def predict_keypoints(self, images: Sequence[np.ndarray], crops: Sequence[CropTransform]) -> ModelOutput:
+        """`_keypoints` with the model run in this thread: normalised `coords (n, K, 2)`, `confidence (n, K)`."""
+        clips, windows = self._clips(images, crops)
+        return self._per_frame(self.predict(clips), windows, len(images))
 
     def crops_from_keypoints(self, coords: np.ndarray, crops: Sequence[CropTransform], camera: Camera
                              ) -> list[CropTransform]:

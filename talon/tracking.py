@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from mlflow.entities import Metric, Param, RunStatus
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 MAX_PARAM_LENGTH = 6000
@@ -84,6 +85,19 @@ def ensure_run(store: Store, experiment_id: str, run_name: str, tags: Mapping[st
     if parent_run_id:
         all_tags["mlflow.parentRunId"] = parent_run_id
     return client.create_run(experiment_id, run_name=run_name, tags=all_tags).info.run_id
+
+
+def new_run(store: Store, experiment_id: str, run_name: str, tags: Mapping[str, str]) -> str:
+    """A new run (for one-shot work such as an evaluation: a rerun is another run, not a continuation)."""
+    return store.client().create_run(experiment_id, run_name=run_name, tags=dict(tags)).info.run_id
+
+
+def run_experiment(store: Store, run_id: str) -> str | None:
+    """The experiment id of run `run_id`, or None when this store has no such run."""
+    try:
+        return store.client().get_run(run_id).info.experiment_id
+    except MlflowException:
+        return None
 
 
 def log_params(store: Store, run_id: str, params: Mapping[str, Any]) -> None:

@@ -24,7 +24,7 @@ from ray import serve
 from ray.serve import Application
 
 from talon.inference import ModelOutput, PoseEstimate, PoseEstimator
-from talon.serve.model_source import resolve_model
+from talon.model_source import resolve_model
 from talon.serve.options import ServeOptions
 from talon.serve.requests import Limits, RequestError, parse_pose_request
 from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseResponse

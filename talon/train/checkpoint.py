@@ -7,6 +7,8 @@
     config.yaml     the resolved config
     keypoints.json  the 3D keypoint model the heads were trained for (pose recovery needs it; a different
                     one at evaluation time is an error)
+    tracking.json   the MLflow run that trained it (`tracking_uri`, `run_id`), written by the driver into the
+                    checkpoints it logs, so an evaluation of the folder links back to its training run
 
 A folder is written under a temporary name and renamed, so a crash never leaves a half checkpoint.
 """
@@ -26,6 +28,8 @@ from talon.config import TalonConfig, dump_yaml, from_yaml_text, merge
 from talon.data.formats.base import KeypointModel
 from talon.io import atomic_write_json, atomic_write_text, replace_dir
 from talon.model.talon import TalonModel, build_model
+
+TRACKING_FILE = "tracking.json"
 
 
 class CheckpointError(ValueError):
@@ -80,6 +84,16 @@ def read_config(folder: Path, overrides: dict[str, Any] | None = None) -> TalonC
 
 def read_keypoints(folder: Path) -> KeypointModel:
     return KeypointModel.from_json(_require(folder, "keypoints.json"))
+
+
+def write_tracking(folder: Path, tracking_uri: str, run_id: str) -> None:
+    atomic_write_json(Path(folder) / TRACKING_FILE, {"tracking_uri": tracking_uri, "run_id": run_id})
+
+
+def read_tracking(folder: Path) -> dict | None:
+    """`{tracking_uri, run_id}` of the training run, or None for a folder no driver logged."""
+    path = Path(folder) / TRACKING_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def read_state(folder: Path) -> tuple[TrainState, dict]:

@@ -30,7 +30,7 @@ from talon.tracking import (
     register_model,
     set_tags,
 )
-from talon.train.checkpoint import read_state
+from talon.train.checkpoint import read_state, write_tracking
 from talon.train.loop import train_loop_per_worker
 
 DEFAULT_EXPERIMENT = "talon"
@@ -155,6 +155,8 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     state, _ = read_state(latest_dir)
     curves = training_curves(state.history, Path(job.workdir) / "plots" / f"{job.run_name}-curves.png", job.run_name)
     log_artifact(store, run_id, curves, "plots")
+    for folder in {best_dir, latest_dir}:
+        write_tracking(folder, store.tracking_uri, run_id)
     log_artifact(store, run_id, best_dir, "checkpoint")
     log_artifact(store, run_id, best_dir / "config.yaml", "config")
     set_tags(store, run_id, {"best_epoch": str(read_state(best_dir)[0].epoch),

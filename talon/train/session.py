@@ -19,5 +19,7 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
         ray.init(log_to_driver=True)
     else:
         # The dashboard serves the state API that Ray Train's controller polls; bind it to loopback.
-        ray.init(num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1", log_to_driver=True,
-                 _node_ip_address="127.0.0.1")
+        # `address="local"`: always a new instance, never a `ray start` cluster that /tmp/ray names (possibly
+        # one that died and left the file behind).
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1",
+                 log_to_driver=True, _node_ip_address="127.0.0.1")

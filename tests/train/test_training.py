@@ -8,6 +8,8 @@ import pytest
 import torch
 
 from talon.config import load_config
+from talon.evaluate.job import EvalJob, predict_local, run_evaluation
+from talon.inference import PoseEstimator
 from talon.train.checkpoint import load_model, read_state
 from talon.train.driver import TrainJob, fit, start_tracking
 
@@ -19,6 +21,10 @@ def _job(workdir: Path, data: Path, name: str, epochs: int = 2, **kwargs) -> Tra
     cfg = load_config("tiny_cpu", [f"optim.epochs={epochs}", "optim.warmup_epochs=1", "train.num_workers=2",
                                    "optim.lr=1e-3"])
     return TrainJob(cfg=cfg, workdir=workdir, data=data, format="spades", run_name=name, **kwargs)
+
+
+def _predict_local(source, dataset):
+    return predict_local(PoseEstimator.from_checkpoint(source.folder), dataset, "gt")
 
 
 def _weights(folder: Path) -> dict[str, torch.Tensor]:
@@ -45,6 +51,16 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlf
     assert client.get_model_version_by_alias("talon", "champion").run_id == run_id
     model, cfg, keypoints = load_model(outcome.best_checkpoint)
     assert not model.training and cfg.model.adapter.depth == 2 and len(keypoints.names) >= 8
+
+    # Evaluating the registered model on the validation split with ground-truth crops is the training loop's own
+    # validation: the same metrics as the best epoch's, and the evaluation run is nested under the training run.
+    result = run_evaluation(EvalJob(model="models:/talon@champion", data=tiny_dataset, format="spades", split="val",
+                                    out=tmp_path / "eval", workdir=tmp_path), _predict_local)
+    best = next(row for row in outcome.history if row["epoch"] == read_state(outcome.best_checkpoint)[0].epoch)
+    for key in ("E_P", "E_R_deg", "E_t_norm"):
+        assert result.summary[key] == pytest.approx(best[f"val/{key}"], rel=1e-3), key
+    evaluation = client.get_run(result.run_id)
+    assert evaluation.data.tags["mlflow.parentRunId"] == run_id and result.summary["training_run_id"] == run_id
 
 
 def test_resume_continues_exactly_where_it_stopped(ray_head, tiny_dataset, tmp_path):

@@ -21,23 +21,26 @@ import torch
 from talon.config import TalonConfig
 from talon.data.formats.base import KeypointModel
 from talon.model.talon import build_model
-from talon.train.checkpoint import CheckpointError, TrainState, save_checkpoint
+from talon.train.checkpoint import CheckpointError, TrainState, read_tracking, save_checkpoint
 
 DEFAULT_CACHE = Path.home() / ".cache" / "talon" / "models"
 
 
 @dataclass(frozen=True)
 class ModelSource:
-    """The checkpoint `folder` of `uri`, with the registry `name` and `version` (None outside the registry)."""
+    """The checkpoint `folder` of `uri`, with the registry `name` and `version` (None outside the registry) and
+    the MLflow `run_id` that trained it (from the registry version, a `runs:/` URI or the folder's
+    `tracking.json`; None when unknown)."""
 
     uri: str
     folder: Path
     name: str
     version: str | None
+    run_id: str | None = None
 
 
-def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str]:
-    """`models:/name@alias` or `models:/name/version` -> (name, version, the version's artifact URI)."""
+def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str, str | None]:
+    """`models:/name@alias` or `models:/name/version` -> (name, version, the version's artifact URI, its run)."""
     from mlflow.tracking import MlflowClient
 
     ref = uri.removeprefix("models:/").strip("/")
@@ -50,7 +53,8 @@ def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str
         if not version.isdigit():
             raise ValueError(f"model {uri!r}: expected models:/<name>@<alias> or models:/<name>/<version>")
     # The version's own source URI: `models:/` downloads would consult the process-wide registry URI instead.
-    return name, version, client.get_model_version_download_uri(name, version)
+    run_id = client.get_model_version(name, version).run_id or None
+    return name, version, client.get_model_version_download_uri(name, version), run_id
 
 
 def _checkpoint_in(folder: Path) -> Path:
@@ -79,22 +83,29 @@ def _download(artifact_uri: str, target: Path, tracking_uri: str | None) -> Path
     return _checkpoint_in(target)
 
 
+def _folder_run(folder: Path) -> str | None:
+    tracking = read_tracking(folder)
+    return tracking["run_id"] if tracking else None
+
+
 def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | None = None) -> ModelSource:
     """A local checkpoint folder for `uri`; `tracking_uri` defaults to `MLFLOW_TRACKING_URI`."""
     tracking_uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
     cache = Path(cache_dir) if cache_dir else DEFAULT_CACHE
     if uri.startswith("models:/"):
-        name, version, source = _registry_version(uri, tracking_uri)
+        name, version, source, run_id = _registry_version(uri, tracking_uri)
         key = hashlib.sha256(f"{tracking_uri}|{name}|{version}".encode()).hexdigest()[:12]
         folder = _download(source, cache / f"{name}-v{version}-{key}", tracking_uri)
-        return ModelSource(uri=uri, folder=folder, name=name, version=version)
+        return ModelSource(uri=uri, folder=folder, name=name, version=version, run_id=run_id)
     if Path(uri).is_dir():
-        folder = Path(uri).resolve()
-        return ModelSource(uri=uri, folder=_checkpoint_in(folder), name=folder.name, version=None)
+        folder = _checkpoint_in(Path(uri).resolve())
+        return ModelSource(uri=uri, folder=folder, name=folder.name, version=None, run_id=_folder_run(folder))
     if "://" in uri or uri.startswith("runs:/"):
         key = hashlib.sha256(f"{tracking_uri}|{uri}".encode()).hexdigest()[:12]
-        return ModelSource(uri=uri, folder=_download(uri, cache / f"artifacts-{key}", tracking_uri),
-                           name=uri.rstrip("/").rsplit("/", 1)[-1], version=None)
+        folder = _download(uri, cache / f"artifacts-{key}", tracking_uri)
+        run_id = uri.removeprefix("runs:/").split("/", 1)[0] if uri.startswith("runs:/") else _folder_run(folder)
+        return ModelSource(uri=uri, folder=folder, name=uri.rstrip("/").rsplit("/", 1)[-1], version=None,
+                           run_id=run_id)
     raise ValueError(f"model {uri!r}: neither an MLflow model URI (models:/name@alias) nor a checkpoint folder")
 
 

@@ -1,0 +1,2 @@
+"""Evaluation of a trained model on a dataset split: predictions (`predict`), per-frame table and summary
+(`results`), plots (`plots`), the job with its MLflow run (`job`), Ray actors (`distributed`), CLI (`cli`)."""

@@ -1,0 +1,73 @@
+"""`talon evaluate` and `ray_jobs/evaluate.py`: the same arguments; `--actors 0` evaluates in this process,
+`--actors N` spreads the sequences over N model actors on Ray (the default of `ray_jobs/evaluate.py`)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from talon.config import parse_overrides
+from talon.data.formats import FORMATS
+from talon.evaluate.predict import CROP_MODES
+
+if TYPE_CHECKING:
+    from talon.data.formats.base import Dataset
+    from talon.evaluate.predict import SequencePrediction
+    from talon.model_source import ModelSource
+
+
+def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
+    p.add_argument("--model", required=True,
+                   help="checkpoint folder or MLflow URI: models:/talon@champion, models:/talon/3, runs:/ID/checkpoint")
+    p.add_argument("--data", required=True, type=Path, help="dataset root (its camera is used: cross-domain works)")
+    p.add_argument("--format", default="spades", choices=FORMATS)
+    p.add_argument("--split", default="test")
+    p.add_argument("--crop", default="gt", choices=CROP_MODES,
+                   help="gt: around the label box (the paper's protocol); full: found on the full frame; "
+                        "tracking: following the previous window's prediction")
+    p.add_argument("--out", type=Path,
+                   help="output folder (default: <workdir>/evaluations/<model>_<data>_<split>_<crop>)")
+    p.add_argument("--workdir", type=Path, default=Path("work"), help="holds mlflow.db and mlartifacts/")
+    p.add_argument("--backbone-weights", help="where the backbone file is now, if it moved since training")
+    p.add_argument("--no-mlflow", action="store_true", help="write the folder only, log no MLflow run")
+    p.add_argument("--actors", type=int, default=actors, help="model actors on Ray (0: evaluate in this process)")
+    p.add_argument("--cpus-per-actor", type=float, default=1.0)
+
+
+def run(args: argparse.Namespace) -> int:
+    from talon.evaluate.job import EvalJob, predict_local, run_evaluation
+    from talon.inference import PoseEstimator
+    from talon.tracking import Store
+
+    if args.actors < 0:
+        raise ValueError(f"--actors: expected 0 or more, got {args.actors}")
+    overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] if args.backbone_weights else [])
+    job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
+                  out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow)
+    if args.actors:
+        from talon.evaluate.distributed import predict_on_ray
+        from talon.train.session import connect
+
+        connect()
+        tracking_uri = Store.for_workdir(args.workdir).tracking_uri
+
+        def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
+            return predict_on_ray(job, dataset, tracking_uri, args.actors, args.cpus_per_actor)
+    else:
+        def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
+            return predict_local(PoseEstimator.from_checkpoint(source.folder, overrides), dataset, job.crop)
+
+    result = run_evaluation(job, predict)
+    print((result.out / "summary.md").read_text())
+    print(f"per-frame CSV, summary and plots: {result.out}")
+    if result.run_id:
+        print(f"MLflow evaluation run {result.run_id} in {Store.for_workdir(args.workdir).tracking_uri}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ray_jobs/evaluate.py", description="Evaluate a TALON model on Ray.")
+    add_arguments(parser, actors=2)
+    return run(parser.parse_args(argv))

@@ -1,0 +1,75 @@
+"""`talon evaluate` in process and `ray_jobs/evaluate.py` through `ray job submit` give the same results; a
+dataset with another camera is evaluated without retraining."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+import torch
+
+from talon.cli import main as talon_main
+from talon.config import load_config
+from talon.data.formats import read_dataset
+from talon.data.formats.base import KeypointModel
+from talon.data.synthetic import SynthConfig, generate
+from talon.model_source import random_init_checkpoint
+from talon.train.head import BIN, ray_env
+
+REPO = Path(__file__).resolve().parents[2]
+SHARPEN = 100.0  # scales the random heatmap head so keypoints depend on the image and PnP succeeds
+
+
+@pytest.fixture(scope="module")
+def model(tiny_dataset, tmp_path_factory) -> Path:
+    """An untrained tiny model whose random keypoints are image-dependent (so the comparison is not trivial)."""
+    keypoints = KeypointModel.from_json(tiny_dataset / "keypoints.json")
+    folder = random_init_checkpoint(tmp_path_factory.mktemp("sharp") / "checkpoint", load_config("tiny_cpu"),
+                                    keypoints)
+    state = torch.load(folder / "model.pt", weights_only=True)
+    state["decoder.head.weight"] = state["decoder.head.weight"] * SHARPEN
+    torch.save(state, folder / "model.pt")
+    return folder
+
+
+def _frames(out: Path) -> list[dict[str, str]]:
+    with (out / "per_frame.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_ray_job_and_in_process_evaluation_agree(ray_head, model, tiny_dataset, tmp_path):
+    common = ["--model", str(model), "--data", str(tiny_dataset), "--format", "spades", "--split", "train",
+              "--crop", "tracking"]
+    assert talon_main(["evaluate", *common, "--out", str(tmp_path / "local"), "--workdir", str(tmp_path / "w")]) == 0
+    cmd = [str(BIN / "ray"), "job", "submit", "--address", ray_head.dashboard, "--working-dir", str(REPO), "--",
+           "python", "ray_jobs/evaluate.py", *common, "--out", str(tmp_path / "ray"), "--workdir",
+           str(tmp_path / "w-ray"), "--actors", "2", "--cpus-per-actor", "1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=REPO, env=ray_env())
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "| ADD-0.1d | overall | near | medium | far |" in done.stdout
+
+    local, remote = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("local", "ray"))
+    assert local["failures"] < local["frames"]  # real poses, not all worst-pose placeholders
+    for key in ("frames", "failures", "E_t_norm", "E_R_deg", "E_P", "E_P_speedplus", "ADD_0.1d", "E_R_deg_median"):
+        assert remote[key] == pytest.approx(local[key], rel=1e-6, abs=1e-9), key
+    assert remote["per_sequence"].keys() == local["per_sequence"].keys()
+    rows = {name: _frames(tmp_path / name) for name in ("local", "ray")}
+    assert [(r["sequence"], r["frame"]) for r in rows["ray"]] == [(r["sequence"], r["frame"]) for r in rows["local"]]
+    assert [r["pnp_ok"] for r in rows["ray"]] == [r["pnp_ok"] for r in rows["local"]]
+
+
+def test_a_dataset_with_another_camera_is_evaluated_with_its_own_camera(model, tmp_path, capsys):
+    other = tmp_path / "other"
+    generate(other, SynthConfig(format="spades", sequences=2, frames=10, width=256, height=192, focal=210.0, seed=11,
+                                earth_rate=1.0, star_density=2000.0))
+    out = tmp_path / "eval"
+    assert talon_main(["evaluate", "--model", str(model), "--data", str(other), "--split", "train", "--out", str(out),
+                       "--workdir", str(tmp_path / "w"), "--crop", "full"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == read_dataset(other, "spades", "train").num_frames > 0 and summary["crop"] == "full"
+    rows = _frames(out)
+    assert rows and all(r["image"].startswith(str(other)) for r in rows)
+    assert "per-frame CSV, summary and plots" in capsys.readouterr().out

@@ -1,0 +1,129 @@
+"""The evaluation job: output files, plots, the MLflow run linked to its training run, refused inputs."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from oracle import Oracle
+
+from talon.config import load_config
+from talon.data.formats import read_dataset
+from talon.data.formats.base import KeypointModel
+from talon.evaluate.job import EvalJob, EvaluationError, check_keypoints, run_evaluation
+from talon.evaluate.predict import CropSpec, predict_sequence
+from talon.evaluate.results import CSV_COLUMNS
+from talon.model_source import random_init_checkpoint
+from talon.tracking import Store, children, ensure_experiment, ensure_run
+from talon.train.checkpoint import read_keypoints, write_tracking
+
+CFG = load_config("tiny_cpu")
+
+
+def oracle_predict(source, dataset):
+    points = dataset.keypoints.points
+    return [predict_sequence(s, Oracle(s, points), CropSpec.of(CFG.data), CFG.data.clip_len, points, "gt")
+            for s in dataset.sequences]
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_dataset, tmp_path_factory):
+    """A checkpoint of the tiny preset for the tiny dataset's keypoints whose training run is in `work`'s store."""
+    work = tmp_path_factory.mktemp("eval-work")
+    keypoints = KeypointModel.from_json(tiny_dataset / "keypoints.json")
+    folder = random_init_checkpoint(work / "checkpoint", CFG, keypoints)
+    store = Store.for_workdir(work)
+    run_id = ensure_run(store, ensure_experiment(store, "talon"), "tiny-train")
+    write_tracking(folder, store.tracking_uri, run_id)
+    return work, folder, run_id
+
+
+def _is_drawn_png(path: Path) -> bool:
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None or min(image.shape[:2]) < 200:
+        return False
+    colours = np.unique(image.reshape(-1, 3) // 16, axis=0)
+    return float(image.std()) > 10.0 and len(colours) > 20
+
+
+def test_the_outputs_of_an_exact_evaluation(trained, tiny_dataset):
+    work, folder, run_id = trained
+    job = EvalJob(model=str(folder), data=tiny_dataset, format="spades", split="train", out=work / "eval",
+                  workdir=work)
+    result = run_evaluation(job, oracle_predict)
+
+    with (result.out / "per_frame.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0][:len(CSV_COLUMNS)]) == CSV_COLUMNS
+    assert len(rows) - 1 == result.summary["frames"] > 0
+    body = [dict(zip(rows[0], r, strict=True)) for r in rows[1:]]
+    assert all(r["pnp_ok"] == "1" and float(r["E_R_deg"]) < 1e-4 for r in body)
+    assert float(body[0]["tz"]) == pytest.approx(float(body[0]["tz_gt"]), rel=1e-6)
+
+    saved = json.loads((result.out / "summary.json").read_text())
+    assert saved["ADD_0.1d"] == 1.0 and saved["failures"] == 0 and saved["E_P"] < 1e-6
+    assert saved["training_run_id"] == run_id and saved["crop"] == "gt"
+    assert set(saved["per_sequence"]) == {r["sequence"] for r in body}
+    markdown = (result.out / "summary.md").read_text()
+    assert "| E_P | 0.0000 | 0.0000 |" in markdown and "| ADD-0.1d | overall | near | medium | far |" in markdown
+
+    plots = sorted((result.out / "plots").glob("*.png"))
+    names = {p.name for p in plots}
+    assert {"qualitative.png", "error_vs_distance.png"} <= names
+    assert sum(n.startswith("trajectory_") for n in names) == len(saved["per_sequence"])
+    assert all(_is_drawn_png(p) for p in plots), [p.name for p in plots if not _is_drawn_png(p)]
+
+    store = Store.for_workdir(work)
+    client = store.client()
+    training = client.get_run(run_id)
+    runs = children(store, training.info.experiment_id, run_id)
+    assert [r.info.run_id for r in runs] == [result.run_id]
+    run = runs[0]
+    assert run.info.status == "FINISHED" and run.data.tags["talon.training_run_id"] == run_id
+    assert run.data.metrics["train/ADD_0.1d"] == 1.0 and run.data.metrics["train/E_R_deg"] < 1e-4
+    logged = {a.path for a in client.list_artifacts(result.run_id, "evaluation")}
+    assert {"evaluation/per_frame.csv", "evaluation/summary.json", "evaluation/plots"} <= logged
+
+
+def test_a_blank_plot_is_not_taken_for_a_drawn_one(tmp_path):
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((400, 600, 3), 255, np.uint8))
+    assert not _is_drawn_png(tmp_path / "blank.png")
+
+
+def test_a_folder_that_is_not_an_evaluation_is_never_replaced(trained, tiny_dataset, tmp_path):
+    work, folder, _ = trained
+    (tmp_path / "notes.txt").write_text("mine")
+    job = EvalJob(model=str(folder), data=tiny_dataset, format="spades", split="val", out=tmp_path, workdir=work,
+                  mlflow=False)
+    with pytest.raises(EvaluationError, match="not an earlier evaluation"):
+        run_evaluation(job, oracle_predict)
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+
+
+def test_another_keypoint_model_is_an_error_that_says_so(trained, tiny_dataset, tmp_path):
+    work, folder, _ = trained
+    other = tmp_path / "other"
+    shutil.copytree(tiny_dataset, other)
+    keypoints = json.loads((other / "keypoints.json").read_text())
+    keypoints["keypoints_3d"][0][0] += 0.05
+    (other / "keypoints.json").write_text(json.dumps(keypoints))
+    job = EvalJob(model=str(folder), data=other, format="spades", split="val", out=tmp_path / "eval", workdir=work)
+    with pytest.raises(EvaluationError, match="keypoint model mismatch.*differ from those the model .* was trained"):
+        run_evaluation(job, oracle_predict)
+    assert not (tmp_path / "eval").exists()
+    dataset = read_dataset(tiny_dataset, "spades", "val")
+    fewer = KeypointModel(points=dataset.keypoints.points[:-1], names=dataset.keypoints.names[:-1],
+                          diameter=dataset.keypoints.diameter)
+    with pytest.raises(EvaluationError, match=r"has 12 keypoints, the model M was trained with 13"):
+        check_keypoints(read_keypoints(folder), dataclasses.replace(dataset, keypoints=fewer), "M")
+
+
+def test_an_unknown_crop_mode_names_the_flag(trained, tiny_dataset):
+    with pytest.raises(EvaluationError, match="--crop 'bbox'"):
+        EvalJob(model=str(trained[1]), data=tiny_dataset, format="spades", split="val", crop="bbox")
