@@ -1,0 +1,5 @@
+"""Offline validation of the Kubernetes deployment in `deploy/k8s/` (`python -m talon.deploy.validate`).
+
+`crds` turns KubeRay's CustomResourceDefinitions into strict JSON Schemas, `checks` holds the project's own
+rules (security, the embedded Serve config, the RayJob's entrypoint) and `validate` walks the folder.
+"""
