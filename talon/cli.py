@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from talon.data.formats import FORMATS, read_dataset
@@ -146,15 +146,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def reporting_input_errors(prog: str, run: Callable[[], int]) -> int:
+    """`run()`, with an input error shown as `prog: error: ...` and exit status 2 instead of a traceback: every
+    input error of the project (ConfigError, DatasetError, ShardError, CameraError, ...) is a ValueError whose
+    message names the input."""
+    try:
+        return run()
+    except (ValueError, FileNotFoundError) as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    # Every input error of the project (ConfigError, DatasetError, ShardError, CameraError) is a ValueError
-    # whose message names the input; show it without a traceback.
-    try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"talon {args.command}: error: {err}", file=sys.stderr)
-        return 2
+    return reporting_input_errors(f"talon {args.command}", lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from talon.config import TalonConfig
 from talon.data.clips import clip_windows
 from talon.data.formats.base import KeypointModel
 from talon.geometry.camera import Camera
-from talon.geometry.crop import CropTransform, bbox_from_points, crop_from_bbox, full_frame_crop
+from talon.geometry.crop import CropTransform, crop_from_bbox, crops_around, full_frame_crop
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
 from talon.train.checkpoint import load_model
 
@@ -145,9 +145,7 @@ class PoseEstimator:
     def crops_from_keypoints(self, coords: np.ndarray, crops: Sequence[CropTransform], camera: Camera
                              ) -> list[CropTransform]:
         """Second-pass crops: the box of each frame's keypoints `coords (n, K, 2)` (normalised in `crops`)."""
-        uv = to_original_pixels(coords, crops)  # (n, K, 2) original pixels
-        return [crop_from_bbox(bbox_from_points(p, camera.width, camera.height), self.size, self.margin)
-                for p in uv]
+        return crops_around(to_original_pixels(coords, crops), camera.width, camera.height, self.size, self.margin)
 
     async def estimate(self, images: Sequence[np.ndarray], camera: Camera, boxes: np.ndarray | None = None,
                        predict: Predict | None = None) -> PoseEstimate:

@@ -41,20 +41,24 @@ class ModelSource:
 
 def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str, str | None]:
     """`models:/name@alias` or `models:/name/version` -> (name, version, the version's artifact URI, its run)."""
+    from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     ref = uri.removeprefix("models:/").strip("/")
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-    if "@" in ref:
-        name, alias = ref.split("@", 1)
-        version = str(client.get_model_version_by_alias(name, alias).version)
-    else:
-        name, _, version = ref.partition("/")
-        if not version.isdigit():
-            raise ValueError(f"model {uri!r}: expected models:/<name>@<alias> or models:/<name>/<version>")
-    # The version's own source URI: `models:/` downloads would consult the process-wide registry URI instead.
-    run_id = client.get_model_version(name, version).run_id or None
-    return name, version, client.get_model_version_download_uri(name, version), run_id
+    try:
+        if "@" in ref:
+            name, alias = ref.split("@", 1)
+            version = str(client.get_model_version_by_alias(name, alias).version)
+        else:
+            name, _, version = ref.partition("/")
+            if not version.isdigit():
+                raise ValueError(f"model {uri!r}: expected models:/<name>@<alias> or models:/<name>/<version>")
+        run_id = client.get_model_version(name, version).run_id or None
+        # The version's own source URI: `models:/` downloads would consult the process-wide registry URI.
+        return name, version, client.get_model_version_download_uri(name, version), run_id
+    except MlflowException as err:
+        raise ValueError(f"model {uri!r} in the registry of {tracking_uri}: {err.message}") from err
 
 
 def _checkpoint_in(folder: Path) -> Path:

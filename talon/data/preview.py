@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from talon.data.formats.base import Dataset, Frame
+from talon.data.formats.base import Dataset, Frame, read_image_rgb
 from talon.geometry.metrics import DEPTH_BINS, depth_bins
 from talon.io import atomic_write_bytes
 
@@ -41,7 +41,7 @@ def contact_sheet(ds: Dataset, path: Path, per_bin: int = 2, tile_width: int = 4
         tiles = []
         for i in sorted(picks):
             f = frames[i]
-            img = cv2.imread(str(f.image), cv2.IMREAD_COLOR)
+            img = cv2.cvtColor(read_image_rgb(f.image), cv2.COLOR_RGB2BGR)
             tile = draw_labels(img, f, f"{name} {f.t[2]:.1f} m")
             h = round(tile.shape[0] * tile_width / tile.shape[1])
             tiles.append(cv2.resize(tile, (tile_width, h), interpolation=cv2.INTER_AREA))

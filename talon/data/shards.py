@@ -24,13 +24,12 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from talon.data.formats.base import Dataset, KeypointModel, Sequence
+from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
 from talon.io import atomic_write_json, file_sha256, read_json
 
@@ -85,13 +84,8 @@ def _sequence_table(seq: Sequence, spec: ShardSpec, k: int) -> pa.Table:
     cam = seq.camera
     rows: dict[str, list] = {name: [] for name in schema(k).names}
     for f in seq.frames:
-        bgr = cv2.imread(str(f.image), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ShardError(f"{f.image}: cannot decode image")
-        if bgr.shape[:2] != (cam.height, cam.width):
-            raise ShardError(f"{f.image}: image is {bgr.shape[1]}x{bgr.shape[0]}, camera says {cam.width}x{cam.height}")
         crop: CropTransform = CROPS[spec.crop](f, cam, spec)
-        rgb = cv2.cvtColor(crop.warp(bgr), cv2.COLOR_BGR2RGB)
+        rgb = crop.warp(read_image_rgb(f.image, cam))
         rows["sequence"].append(seq.id)
         rows["frame"].append(f.index)
         rows["image"].append(rgb.tobytes())

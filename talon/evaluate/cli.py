@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from talon.config import parse_overrides
 from talon.data.formats import FORMATS
-from talon.evaluate.predict import CROP_MODES
+from talon.evaluate import CROP_MODES
 
 if TYPE_CHECKING:
     from talon.data.formats.base import Dataset
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         tracking_uri = Store.for_workdir(args.workdir).tracking_uri
 
         def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
-            return predict_on_ray(job, dataset, tracking_uri, args.actors, args.cpus_per_actor)
+            return predict_on_ray(job, source, dataset, tracking_uri, args.actors, args.cpus_per_actor)
     else:
         def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
             return predict_local(PoseEstimator.from_checkpoint(source.folder, overrides), dataset, job.crop)
@@ -70,4 +70,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ray_jobs/evaluate.py", description="Evaluate a TALON model on Ray.")
     add_arguments(parser, actors=2)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    from talon.cli import reporting_input_errors
+
+    return reporting_input_errors(parser.prog, lambda: run(args))

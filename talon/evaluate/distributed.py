@@ -22,7 +22,7 @@ from talon.data.formats.base import Dataset
 from talon.evaluate.job import EvalJob, predict_with
 from talon.evaluate.predict import SequencePrediction
 from talon.inference import PoseEstimator
-from talon.model_source import resolve_model
+from talon.model_source import ModelSource, resolve_model
 
 PER_FRAME = ("q", "t", "ok", "keypoints_px", "confidence", "reprojection_px", "crops")
 
@@ -48,14 +48,23 @@ class SequenceEvaluator:
         return out
 
 
-def predict_on_ray(job: EvalJob, dataset: Dataset, tracking_uri: str, actors: int, cpus_per_actor: float
-                   ) -> Iterable[SequencePrediction]:
-    """Every sequence of `dataset` through `actors` model actors; predictions in dataset order."""
+def actor_model(job: EvalJob, source: ModelSource) -> str:
+    """What the actors load: the registry version the driver resolved (an alias may move meanwhile), an
+    absolute checkpoint folder, or the URI as given."""
+    if source.version is not None:
+        return f"models:/{source.name}/{source.version}"
+    return str(Path(job.model).resolve()) if Path(job.model).is_dir() else job.model
+
+
+def predict_on_ray(job: EvalJob, source: ModelSource, dataset: Dataset, tracking_uri: str, actors: int,
+                   cpus_per_actor: float) -> Iterable[SequencePrediction]:
+    """Every sequence of `dataset` through `actors` model actors; predictions in dataset order. The actors
+    reach the tracking store at `tracking_uri` (on a cluster: an `http://` server, not a node's SQLite file)."""
     n = len(dataset.sequences)
     ds = ray.data.from_items([{"index": i} for i in range(n)], override_num_blocks=n).map_batches(
         SequenceEvaluator, batch_size=1, batch_format="numpy",
         compute=ray.data.ActorPoolStrategy(size=max(1, min(actors, n))), num_cpus=cpus_per_actor,
-        fn_constructor_kwargs={"model": str(Path(job.model).resolve()) if Path(job.model).is_dir() else job.model,
+        fn_constructor_kwargs={"model": actor_model(job, source),
                                "tracking_uri": tracking_uri, "data": str(Path(job.data).resolve()),
                                "fmt": job.format, "split": job.split, "crop": job.crop,
                                "overrides": dict(job.overrides), "threads": max(1, int(cpus_per_actor))})

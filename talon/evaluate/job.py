@@ -10,7 +10,9 @@ never replaced. The MLflow run is nested under the training run when the model's
 
 from __future__ import annotations
 
-import math
+import hashlib
+import json
+import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Mapping
@@ -23,9 +25,10 @@ from tqdm import tqdm
 
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, KeypointModel
+from talon.evaluate import CROP_MODES
 from talon.evaluate.plots import all_plots
-from talon.evaluate.predict import CROP_MODES, CropSpec, ModelKeypoints, SequencePrediction, predict_sequence
-from talon.evaluate.results import HEADLINE, frame_table, summary, write_csv, write_predictions, write_summary
+from talon.evaluate.predict import CropSpec, ModelKeypoints, SequencePrediction, predict_sequence
+from talon.evaluate.results import HEADLINE, finite, frame_table, summary, write_csv, write_predictions, write_summary
 from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
 from talon.io import replace_dir
@@ -72,6 +75,8 @@ class EvalJob:
 
 @dataclass(frozen=True)
 class EvalResult:
+    """Where the files went, the summary written to `summary.json`, and the MLflow run (None with no run)."""
+
     out: Path
     summary: dict
     run_id: str | None
@@ -107,21 +112,25 @@ def predict_local(estimator: PoseEstimator, dataset: Dataset, crop: str) -> Iter
 
 
 def _default_out(job: EvalJob, source: ModelSource, dataset: Dataset) -> Path:
-    model = source.name + (f"-v{source.version}" if source.version else "")
+    """`<workdir>/evaluations/<model>-<key>_<data>_<split>_<crop>`; the key tells apart models whose folders
+    share a name (every `runs:/<id>/checkpoint` is called `checkpoint`)."""
+    key = hashlib.sha256(f"{source.uri}|{source.version}|{source.run_id}|{source.folder}".encode()).hexdigest()[:8]
+    model = source.name + (f"-v{source.version}" if source.version else "") + f"-{key}"
     return Path(job.workdir) / "evaluations" / f"{model}_{Path(dataset.root).name}_{job.split}_{job.crop}"
 
 
+def _is_evaluation(folder: Path) -> bool:
+    try:
+        saved = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(saved, dict) and {"crop", "per_sequence", "frames"} <= saved.keys()
+
+
 def _check_out(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "summary.json").is_file())):
-        raise EvaluationError(f"--out {out}: exists and is not an earlier evaluation (no summary.json); "
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not _is_evaluation(out))):
+        raise EvaluationError(f"--out {out}: exists and is not an earlier evaluation (no evaluation summary.json); "
                               "refusing to replace it")
-
-
-def _finite(obj: Any) -> Any:
-    """NaN (an empty range bin) as JSON null."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    return None if isinstance(obj, float) and math.isnan(obj) else obj
 
 
 def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Iterable[SequencePrediction]]
@@ -139,7 +148,7 @@ def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Itera
     info = {"model": job.model, "model_version": source.version, "training_run_id": source.run_id,
             "data": str(Path(job.data).resolve()), "format": job.format, "split": job.split, "crop": job.crop,
             "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop}
-    result = _finite(summary(table, dataset.keypoints.diameter, info))
+    result = finite(summary(table, dataset.keypoints.diameter, info))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     try:
@@ -147,12 +156,19 @@ def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Itera
         write_predictions(table, tmp / "predictions.npz")
         write_summary(result, tmp)
         all_plots(table, dataset, tmp / "plots")
+        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the results are as readable as any new folder
         replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     run_id = log_evaluation(store, job, source, dataset, result, out) if job.mlflow else None
     return EvalResult(out=out, summary=result, run_id=run_id)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def eval_metrics(result: Mapping[str, Any], split: str) -> dict[str, float]:
@@ -176,7 +192,11 @@ def log_evaluation(store: Store, job: EvalJob, source: ModelSource, dataset: Dat
     log_params(store, run_id, {"model": job.model, "model_version": source.version, "data": result["data"],
                                "format": job.format, "split": job.split, "crop": job.crop,
                                "frames": result["frames"], "sequences": result["sequences"]})
-    log_metrics(store, run_id, eval_metrics(result, job.split), step=0)
-    log_artifact(store, run_id, out, "evaluation")
+    try:
+        log_metrics(store, run_id, eval_metrics(result, job.split), step=0)
+        log_artifact(store, run_id, out, "evaluation")
+    except BaseException:
+        end_run(store, run_id, "FAILED")
+        raise
     end_run(store, run_id)
     return run_id

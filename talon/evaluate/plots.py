@@ -11,14 +11,13 @@
 from __future__ import annotations
 
 import re
-from itertools import product
 from pathlib import Path
 
 import numpy as np
 
-from talon.data.formats.base import Dataset
-from talon.evaluate.predict import read_rgb
+from talon.data.formats.base import Dataset, read_image_rgb
 from talon.evaluate.results import FrameTable
+from talon.geometry.box import BOX_EDGES, box_corners
 from talon.geometry.camera import project
 from talon.geometry.metrics import DEPTH_BINS
 from talon.geometry.rotations import quat_to_matrix
@@ -33,6 +32,7 @@ def _safe(name: str) -> str:
 
 
 def trajectory(table: FrameTable, sequence: str, path: Path) -> Path:
+    """`Tx, Ty, Tz` predicted vs ground truth and `E_R_deg` (log axis) over the frames of `sequence`."""
     sel = table.sequence == sequence
     frames, ok = table.frame[sel], table.ok[sel]
     fig, axes = plt.subplots(4, 1, figsize=(8.0, 8.5), sharex=True)
@@ -57,15 +57,6 @@ def trajectory(table: FrameTable, sequence: str, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def _box_corners(points: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]]]:
-    """The 8 corners `(8, 3)` of the axis-aligned box of `points (K, 3)` and its 12 edges."""
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    corners = np.array([[hi[0] if a else lo[0], hi[1] if b else lo[1], hi[2] if c else lo[2]]
-                        for a, b, c in product((0, 1), repeat=3)])
-    edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
-    return corners, edges
-
-
 def _samples(table: FrameTable) -> list[tuple[str, int]]:
     """(bin name, row) of the frame of median distance in each non-empty range bin."""
     distance, bins = np.linalg.norm(table.t_gt, axis=1), table.depth_bin
@@ -78,20 +69,22 @@ def _samples(table: FrameTable) -> list[tuple[str, int]]:
 
 
 def qualitative(table: FrameTable, dataset: Dataset, path: Path) -> Path:
+    """Keypoints and the projected 3D box on the frame of median distance in each range bin, zoomed."""
     cameras = {s.id: s.camera for s in dataset.sequences}
     gt_2d = {(s.id, f.index): f.keypoints_2d for s in dataset.sequences for f in s.frames}
-    corners, edges = _box_corners(dataset.keypoints.points)
+    points = dataset.keypoints.points
+    corners = box_corners(points.min(axis=0), points.max(axis=0))  # (8, 3) the keypoint model's 3D box
     samples = _samples(table)
     fig, axes = plt.subplots(1, len(samples), figsize=(4.6 * len(samples), 4.9), squeeze=False)
     for ax, (name, row) in zip(axes[0], samples, strict=True):
         seq, camera = table.sequence[row], cameras[table.sequence[row]]
-        ax.imshow(read_rgb(table.image[row]))
+        ax.imshow(read_image_rgb(table.image[row]))
         for q, t, color, style in ((table.q_gt[row], table.t_gt[row], "cyan", "--"),
                                    (table.q[row], table.t[row], "orange", "-")):
             if color == "orange" and not table.ok[row]:
                 continue
             uv = project(corners, quat_to_matrix(q), t, camera)  # (8, 2)
-            for i, j in edges:
+            for i, j in BOX_EDGES:
                 ax.plot(uv[[i, j], 0], uv[[i, j], 1], style, color=color, lw=1.2)
         gt = gt_2d[(seq, int(table.frame[row]))]
         ax.scatter(gt[:, 0], gt[:, 1], s=22, facecolors="none", edgecolors="lime", lw=1.2, label="ground truth")
@@ -111,6 +104,7 @@ def qualitative(table: FrameTable, dataset: Dataset, path: Path) -> Path:
 
 
 def error_vs_distance(table: FrameTable, path: Path) -> Path:
+    """`E_t_norm` and `E_R_deg` of every frame against `||t||`, with each range bin's median."""
     distance, bins = np.linalg.norm(table.t_gt, axis=1), table.depth_bin
     fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.8), gridspec_kw={"wspace": 0.3})
     for ax, key in zip(axes, ("E_t_norm", "E_R_deg"), strict=True):

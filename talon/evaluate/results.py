@@ -2,8 +2,9 @@
 
 `per_frame.csv` starts with `CSV_COLUMNS` in that order (quaternions xyzw, metres, `pnp_ok` 0/1) and goes on
 with `distance` (`||t_gt||`, m), `depth_bin` (near / medium / far, WDR-6D's split of `tz_gt` over the whole
-evaluated set), `reprojection_px` (RMS over the keypoints PnP kept) and `image`. Metric definitions and the
-failed-pose convention are `talon.geometry.metrics`'.
+evaluated set), `reprojection_px` (RMS over the keypoints PnP kept) and `image`. A frame whose PnP failed has
+`pnp_ok` 0 and empty predicted pose, `ADD` and `reprojection_px` cells; its other errors are the worst pose's
+(metric definitions and that convention are `talon.geometry.metrics`').
 """
 
 from __future__ import annotations
@@ -80,11 +81,12 @@ def summary(table: FrameTable, diameter: float, info: Mapping[str, object]) -> d
 
 def _cell(value: object) -> str:
     if isinstance(value, float | np.floating):
-        return "" if math.isnan(value) else f"{value:.6g}"
+        return "" if math.isnan(value) else f"{value:.9g}"
     return str(value)
 
 
 def write_csv(table: FrameTable, path: Path) -> Path:
+    """`per_frame.csv`: `CSV_COLUMNS`, then `EXTRA_COLUMNS`; NaN (a failed frame's pose, its `ADD`) is empty."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(CSV_COLUMNS + EXTRA_COLUMNS)
@@ -105,6 +107,13 @@ def write_predictions(table: FrameTable, path: Path) -> Path:
                         ok=table.ok, keypoints_px=table.keypoints_px, confidence=table.confidence,
                         reprojection_px=table.reprojection_px, crops=table.crops)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def finite(obj: object) -> object:
+    """`obj` with NaN floats (an empty range bin, a metric of no frames) as None, for JSON."""
+    if isinstance(obj, Mapping):
+        return {k: finite(v) for k, v in obj.items()}
+    return None if isinstance(obj, float) and math.isnan(obj) else obj
 
 
 def _fmt(value: object, digits: int = 4) -> str:
@@ -129,5 +138,7 @@ def summary_markdown(s: Mapping) -> str:
 
 
 def write_summary(s: Mapping, folder: Path) -> tuple[Path, Path]:
+    """`summary.json` (NaN, an empty range bin, as null) and `summary.md` in `folder`."""
+    s = finite(s)
     return atomic_write_json(folder / "summary.json", s), atomic_write_text(folder / "summary.md",
                                                                             summary_markdown(s))

@@ -99,6 +99,12 @@ def bbox_from_points(uv: np.ndarray, width: int, height: int, mask: np.ndarray |
     return np.array([x0, y0, x1, y1])
 
 
+def crops_around(uv: np.ndarray, width: int, height: int, size: int, margin: float) -> list[CropTransform]:
+    """One crop per frame around its points `uv (n, K, 2)` (original pixels): the training box definition
+    (`bbox_from_points`, clipped to the `width x height` image) widened by `margin`."""
+    return [crop_from_bbox(bbox_from_points(p, width, height), size, margin) for p in np.asarray(uv)]
+
+
 def jitter_bbox(bbox: np.ndarray, rng: np.random.Generator, scale: float = 0.1, shift: float = 0.05) -> np.ndarray:
     """Training augmentation: scale the box by `1 + U(-scale, scale)` and shift its centre by
     `U(-shift, shift)` of its size on each axis, drawn from the seeded `rng`."""

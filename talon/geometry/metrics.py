@@ -80,9 +80,13 @@ def add_accuracy(add: np.ndarray, diameter: float, depth: np.ndarray, ok: np.nda
 
 def frame_metrics(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray,
                   ok: np.ndarray) -> dict[str, np.ndarray]:
-    """All per-frame metrics of `POSE_METRICS` (failed frames: the worst-pose values, `ADD` NaN)."""
+    """All per-frame metrics of `POSE_METRICS` (failed frames: the worst-pose values, `ADD` NaN). A failed
+    frame's `q`, `t` may be anything, NaN included (they are replaced before any arithmetic)."""
+    ok = np.atleast_1d(np.asarray(ok, bool))
+    q = np.where(ok[:, None], np.atleast_2d(q), [0.0, 0.0, 0.0, 1.0])
+    t = np.where(ok[:, None], np.atleast_2d(t), np.atleast_2d(t_gt))
     out = pose_errors(q_gt, t_gt, q, t, ok)
-    out["ADD"] = np.where(np.asarray(ok, bool), add_error(points, q_gt, t_gt, q, t), np.nan)
+    out["ADD"] = np.where(ok, add_error(points, q_gt, t_gt, q, t), np.nan)
     return out
 
 

@@ -87,6 +87,7 @@ def read_keypoints(folder: Path) -> KeypointModel:
 
 
 def write_tracking(folder: Path, tracking_uri: str, run_id: str) -> None:
+    """Record in `folder` the MLflow run that trained it (`tracking.json`)."""
     atomic_write_json(Path(folder) / TRACKING_FILE, {"tracking_uri": tracking_uri, "run_id": run_id})
 
 

@@ -127,3 +127,44 @@ def test_another_keypoint_model_is_an_error_that_says_so(trained, tiny_dataset, 
 def test_an_unknown_crop_mode_names_the_flag(trained, tiny_dataset):
     with pytest.raises(EvaluationError, match="--crop 'bbox'"):
         EvalJob(model=str(trained[1]), data=tiny_dataset, format="spades", split="val", crop="bbox")
+
+
+def first_frame_fails(source, dataset):
+    """Ground truth, except that every sequence's frame 0 gets all keypoints on one point (PnP fails)."""
+    points = dataset.keypoints.points
+
+    def failing(oracle: Oracle):
+        def keypoints(frames, crops):
+            out = oracle(frames, crops)
+            out.coords[[i for i, f in enumerate(frames) if f == 0]] = 0.0
+            return out
+        return keypoints
+
+    return [predict_sequence(s, failing(Oracle(s, points)), CropSpec.of(CFG.data), CFG.data.clip_len, points, "gt")
+            for s in dataset.sequences]
+
+
+def test_failed_frames_have_empty_pose_cells_and_count_as_the_worst_pose(trained, tiny_dataset):
+    work, folder, _ = trained
+    job = EvalJob(model=str(folder), data=tiny_dataset, format="spades", split="train", out=work / "failing",
+                  workdir=work, mlflow=False)
+    first = run_evaluation(job, oracle_predict)
+    result = run_evaluation(job, first_frame_fails)  # replaces the earlier evaluation in the same folder
+    assert result.out == first.out and result.summary["failures"] == result.summary["sequences"]
+    assert not [p for p in result.out.parent.iterdir() if p.name.startswith(".failing")]  # no temporary left
+    with (result.out / "per_frame.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    failed = [r for r in rows if r["frame"] == "0"]
+    assert failed and all(r["pnp_ok"] == "0" for r in failed)
+    assert all(r[c] == "" for r in failed for c in ("qx", "qy", "qz", "qw", "tx", "ty", "tz", "ADD", "reprojection_px"))
+    assert all(float(r["E_R_deg"]) == 180.0 and float(r["E_t_norm"]) == 1.0 for r in failed)
+    assert all(r["pnp_ok"] == "1" for r in rows if r["frame"] != "0")
+    n = len(rows)
+    assert result.summary["ADD_0.1d"] == pytest.approx((n - len(failed)) / n)
+
+
+def test_a_model_uri_the_registry_does_not_have_is_named(trained, tiny_dataset):
+    work, _, _ = trained
+    job = EvalJob(model="models:/talon@nowhere", data=tiny_dataset, format="spades", split="val", workdir=work)
+    with pytest.raises(ValueError, match="model 'models:/talon@nowhere' in the registry of sqlite"):
+        run_evaluation(job, oracle_predict)

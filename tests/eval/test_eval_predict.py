@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -13,11 +14,11 @@ from scipy.spatial.transform import Rotation
 
 from talon.config import load_config
 from talon.data.formats import read_dataset
-from talon.data.formats.base import Dataset, Frame, Sequence
+from talon.data.formats.base import Dataset, DatasetError, Frame, Sequence
 from talon.evaluate.predict import CropSpec, ModelKeypoints, predict_sequence
 from talon.evaluate.results import frame_table, summary
-from talon.geometry.camera import project
-from talon.geometry.crop import CropTransform, bbox_from_points, full_frame_crop
+from talon.geometry.camera import Camera, project
+from talon.geometry.crop import CropTransform, bbox_from_points, crop_from_bbox, full_frame_crop
 from talon.geometry.rotations import matrix_to_quat, quat_to_matrix
 from talon.inference import ModelOutput, PoseEstimator
 
@@ -114,11 +115,11 @@ def test_tracking_crops_follow_a_moving_target_from_the_images(tmp_path):
     assert rot["tracking"].max() < max(0.5, 1.5 * rot["gt"].max())  # as good as crops around the true box
 
 
-class FailingWindow:
-    """Ground-truth keypoints, except on the crop pass of the frames `bad`: every keypoint on one point (PnP
-    fails). Records each call as (frames, was it a full-frame pass)."""
+class Failing:
+    """Ground-truth keypoints, except on crop passes (not full-frame ones) over the frames `bad`: their
+    keypoints all on the crop centre (PnP fails). Records each call as (frames, was it a full-frame pass)."""
 
-    def __init__(self, oracle: Oracle, bad: tuple[int, ...]) -> None:
+    def __init__(self, oracle: Oracle, bad: set[int]) -> None:
         self.oracle, self.bad, self.calls = oracle, bad, []
 
     def __call__(self, frames, crops) -> ModelOutput:
@@ -126,20 +127,39 @@ class FailingWindow:
         full = crops[0] == full_frame_crop(camera.width, camera.height, crops[0].size)
         self.calls.append((tuple(frames), full))
         out = self.oracle(frames, crops)
-        if tuple(frames) == self.bad and not full:
-            return ModelOutput(coords=np.zeros_like(out.coords), confidence=out.confidence)
+        if not full:
+            for i, f in enumerate(frames):
+                if f in self.bad:
+                    out.coords[i] = 0.0
         return out
 
 
-def test_tracking_finds_the_target_again_after_a_failed_window(dataset):
+def test_tracking_finds_a_lost_target_again_in_the_same_window(dataset):
     sequence = dataset.sequences[0]
     points = dataset.keypoints.points
-    w0, w1, w2 = (tuple(range(i * T, (i + 1) * T)) for i in range(3))
-    source = FailingWindow(Oracle(sequence, points), bad=w1)
+    w0, w1, w2, w3 = (tuple(range(i * T, (i + 1) * T)) for i in range(4))
+    source = Failing(Oracle(sequence, points), bad=set(w1))
     pred = predict_sequence(sequence, source, SPEC, T, points, "tracking")
-    assert source.calls[:6] == [(w0, True), (w0, False), (w1, False), (w2, True), (w2, False),
-                                (tuple(range(3 * T, 4 * T)), False)]
+    # w1's tracked crop loses it; w1 is found again (and fails again here); w2 starts from a full-frame pass.
+    assert source.calls[:8] == [(w0, True), (w0, False), (w1, False), (w1, True), (w1, False), (w2, True),
+                                (w2, False), (w3, False)]
     assert not pred.ok[T:2 * T].any() and pred.ok[:T].all() and pred.ok[2 * T:].all()
+    assert np.isnan(pred.q[T:2 * T]).all() and np.isnan(pred.t[T:2 * T]).all()
+
+
+def test_a_failed_frame_does_not_steer_the_next_tracking_crops(dataset):
+    sequence = dataset.sequences[0]
+    points = dataset.keypoints.points
+    source = Failing(Oracle(sequence, points), bad={T + 3})  # the last frame of the second window
+    pred = predict_sequence(sequence, source, SPEC, T, points, "tracking")
+    assert [f for f in range(len(pred.ok)) if not pred.ok[f]] == [T + 3]
+    assert sum(full for _, full in source.calls) == 1  # 3 of 4 recovered: tracking goes on without re-detecting
+    for f in range(2 * T, 3 * T):  # crops extrapolated from the second window's good frames only
+        tracked = CropTransform.from_array(pred.crops[f], SPEC.size)
+        truth = crop_from_bbox(sequence.frames[f].bbox, SPEC.size, SPEC.margin)
+        assert tracked.scale == pytest.approx(truth.scale, rel=0.15), f
+        centre = np.array([(SPEC.size - 1) / 2] * 2)
+        assert np.linalg.norm(tracked.inverse(centre) - truth.inverse(centre)) < 0.15 * SPEC.size / truth.scale, f
 
 
 def test_a_model_trained_on_full_frames_sees_full_frames_in_every_mode(dataset):
@@ -157,3 +177,11 @@ def test_an_unknown_crop_mode_is_rejected(dataset):
     with pytest.raises(ValueError, match="crop mode 'box'"):
         predict_sequence(dataset.sequences[0], Oracle(dataset.sequences[0], dataset.keypoints.points), SPEC, T,
                          dataset.keypoints.points, "box")
+
+
+def test_an_image_of_another_size_than_the_camera_is_named(dataset):
+    sequence = dataset.sequences[0]
+    wide = dataclasses.replace(sequence, camera=Camera(K=sequence.camera.K, width=640, height=180))
+    estimator = PoseEstimator(BlobKeypoints(len(dataset.keypoints.points)), load_config("tiny_cpu"), KEYPOINTS)
+    with pytest.raises(DatasetError, match=r"000000\.jpg: image is 320x180, camera says 640x180"):
+        ModelKeypoints(estimator, wide)([0, 1, 2, 3], [full_frame_crop(640, 180, 128)] * 4)

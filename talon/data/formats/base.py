@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from talon.geometry.camera import Camera, in_image, project
@@ -84,6 +85,18 @@ class Dataset:
     @property
     def num_frames(self) -> int:
         return sum(len(s.frames) for s in self.sequences)
+
+
+def read_image_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
+    """An image file as RGB `uint8 (H, W, 3)`; unreadable, or (with `camera`) not the camera's size, is a
+    `DatasetError` naming the file."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DatasetError(f"{path}: cannot decode image (missing or not an image)")
+    if camera is not None and bgr.shape[:2] != (camera.height, camera.width):
+        h, w = bgr.shape[:2]
+        raise DatasetError(f"{path}: image is {w}x{h}, camera says {camera.width}x{camera.height}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def read_json(path: Path) -> dict:

@@ -6,13 +6,13 @@ rotation are converted here and nowhere else."""
 
 from __future__ import annotations
 
-import itertools
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from talon.data.formats.base import Dataset, DatasetError, KeypointModel, Sequence, make_frame, read_json
+from talon.geometry.box import CORNER_BITS, box_corners
 from talon.geometry.camera import Camera, CameraError
 from talon.geometry.rotations import from_bop, matrix_to_quat
 
@@ -31,8 +31,8 @@ def box_keypoints(models_info: Path, obj_id: int) -> KeypointModel:
         diameter = float(info["diameter"]) * MM
     except KeyError as err:
         raise DatasetError(f"{models_info}: obj {obj_id}: missing key {err.args[0]!r}") from err
-    corners = np.array([lo + size * np.array(c) for c in itertools.product((0, 1), repeat=3)]) * MM
-    names = tuple(f"corner_{''.join('+' if b else '-' for b in c)}" for c in itertools.product((0, 1), repeat=3))
+    corners = box_corners(lo, lo + size) * MM
+    names = tuple(f"corner_{''.join('+' if b else '-' for b in c)}" for c in CORNER_BITS)
     return KeypointModel(points=corners, names=names, diameter=diameter)
 
 
