@@ -4,7 +4,9 @@
 2. start a local Ray head (dashboard on loopback);
 3. `ray job submit --working-dir . -- python ray_jobs/sweep.py --space search_spaces/smoke.yaml`: two tiny
    trials, ASHA, nested MLflow runs in the SQLite store of the work folder, the ablation table printed;
-4. stop the head.
+4. stop the head;
+5. `talon evaluate` the sweep's champion (`models:/talon@champion`) on the test split: per-frame CSV, summary,
+   trajectory / keypoint / error plots in `<workdir>/evaluations/champion-test`, an MLflow evaluation run.
 """
 
 from __future__ import annotations
@@ -32,4 +34,12 @@ def run_demo(workdir: Path, smoke_test: bool = False, fmt: str = "spades") -> in
                   *(["--smoke-test"] if smoke_test else [])]
     with local_head() as head:
         print(f"local Ray head: dashboard {head.dashboard}; submitting {' '.join(entrypoint)}", flush=True)
-        return submit(head.dashboard, REPO, entrypoint)
+        status = submit(head.dashboard, REPO, entrypoint)
+    if status != 0:
+        return status
+    from talon.cli import main as talon_main
+
+    evaluate = ["evaluate", "--model", "models:/talon@champion", "--data", str(root), "--format", fmt, "--split",
+                "test", "--workdir", str(workdir), "--out", str(workdir / "evaluations" / "champion-test")]
+    print(f"\ntalon {' '.join(evaluate)}", flush=True)
+    return talon_main(evaluate)
