@@ -1,7 +1,8 @@
 """Seconds per clip of the TALON model: forward and forward + backward, full model vs suffix only.
 
 Backbones ViT-S/16 and ViT-B/16 with RANDOM weights (the architecture, not the checkpoint, sets the cost),
-adapter depths L, fp32 and bf16 autocast. "suffix" starts from cached prefix tokens (the blocks before the
+adapter depths L, in the precisions asked for (default `auto`: what training would pick on this machine, see
+`talon.precision`; `fp32 bf16` measures both). "suffix" starts from cached prefix tokens (the blocks before the
 first adapter are skipped), as a training loop with a token cache would. Forward runs in `eval()` under
 `torch.no_grad()`; forward + backward runs in `train()` with the full loss (token loss on) and `backward()`.
 
@@ -23,13 +24,15 @@ import torch
 from talon.config import LossConfig, ModelConfig, load_config
 from talon.model import TalonModel, build_model
 from talon.model.losses import talon_loss
+from talon.precision import autocast, describe, resolve_precision
 
 NUM_KEYPOINTS = 11
+CPU = torch.device("cpu")
 PRESETS = {"vits16": "vits16_paper", "vitb16": "vitb16_paper", "tiny": "tiny_cpu"}
 
 
 def _precision(name: str) -> contextlib.AbstractContextManager:
-    return torch.autocast("cpu", dtype=torch.bfloat16) if name == "bf16" else contextlib.nullcontext()
+    return autocast(name, CPU)
 
 
 def _seconds(fn: Callable[[], None], repeats: int, warmup: int) -> float:
@@ -85,10 +88,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell")
     parser.add_argument("--backbones", nargs="+", default=["vits16", "vitb16"], choices=sorted(PRESETS))
     parser.add_argument("--depths", nargs="+", type=int, default=[2, 4, 8])
-    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    parser.add_argument("--precisions", nargs="+", default=["auto"], choices=["auto", "fp32", "bf16"])
     parser.add_argument("--modes", nargs="+", default=["full", "suffix"], choices=["full", "suffix"])
     parser.add_argument("--smoke-test", action="store_true", help="tiny config, 32 x 32, T = 2, one repeat")
     args = parser.parse_args(argv)
+    print(describe("auto", CPU))
+    args.precisions = list(dict.fromkeys(resolve_precision(p, CPU) for p in args.precisions))
     if args.smoke_test:
         args.size, args.frames, args.repeats, args.warmup = 32, 2, 1, 0
         args.backbones, args.depths = ["tiny"], [2]

@@ -13,8 +13,11 @@ import argparse
 import tempfile
 from pathlib import Path
 
+import torch
+
 from talon.config import load_config
 from talon.data.synthetic import SynthConfig, generate
+from talon.precision import describe
 from talon.train.driver import TrainJob, fit, start_tracking
 from talon.train.session import connect
 
@@ -48,7 +51,7 @@ def main() -> None:
         outcome = fit(job, *start_tracking(job))
     d = cfg.data
     print(f"{args.config}: S={d.image_size}, T={d.clip_len}, {args.workers} workers x {args.threads} threads, "
-          f"batch {cfg.train.batch_size}/worker, precision {cfg.optim.precision}")
+          f"batch {cfg.train.batch_size}/worker, {describe(cfg.optim.precision, torch.device('cpu'))}")
     print(f"{'epoch':>5} {'clips/s':>9} {'data wait':>10} {'train/loss':>11}")
     for row in outcome.history:
         print(f"{row['epoch']:5.0f} {row['train/clips_per_s']:9.2f} {100 * row['train/data_wait_frac']:9.1f}% "

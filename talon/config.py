@@ -116,7 +116,7 @@ class OptimConfig:
     warmup_epochs: int = 5
     epochs: int = 150
     grad_clip: float | None = None
-    precision: Literal["bf16", "fp32"] = "bf16"
+    precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 where native (talon.precision), else fp32
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@ windows, the last shifted back to end on the last frame. Each frame's pose comes
 A model trained on full frames (`data.crop: full`) gets the letterboxed full frames in one pass, boxes or not.
 
 The model runs wherever the caller says: `estimate` awaits a `predict` coroutine for every model call (Serve
-passes its cross-request batcher), and `estimate_sync` calls `predict` directly. bf16 autocast on CPU for the
-model (as in training), DSNT and PnP in float32 / float64.
+passes its cross-request batcher), and `estimate_sync` calls `predict` directly. The model runs in the config's
+`optim.precision` resolved for this host (`auto`: bf16 autocast only where bf16 is native), DSNT and PnP in
+float32 / float64.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from talon.data.formats.base import KeypointModel
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, crops_around, full_frame_crop
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
+from talon.precision import autocast, resolve_precision
 from talon.train.checkpoint import load_model
 
 CHECK_SIZE = 32  # side of the tiny input `self_check` runs (2 x 2 patches)
@@ -73,6 +74,8 @@ class PoseEstimator:
         self.size = cfg.data.image_size
         self.clip_len = cfg.data.clip_len
         self.margin = cfg.data.crop_margin
+        self.device = torch.device("cpu")
+        self.precision = resolve_precision(cfg.optim.precision, self.device)
 
     @classmethod
     def from_checkpoint(cls, folder: Path, overrides: dict[str, Any] | None = None) -> PoseEstimator:
@@ -80,16 +83,11 @@ class PoseEstimator:
         model, cfg, keypoints = load_model(Path(folder), overrides)
         return cls(model, cfg, keypoints)
 
-    def _autocast(self) -> Any:
-        if self.cfg.optim.precision == "bf16":
-            return torch.autocast(device_type="cpu", dtype=torch.bfloat16)
-        return nullcontext()
-
     @torch.no_grad()
     def predict(self, clips: np.ndarray) -> ModelOutput:
         """Model pass over `clips (N, T, S, S, 3)` uint8 RGB crops -> normalised keypoints and confidences."""
         x = torch.from_numpy(np.ascontiguousarray(clips)).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (N,T,3,S,S)
-        with self._autocast():
+        with autocast(self.precision, self.device):
             out = self.model(x)
         return ModelOutput(coords=out.coords.float().numpy(), confidence=out.confidence.float().numpy())
 

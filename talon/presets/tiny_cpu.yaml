@@ -19,7 +19,6 @@ data:
 optim:
   epochs: 8
   warmup_epochs: 1
-  precision: bf16
 train:
   batch_size: 2
   num_workers: 1

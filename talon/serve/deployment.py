@@ -145,7 +145,7 @@ class PoseService:
                 "input_size": self.estimator.size, "clip_len": self.estimator.clip_len,
                 "backbone": cfg.model.backbone.name,
                 "adapter": {"placement": cfg.model.adapter.placement, "depth": cfg.model.adapter.depth},
-                "precision": cfg.optim.precision, "max_frames": self.limits.max_frames,
+                "precision": self.estimator.precision, "max_frames": self.limits.max_frames,
                 "max_payload_bytes": self.limits.max_payload_bytes,
                 "crop_without_boxes": "full" if cfg.data.crop == "full" else "two-pass"}
 

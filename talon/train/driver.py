@@ -31,7 +31,7 @@ from talon.tracking import (
     set_tags,
 )
 from talon.train.checkpoint import read_state, write_tracking
-from talon.train.loop import train_loop_per_worker
+from talon.train.loop import RESOLVED_PRECISION_KEY, train_loop_per_worker
 
 DEFAULT_EXPERIMENT = "talon"
 MODEL_NAME = "talon"
@@ -85,6 +85,8 @@ class MlflowReportCallback(UserCallback):
     def after_report(self, run_context: Any, metrics: list[dict[str, Any]], checkpoint: Any) -> None:
         values = {k: v for k, v in metrics[0].items() if k != "epoch" and isinstance(v, (int, float))}
         log_metrics(self.store, self.run_id, values, step=int(metrics[0]["epoch"]))
+        if RESOLVED_PRECISION_KEY in metrics[0]:
+            log_params(self.store, self.run_id, {RESOLVED_PRECISION_KEY: metrics[0][RESOLVED_PRECISION_KEY]})
 
 
 def _score(metrics: dict[str, Any], metric: str, mode: str) -> float:

@@ -14,7 +14,6 @@ import os
 import tempfile
 import time
 from collections.abc import Iterator
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -33,9 +32,11 @@ from talon.geometry.metrics import frame_metrics, summarize
 from talon.model.losses import talon_loss, token_weight
 from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
+from talon.precision import autocast, describe, resolve_precision
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 
 EPOCHS_PER_STREAM = 10
+RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
 
@@ -46,12 +47,6 @@ def lr_factor(epoch: int, warmup_epochs: int, epochs: int) -> float:
         return (epoch + 1) / warmup_epochs
     progress = (epoch - warmup_epochs) / max(1, epochs - warmup_epochs)
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
-
-
-def _autocast(cfg: TalonConfig, device: torch.device):
-    if cfg.optim.precision == "bf16":
-        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
-    return nullcontext()
 
 
 def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
@@ -104,6 +99,9 @@ class Worker:
         ctx = ray.train.get_context()
         self.rank, self.world = ctx.get_world_rank(), ctx.get_world_size()
         self.device = ray.train.torch.get_device()
+        self.precision = resolve_precision(self.cfg.optim.precision, self.device)
+        if self.rank == 0:
+            print(describe(self.cfg.optim.precision, self.device), flush=True)
         self.keypoints = keypoint_model(read_manifest(self.train_dir))
         self.size = read_manifest(self.train_dir)["size"]
         torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
@@ -167,7 +165,7 @@ class Worker:
             waited += time.perf_counter() - before
             self._maybe_fail(epoch, step)
             clip, keypoints, visibility = _to_tensors(batch, self.device)
-            with _autocast(self.cfg, self.device):
+            with autocast(self.precision, self.device):
                 out = self.ddp(clip)
             terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok)
             self.optimizer.zero_grad(set_to_none=True)
@@ -198,7 +196,7 @@ class Worker:
         for _ in range(n_batches):
             batch = next(stream)
             clip, keypoints, visibility = _to_tensors(batch, self.device)
-            with _autocast(self.cfg, self.device):
+            with autocast(self.precision, self.device):
                 out = self.model(clip)
             # Padding clips and the overlap of a sequence's last window are not counted, in losses either.
             owned = visibility & torch.from_numpy(batch["counted"].copy()).to(self.device)[..., None]
@@ -231,7 +229,10 @@ class Worker:
                 folder = save_checkpoint(Path(tmp) / "checkpoint", self.model, self.optimizer, self.scheduler,
                                          self.state, self.cfg, self.keypoints, rng)
                 checkpoint = ray.train.Checkpoint.from_directory(str(folder))
-            ray.train.report(metrics, checkpoint=checkpoint, checkpoint_dir_name=f"epoch_{epoch:04d}")
+            # The precision `auto` resolved to on the workers' hardware travels as a string; the driver logs it
+            # as the MLflow param `RESOLVED_PRECISION_KEY`.
+            ray.train.report({**metrics, RESOLVED_PRECISION_KEY: self.precision}, checkpoint=checkpoint,
+                             checkpoint_dir_name=f"epoch_{epoch:04d}")
 
     def run(self) -> None:
         chunk_end = self.state.epoch + 1
