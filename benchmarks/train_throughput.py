@@ -4,8 +4,10 @@ consumed by training and the share of epoch time spent waiting for data, per epo
     python benchmarks/train_throughput.py --config tiny_cpu
     python benchmarks/train_throughput.py --config vits16_paper --size 512 --workers 1 --threads 2
 
-Random backbone weights and synthetic data (procedural spacecraft); the first epoch includes the stream's
-start-up, so read the later epochs for steady state."""
+The preset's backbone (tiny_cpu: the shipped stand-in) on synthetic data (procedural spacecraft, 24 sequences
+x 40 frames at 640 x 360 by default, so validation has unseen sequences to fall on); the first epoch includes
+the stream's start-up, so read the later epochs for steady state. Per epoch it prints the throughput and the
+train and validation heatmap losses."""
 
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     parser.add_argument("--epochs", type=int, default=3)
-    parser.add_argument("--sequences", type=int, default=5)
+    parser.add_argument("--sequences", type=int, default=24)
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--batch", type=int, help="clips per worker step (default: the preset's)")
     parser.add_argument("--smoke-test", action="store_true", help="tiny preset, 2 epochs, small data")
@@ -52,10 +54,10 @@ def main() -> None:
     d = cfg.data
     print(f"{args.config}: S={d.image_size}, T={d.clip_len}, {args.workers} workers x {args.threads} threads, "
           f"batch {cfg.train.batch_size}/worker, {describe(cfg.optim.precision, torch.device('cpu'))}")
-    print(f"{'epoch':>5} {'clips/s':>9} {'data wait':>10} {'train/loss':>11}")
+    print(f"{'epoch':>5} {'clips/s':>9} {'data wait':>10} {'train/loss':>11} {'val/loss_hm':>12} {'val/E_R_deg':>12}")
     for row in outcome.history:
         print(f"{row['epoch']:5.0f} {row['train/clips_per_s']:9.2f} {100 * row['train/data_wait_frac']:9.1f}% "
-              f"{row['train/loss']:11.4f}")
+              f"{row['train/loss']:11.4f} {row['val/loss_hm']:12.4f} {row['val/E_R_deg']:12.2f}")
 
 
 if __name__ == "__main__":

@@ -63,6 +63,12 @@ def _train(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _pretrain(args: argparse.Namespace) -> int:
+    from talon.train.pretrain import run
+
+    return run(args)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from talon.evaluate.cli import run
 
@@ -116,6 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train one run on Ray (local or the cluster of `ray job submit`)")
     add_train_arguments(p)
     p.set_defaults(func=_train)
+
+    from talon.train.pretrain import add_arguments as add_pretrain_arguments
+
+    p = sub.add_parser("pretrain", help="pretrain the stand-in DINOv3-architecture backbone on random spacecraft")
+    add_pretrain_arguments(p)
+    p.set_defaults(func=_pretrain)
 
     from talon.train.sweep_cli import add_report_arguments, add_sweep_arguments, run_report_command, run_sweep_command
 

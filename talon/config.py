@@ -26,7 +26,9 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class BackboneConfig:
     """Frozen DINOv3 ViT. Defaults: ViT-B/16 (D=768, 12 heads, 12 blocks). `weights=None` builds a randomly
-    initialised backbone (tests and the demo), otherwise a local official `.pth` or Hugging Face folder."""
+    initialised backbone (tests), otherwise a local official `.pth`, a Hugging Face folder, or `builtin:NAME`
+    (a stand-in shipped in `talon/backbones/`). `trainable=True` is the full fine-tune baseline: every backbone
+    weight gets a gradient (the paper argues against it: catastrophic forgetting on scarce data)."""
 
     name: str = "vitb16"
     embed_dim: int = 768
@@ -39,6 +41,7 @@ class BackboneConfig:
     layerscale_init: float = 1e-5
     layernorm_eps: float = 1e-5
     weights: str | None = None
+    trainable: bool = False
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,9 @@ class DecoderConfig:
 
     channels: int = 180
     temporal_kernel: int = 3
+    # The refinement gate `sigmoid(gamma)`: the paper's "gamma initialised to zero" opens it half (0.5) at the
+    # start; "mirroring alpha" reads as near identity, gamma = logit(alpha_init) = -6.9068 for alpha 1e-3.
+    gamma_init: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,7 @@ class TokenLossConfig:
     weight_start: float = 0.3
     weight_end: float = 0.1
     source: Literal["last", "mean"] = "last"
+    detach_prototype: bool = False  # eq. (5)'s mu as a fixed target (no gradient through it) or not
 
 
 @dataclass(frozen=True)
@@ -92,6 +99,10 @@ class LossConfig:
     hm_sigma: float = 2.0
     hm_sharpen: float = 1.5
     smooth_weight: float = 0.3
+    # L_smooth on the second differences of the predicted keypoints (`prediction`, the paper's words) or of
+    # the prediction's error (`error`: predicted minus ground-truth), which leaves true motion unpenalised:
+    # clip strides of up to 16 frames and per-frame crops give real acceleration in crop coordinates.
+    smooth_on: Literal["prediction", "error"] = "error"
     token: TokenLossConfig = field(default_factory=TokenLossConfig)
 
 
@@ -116,6 +127,8 @@ class OptimConfig:
     warmup_epochs: int = 5
     epochs: int = 150
     grad_clip: float | None = None
+    lr_step: Literal["epoch", "step"] = "step"  # schedule stepped per epoch or per iteration (talon.train.optim)
+    decay: Literal["all", "matrices"] = "matrices"  # matrices: no weight decay on biases, norms, alpha, gamma
     precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 where native (talon.precision), else fp32
 
 

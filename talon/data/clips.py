@@ -112,6 +112,9 @@ class ClipLoader:
         self.folder = Path(folder)
         manifest = read_manifest(self.folder)
         self.size = manifest["size"]
+        # One string width for every batch: Ray Data cannot concatenate blocks whose sequence-id tensors differ
+        # in width (`seq_999` next to `seq_1000`). A shard's file name holds its sequence id, so it bounds it.
+        self.id_dtype = f"U{max(len(entry['path']) for entry in manifest['files'])}"
         self.augment = augment
         self.seed = seed
 
@@ -128,7 +131,7 @@ class ClipLoader:
         cols = {name: np.asarray(table.column(name).to_pylist()) for name in
                 ("frame", "crop", "q", "t", "K", "dist", "image_size", "keypoints", "visibility")}
         cols["image"] = decode_images(table, self.size, path)
-        cols["sequence"] = np.asarray(table.column("sequence").to_pylist())
+        cols["sequence"] = np.asarray(table.column("sequence").to_pylist(), dtype=self.id_dtype)
         return cols
 
     def _augment(self, rows: dict[str, np.ndarray], rng: np.random.Generator) -> None:

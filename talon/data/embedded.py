@@ -6,7 +6,7 @@ from pathlib import Path
 
 from talon.data.synthetic import SynthConfig, generate
 
-DEMO = {"sequences": 12, "frames": 60, "width": 1280, "height": 720}
+DEMO = {"sequences": 48, "frames": 40, "width": 1280, "height": 720}
 SMOKE = {"sequences": 5, "frames": 24, "width": 320, "height": 180}
 
 

@@ -1,7 +1,7 @@
 """Temporal heatmap decoder (paper section 3.4).
 
     tokens (B, T, P, D) -> Linear D->C_m -> (B*T, C_m, Hp, Wp) -> conv3x3 + GELU -> 2x up        (2 Hp)
-    -> F + sigmoid(gamma) * TemporalRefine(F)    depthwise (k_t,1,1) Conv3d, pointwise Conv3d, gamma = 0
+    -> F + sigmoid(gamma) * TemporalRefine(F)    depthwise (k_t,1,1) Conv3d, pointwise Conv3d, gamma = gamma_init
     -> [2x up -> conv3x3 + GELU] x 2                                                            (8 Hp)
     -> 1x1 conv -> logits (B, T, K, 8 Hp, 8 Wp)
 Upsampling is bilinear (no parameters). Temporal convolutions zero-pad at the clip ends so frames stay aligned.
@@ -29,12 +29,13 @@ class TemporalRefine(nn.Module):
 
 
 class GatedTemporalRefine(nn.Module):
-    """`F + sigmoid(gamma) * TemporalRefine(F)` on per-frame maps `(B * T, C, H, W)`, gamma a scalar at 0."""
+    """`F + sigmoid(gamma) * TemporalRefine(F)` on per-frame maps `(B * T, C, H, W)`, gamma a scalar starting at
+    `gamma_init`."""
 
-    def __init__(self, channels: int, kernel: int) -> None:
+    def __init__(self, channels: int, kernel: int, gamma_init: float = 0.0) -> None:
         super().__init__()
         self.refine = TemporalRefine(channels, kernel)
-        self.gamma = nn.Parameter(torch.tensor(0.0))
+        self.gamma = nn.Parameter(torch.tensor(float(gamma_init)))
 
     def forward(self, x: Tensor, frames: int) -> Tensor:
         volume = unfold_time(x, frames).transpose(1, 2)  # (B, C, T, H, W)
@@ -54,7 +55,7 @@ class HeatmapDecoder(nn.Module):
         self.proj = nn.Linear(dim, c)
         self.stem = nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.GELU(),
                                   nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False))
-        self.temporal = GatedTemporalRefine(c, cfg.temporal_kernel)
+        self.temporal = GatedTemporalRefine(c, cfg.temporal_kernel, cfg.gamma_init)
         self.up = nn.Sequential(_up_stage(c), _up_stage(c))
         self.head = nn.Conv2d(c, num_keypoints, 1)
 

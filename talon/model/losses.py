@@ -65,11 +65,14 @@ def token_prior(keypoints: Tensor, grid: tuple[int, int], sigma: float) -> Tenso
     return torch.log_softmax(-d2 / (2.0 * sigma**2), dim=-1)
 
 
-def predicted_token_distribution(tokens: Tensor, log_q: Tensor, tau: float) -> Tensor:
+def predicted_token_distribution(tokens: Tensor, log_q: Tensor, tau: float, detach_prototype: bool = False) -> Tensor:
     """Log of eq. (6): softmax over patches of `<f_bar_p, mu_k> / tau` with the prototype of eq. (5),
-    `mu_k = normalize(sum_p q_k(p) f_bar_p)`. tokens `(N, P, D)`, log_q `(N, K, P)` -> `(N, K, P)`."""
+    `mu_k = normalize(sum_p q_k(p) f_bar_p)` (no gradient through `mu_k` with `detach_prototype`).
+    tokens `(N, P, D)`, log_q `(N, K, P)` -> `(N, K, P)`."""
     f_bar = F.normalize(tokens.float(), dim=-1)
     mu = F.normalize(log_q.exp() @ f_bar, dim=-1)  # (N, K, D)
+    if detach_prototype:
+        mu = mu.detach()
     return torch.log_softmax(mu @ f_bar.transpose(1, 2) / tau, dim=-1)
 
 
@@ -102,16 +105,19 @@ def token_loss(tokens: Tensor, keypoints: Tensor, visibility: Tensor, grid: tupl
     with torch.autocast(device_type=tokens.device.type, enabled=False):
         vis = fold_time(visibility)
         log_q = token_prior(fold_time(keypoints), grid, cfg.sigma)
-        log_q_hat = predicted_token_distribution(fold_time(tokens), log_q, cfg.tau)
+        log_q_hat = predicted_token_distribution(fold_time(tokens), log_q, cfg.tau, cfg.detach_prototype)
         align = alignment_loss(log_q, log_q_hat, vis)
         div = diversity_loss(log_q_hat.exp(), vis)
         return TokenLossTerms(total=align + cfg.w_div * div, align=align, div=div)
 
 
-def smoothness_loss(coords: Tensor, visibility: Tensor) -> Tensor:
-    """`L_smooth`: squared second differences `|k_{t+1} - 2 k_t + k_{t-1}|^2` of predicted trajectories
-    `(B, T, K, 2)`, averaged over triples of frames where the keypoint is visible in all three; 0 if T < 3."""
+def smoothness_loss(coords: Tensor, visibility: Tensor, target: Tensor | None = None) -> Tensor:
+    """`L_smooth`: squared second differences `|k_{t+1} - 2 k_t + k_{t-1}|^2` of trajectories `(B, T, K, 2)`,
+    averaged over triples of frames where the keypoint is visible in all three; 0 if T < 3. The trajectory is
+    the prediction `coords`, or its error `coords - target` when `target` is given."""
     c, v = coords.float(), visibility.float()
+    if target is not None:
+        c = c - target.float()
     accel = c[:, 2:] - 2.0 * c[:, 1:-1] + c[:, :-2]  # (B, T - 2, K, 2)
     mask = v[:, 2:] * v[:, 1:-1] * v[:, :-2]
     return _masked_mean(accel.pow(2).sum(-1), mask)
@@ -161,6 +167,6 @@ def talon_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: 
     hm = heatmap_loss(output.logits, keypoints, visibility, cfg.hm_sigma, cfg.hm_sharpen)
     zero = kp.new_zeros(())
     tok = adapter_token_loss(output, keypoints, visibility, cfg.token) if tok_weight > 0 else zero
-    smooth = smoothness_loss(output.coords, visibility)
+    smooth = smoothness_loss(output.coords, visibility, keypoints if cfg.smooth_on == "error" else None)
     total = cfg.kp_weight * kp + cfg.hm_weight * hm + tok_weight * tok + cfg.smooth_weight * smooth
     return LossTerms(total=total, kp=kp, hm=hm, tok=tok, smooth=smooth)

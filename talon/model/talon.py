@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import partial
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -22,9 +21,10 @@ from talon.model.backbone import DinoV3ViT, build_backbone
 from talon.model.decoder import HeatmapDecoder
 from talon.model.dsnt import dsnt, mass_near
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
-from talon.model.weights import load_backbone_weights, weights_sha256
+from talon.model.weights import load_backbone_weights, resolve_weights, weights_sha256
 
 TRAINABLE_PREFIXES = ("adapters.", "decoder.")
+FINE_TUNE_PREFIXES = ("backbone.", *TRAINABLE_PREFIXES)
 
 
 @dataclass
@@ -53,7 +53,9 @@ class TalonModel(nn.Module):
         self.cfg = cfg
         self.num_keypoints = num_keypoints
         self.backbone_seed = backbone_seed
-        self.backbone = backbone.requires_grad_(False).eval()
+        self.backbone = backbone.requires_grad_(cfg.backbone.trainable).eval()
+        # DINOv3's mask token only replaces masked patches in its own pretraining; no input here is masked.
+        self.backbone.mask_token.requires_grad_(False)
         adapted = adapted_blocks(cfg.backbone, cfg.adapter)
         self.first_adapted = adapted[0] if adapted else cfg.backbone.depth
         self.slot = WIRING[cfg.adapter.placement]  # the Block hook the adapters fill; None: no adapters
@@ -61,19 +63,22 @@ class TalonModel(nn.Module):
         self.decoder = HeatmapDecoder(cfg.backbone.embed_dim, num_keypoints, cfg.decoder)
 
     def train(self, mode: bool = True) -> TalonModel:
-        """Adapters and decoder follow `mode`; the frozen backbone always stays in `eval()`."""
+        """Adapters and decoder follow `mode`; the frozen backbone always stays in `eval()` (a fine-tuned one
+        follows `mode` too)."""
         super().train(mode)
-        self.backbone.eval()
+        if not self.cfg.backbone.trainable:
+            self.backbone.eval()
         return self
 
-    @torch.no_grad()
     def prefix(self, clip: Tensor) -> Tensor:
-        """`clip (B, T, 3, S, S)` RGB in [0, 1] -> tokens `(B, T, n_prefix + P, D)` entering the first adapted block."""
+        """`clip (B, T, 3, S, S)` RGB in [0, 1] -> tokens `(B, T, n_prefix + P, D)` entering the first adapted block.
+        A frozen backbone runs these blocks without autograd; a fine-tuned one with it."""
         if clip.ndim != 5 or clip.shape[2] != 3:
             raise ValueError(f"clip: expected (B, T, 3, H, W) RGB in [0, 1], got shape {tuple(clip.shape)}")
-        x, rope, _ = self.backbone.embed(fold_time(clip))
-        for block in self.backbone.blocks[: self.first_adapted]:
-            x = block(x, rope)
+        with torch.set_grad_enabled(self.cfg.backbone.trainable and torch.is_grad_enabled()):
+            x, rope, _ = self.backbone.embed(fold_time(clip))
+            for block in self.backbone.blocks[: self.first_adapted]:
+                x = block(x, rope)
         return unfold_time(x, clip.shape[1])
 
     def suffix(self, tokens: Tensor, grid: tuple[int, int] | None = None) -> TalonOutput:
@@ -116,8 +121,10 @@ class TalonModel(nn.Module):
         return side, side
 
     def trainable_state_dict(self) -> dict[str, Tensor]:
-        """Adapter and decoder weights only (the frozen backbone is named by `backbone_identity`)."""
-        return {k: v for k, v in self.state_dict().items() if k.startswith(TRAINABLE_PREFIXES)}
+        """Adapter and decoder weights (the frozen backbone is named by `backbone_identity`), plus the backbone's
+        when it is fine-tuned."""
+        prefixes = FINE_TUNE_PREFIXES if self.cfg.backbone.trainable else TRAINABLE_PREFIXES
+        return {k: v for k, v in self.state_dict().items() if k.startswith(prefixes)}
 
     def load_trainable_state_dict(self, state: dict[str, Tensor]) -> None:
         """Load what `trainable_state_dict` returned; missing, unexpected or mis-shaped keys raise `ValueError`."""
@@ -134,7 +141,8 @@ class TalonModel(nn.Module):
         weights = self.cfg.backbone.weights
         if weights is None:
             return {"weights": None, "sha256": None, "random_seed": self.backbone_seed}
-        return {"weights": str(Path(weights).resolve()), "sha256": weights_sha256(weights), "random_seed": None}
+        return {"weights": str(resolve_weights(weights).resolve()), "sha256": weights_sha256(weights),
+                "random_seed": None}
 
 
 def build_model(cfg: ModelConfig, num_keypoints: int, *, load_weights: bool = True, seed: int = 0) -> TalonModel:

@@ -21,6 +21,8 @@ from torch import Tensor, nn
 from talon.config import BackboneConfig
 from talon.io import file_sha256
 
+BUILTIN = "builtin:"
+BUILTIN_DIR = Path(__file__).resolve().parents[1] / "backbones"  # talon/backbones: stand-ins made by `talon pretrain`
 HF_LAYER = re.compile(r"^(?:model\.)?layer\.(\d+)\.(.+)$")
 HF_TOP = {
     "embeddings.cls_token": "cls_token",
@@ -137,9 +139,22 @@ def read_hf_folder(path: Path, cfg: BackboneConfig) -> dict[str, Tensor]:
     return out
 
 
+def resolve_weights(weights: str | Path) -> Path:
+    """The file or folder `model.backbone.weights` names: a path, or `builtin:NAME` for `talon/backbones/NAME.pth`."""
+    text = str(weights)
+    if not text.startswith(BUILTIN):
+        return Path(text)
+    name = text.removeprefix(BUILTIN)
+    path = BUILTIN_DIR / f"{name}.pth"
+    if not path.is_file():
+        known = sorted(f"{BUILTIN}{f.stem}" for f in BUILTIN_DIR.glob("*.pth"))
+        raise WeightsError(f"{text}: no built-in backbone {name!r} (built-in: {known})")
+    return path
+
+
 def load_backbone_weights(backbone: nn.Module, path: str | Path, cfg: BackboneConfig) -> None:
-    """Load a local official `.pth` file or Hugging Face folder into `backbone`, strictly."""
-    path = Path(path)
+    """Load a local official `.pth` file, Hugging Face folder or `builtin:NAME` into `backbone`, strictly."""
+    path = resolve_weights(path)
     if not path.exists():
         raise WeightsError(f"{path}: backbone weights not found (nothing is downloaded; give a local path)")
     state = read_hf_folder(path, cfg) if path.is_dir() else read_official(path)
@@ -150,7 +165,7 @@ def load_backbone_weights(backbone: nn.Module, path: str | Path, cfg: BackboneCo
 def weights_sha256(path: str | Path) -> str:
     """sha256 of a weights file; for a Hugging Face folder, of the sorted `name:sha256` lines of its
     `config.json` and `*.safetensors` files."""
-    path = Path(path)
+    path = resolve_weights(path)
     if not path.is_dir():
         return file_sha256(path)
     files = sorted([path / "config.json", *path.glob("*.safetensors")])

@@ -9,7 +9,6 @@ after a worker failure is never logged twice.
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 import time
@@ -34,19 +33,11 @@ from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
 from talon.precision import autocast, describe, resolve_precision
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
+from talon.train.optim import build_optimizer, build_scheduler
 
 EPOCHS_PER_STREAM = 10
 RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
-
-
-def lr_factor(epoch: int, warmup_epochs: int, epochs: int) -> float:
-    """Linear warm-up over `warmup_epochs` (from 1/warmup to 1), then a cosine that would reach 0 at `epochs`
-    (the last epoch, `epochs - 1`, still takes a small step)."""
-    if epoch < warmup_epochs:
-        return (epoch + 1) / warmup_epochs
-    progress = (epoch - warmup_epochs) / max(1, epochs - warmup_epochs)
-    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
 
 
 def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
@@ -108,11 +99,9 @@ class Worker:
         model = build_model(self.cfg.model, len(self.keypoints.names), seed=self.cfg.train.seed)
         self.model: TalonModel = model
         self.ddp = ray.train.torch.prepare_model(model) if self.world > 1 else model.to(self.device)
-        trainable = [p for p in model.parameters() if p.requires_grad]
-        self.optimizer = torch.optim.AdamW(trainable, lr=self.cfg.optim.lr, weight_decay=self.cfg.optim.weight_decay)
-        o = self.cfg.optim
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda e: lr_factor(e, o.warmup_epochs, o.epochs))
+        self.optimizer = build_optimizer(model, self.cfg.optim)
+        self.scheduler = build_scheduler(self.optimizer, self.cfg.optim,
+                                         len(self._train_clips(0)) // self.cfg.train.batch_size)
         torch.manual_seed(self.cfg.train.seed + 1000 * (self.rank + 1))  # per-rank dropout streams
         self.state = TrainState()
         checkpoint = ray.train.get_checkpoint()
@@ -173,12 +162,15 @@ class Worker:
             if self.cfg.optim.grad_clip:
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.optim.grad_clip)
             self.optimizer.step()
+            if self.cfg.optim.lr_step == "step":
+                self.scheduler.step()
             self.state.step += 1
             for k, v in terms.as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
         elapsed = time.perf_counter() - started
-        lr = self.optimizer.param_groups[0]["lr"]
-        self.scheduler.step()
+        lr = self.optimizer.param_groups[0]["lr"]  # the last step's
+        if self.cfg.optim.lr_step == "epoch":
+            self.scheduler.step()
         means = {f"train/{k}": v / max(1, steps) for k, v in sums.items()}
         # Throughput of this rank (summed over ranks below) and the share of the epoch spent waiting for data.
         means.update({"train/clips_per_s": len(clips) / elapsed, "train/data_wait_frac": waited / elapsed})

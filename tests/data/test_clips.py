@@ -99,3 +99,20 @@ def test_ray_data_stream_equals_the_loader(ray_head, shards):
     images = np.concatenate([b["image"] for b in got])
     np.testing.assert_array_equal(images, direct["image"])
     np.testing.assert_array_equal(np.concatenate([b["clip_id"] for b in got]), [c["clip_id"] for c in clips])
+
+
+def test_stream_joins_clips_of_sequence_ids_of_different_widths(ray_head, tiny_dataset, tmp_path):
+    # A thousand sequences name themselves seq_000 ... seq_999, seq_1000: blocks whose ids differ in width
+    # must still concatenate into one batch.
+    import dataclasses
+
+    ds = read_dataset(tiny_dataset, "spades", "train")
+    names = ["s1", "a-much-longer-sequence-id", "seq_1000"]
+    ds = dataclasses.replace(ds, sequences=tuple(dataclasses.replace(s, id=n)
+                                                 for s, n in zip(ds.sequences, names, strict=False)))
+    out = tmp_path / "ids"
+    write_shards(ds, out, ShardSpec(size=32, margin=0.15))
+    clips = eval_clips(out, T)
+    batches = list(clip_dataset(out, clips, clips_per_task=1).iter_batches(batch_size=len(clips), batch_format="numpy"))
+    assert len(batches) == 1
+    assert {str(s) for s in batches[0]["sequence"][:, 0]} == set(names[:len(ds.sequences)])

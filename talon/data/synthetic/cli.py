@@ -7,11 +7,12 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from talon.data.synthetic.config import FORMATS, PROFILES, SynthConfig
+from talon.data.synthetic.config import CRAFTS, FORMATS, PROFILES, SynthConfig
 from talon.data.synthetic.generator import generate_dataset
 
 HELP = {
     "format": "layout to write",
+    "craft": "target: the default spacecraft; random: a new random craft per sequence, box-corner keypoints",
     "sequences": "number of sequences (split ~70/15/15 by sequence)",
     "frames": "frames per sequence",
     "seed": "dataset seed (sequence i draws from (seed, i))",
@@ -48,6 +49,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         kwargs: dict = {"default": default, "help": f"{HELP[f.name]} (default: %(default)s)"}
         if f.name == "format":
             kwargs["choices"] = FORMATS
+        elif f.name == "craft":
+            kwargs["choices"] = CRAFTS
         elif f.name == "profiles":
             kwargs.update(nargs="+", choices=PROFILES)
         elif isinstance(default, tuple):

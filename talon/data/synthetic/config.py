@@ -11,6 +11,7 @@ from talon.geometry.camera import SPADES_K, Camera
 
 FORMATS = ("spark", "spades", "bop")
 PROFILES = ("approach", "retreat", "fly_around")
+CRAFTS = ("target", "random")  # the default spacecraft, or a new random craft per sequence (pretraining)
 SPADES_WIDTH = 1280
 
 
@@ -22,9 +23,12 @@ class SynthConfig:
     `focal=None` keeps SPADES' field of view at other sizes (`f = 1258.6 W / 1280`).
     Ranges of 2 to 10 diameters keep the whole spacecraft (its diameter spans `f / r` pixels, 629 px at 2 D)
     mostly inside a 1280 x 720 frame while spanning near (< 4 D), medium (4-7 D) and far (> 7 D).
+    `craft='random'` draws a new spacecraft per sequence, labelled with the canonical box's corners
+    (`talon.data.synthetic.random_craft`): pretraining data that holds no keypoint label of the target.
     """
 
     format: str = "spades"
+    craft: str = "target"
     sequences: int = 20
     frames: int = 100
     seed: int = 0
@@ -58,6 +62,8 @@ class SynthConfig:
             object.__setattr__(self, name, tuple(getattr(self, name)))
         if self.format not in FORMATS:
             raise ValueError(f"format: {self.format!r} is not one of {FORMATS}")
+        if self.craft not in CRAFTS:
+            raise ValueError(f"craft: {self.craft!r} is not one of {CRAFTS}")
         for name in ("sequences", "frames", "width", "height", "jpeg_quality"):
             value = getattr(self, name)
             if not isinstance(value, int | np.integer) or isinstance(value, bool) or value <= 0:

@@ -27,7 +27,7 @@ from talon.data.synthetic.layouts import (
     sequence_id,
     write_layout,
 )
-from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, assets
+from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, keypoint_craft
 from talon.io import atomic_write_json, replace_dir
 
 GENERATOR_VERSION = "1.0"
@@ -92,7 +92,7 @@ def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> 
 
 
 def _card(cfg: SynthConfig, splits: dict[str, list[str]], labels: dict[str, SequenceLabels]) -> dict:
-    craft, _ = assets()
+    craft = keypoint_craft(cfg)
     edges = np.geomspace(cfg.range_min, cfg.range_max, 4)
     frames_in = {s: sum(len(labels[q].t) for q in splits[s]) for s in SPLITS}
     hard = [k for lab in labels.values() for k in lab.summary["hard_frames"].values()]
@@ -148,8 +148,7 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
                         lab = fut.result()
                         labels[lab.sequence] = lab
                         bar.update()
-        craft, _ = assets()
-        write_layout(partial, cfg.format, cfg.camera, craft, splits, labels)
+        write_layout(partial, cfg.format, cfg.camera, keypoint_craft(cfg), splits, labels)
         # Last: the card marks a complete dataset.
         atomic_write_json(partial / "dataset_card.json", _card(cfg, splits, labels))
     except BaseException:

@@ -27,6 +27,7 @@ from talon.data.synthetic.effects import (
     hard_schedule,
 )
 from talon.data.synthetic.materials import CrinkleTexture, crinkle_texture
+from talon.data.synthetic.random_craft import canonical_box, random_spacecraft
 from talon.data.synthetic.render import Layer, keypoint_visibility, render
 from talon.data.synthetic.shading import Lighting
 from talon.data.synthetic.spacecraft import Spacecraft, build_spacecraft
@@ -34,7 +35,7 @@ from talon.data.synthetic.trajectory import make_trajectory
 from talon.geometry.rotations import matrix_to_quat
 
 SEQUENCE_STREAM, SPLIT_STREAM = 0, 1  # first spawn-key entry: per-sequence streams, the split permutation
-TRAJECTORY, SKY, EFFECTS, FRAME = range(4)
+TRAJECTORY, SKY, EFFECTS, FRAME, CRAFT = range(5)
 SPACE_AMBIENT = np.array([0.012, 0.012, 0.012])
 SUN = 1.8  # full-sun scale: a white surface facing the sun saturates at exposure 1, as in flight imagery
 EARTHSHINE = np.array([0.09, 0.06, 0.04])  # BGR: bluish light reflected by the Earth
@@ -44,6 +45,12 @@ EARTHSHINE = np.array([0.09, 0.06, 0.04])  # BGR: bluish light reflected by the 
 def assets() -> tuple[Spacecraft, CrinkleTexture]:
     """The spacecraft and its foil texture, built once per process."""
     return build_spacecraft(), crinkle_texture()
+
+
+def keypoint_craft(cfg: SynthConfig) -> Spacecraft:
+    """The spacecraft whose keypoint model and mesh a dataset is written with: the target, or the canonical
+    box every random craft fills."""
+    return canonical_box() if cfg.craft == "random" else assets()[0]
 
 
 def stream(cfg: SynthConfig, index: int, *key: int) -> np.random.Generator:
@@ -72,6 +79,10 @@ class SequenceRenderer:
     def __init__(self, cfg: SynthConfig, index: int) -> None:
         self.cfg, self.index = cfg, index
         self.craft, self.crinkle = assets()
+        # Box corners of a random craft are virtual points: visible when in the image, never occluded.
+        self.occlusion_tolerance = cfg.visibility_tolerance * self.craft.diameter
+        if cfg.craft == "random":
+            self.craft, self.occlusion_tolerance = random_spacecraft(stream(cfg, index, CRAFT)), np.inf
         self.camera = cfg.camera
         self.trajectory = make_trajectory(stream(cfg, index, TRAJECTORY), cfg, self.craft.diameter)
         rng = stream(cfg, index, SKY)
@@ -109,8 +120,7 @@ class SequenceRenderer:
         image *= np.float32(255.0 * self.exposure[i])
         self.noise.apply(image, rng)
         np.maximum(image, 0.0, out=image)  # convertScaleAbs below would mirror negatives; it rounds and saturates
-        visibility = keypoint_visibility(layer, self.craft.keypoints, R, t, self.camera,
-                                         cfg.visibility_tolerance * self.craft.diameter)
+        visibility = keypoint_visibility(layer, self.craft.keypoints, R, t, self.camera, self.occlusion_tolerance)
         return Frame(index=i, image=cv2.convertScaleAbs(image), R=R, t=t, q=matrix_to_quat(R), visibility=visibility,
                      hard=kind, layer=layer)
 

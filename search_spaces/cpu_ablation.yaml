@@ -1,0 +1,19 @@
+# The paper's ablation rows that matter at CPU scale, all on the stand-in backbone that `talon pretrain` made
+# (tiny_cpu: frozen `builtin:standin`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size), plus
+# the full fine-tune baseline the paper argues against. FIFO: every row trains to the end, as in the paper.
+# About 60 minutes on 2 cores: `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.
+name: cpu_ablation
+base: tiny_cpu
+dataset: {root: null, format: spades, synthetic: demo}
+overrides: {optim.epochs: 24, optim.warmup_epochs: 2, optim.lr: 1.0e-3, train.patience: 24}
+metric: val/E_P
+mode: min
+scheduler: {type: fifo}
+resources: {workers: 2, cpus_per_worker: 1.0, gpus_per_worker: 0}
+max_concurrent_trials: 1
+configs:
+  - {model.adapter.placement: none, loss.token.enabled: false}
+  - {model.adapter.placement: pre_mhsa, loss.token.enabled: false}
+  - {model.adapter.placement: post_mhsa, loss.token.enabled: true}
+  - {model.adapter.placement: pre_mhsa, loss.token.enabled: true}
+  - {model.adapter.placement: none, loss.token.enabled: false, model.backbone.trainable: true}

@@ -1,0 +1,34 @@
+# Pretraining the stand-in foundation backbone (`talon pretrain`) on random spacecraft, on 2 CPU cores.
+# The backbone is a 6-block, 128-wide ViT of the DINOv3 architecture (patch 16, 4 heads, 1.29 M parameters),
+# trained whole (no adapters) to find the 8 corners of each random craft's box. Size chosen by measurement
+# (fp32, 2 threads, AMD EPYC AVX2, batch of 16 frames at 128 px): 128x6/p16 0.169 s per step, 128x6/p8 0.780 s,
+# 96x6/p8 0.528 s, 192x6/p16 0.256 s; patch 8 costs 4.6x for 4x the tokens, more than this machine can give.
+model:
+  backbone:
+    name: standin
+    embed_dim: 128
+    depth: 6
+    num_heads: 4
+    trainable: true
+  adapter:
+    placement: none
+  decoder:
+    channels: 64
+loss:
+  smooth_weight: 0.0
+  token:
+    enabled: false
+data:
+  image_size: 128
+  clip_len: 2
+  train_strides: [1, 2, 3]
+optim:
+  lr: 1.0e-3
+  warmup_epochs: 1
+  epochs: 8
+  grad_clip: 1.0
+train:
+  batch_size: 8
+  num_workers: 1
+  use_gpu: false
+  patience: 100

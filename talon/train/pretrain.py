@@ -1,0 +1,141 @@
+"""`talon pretrain`: the stand-in foundation backbone, made here because no DINOv3 weights can be downloaded.
+
+The DINOv3-architecture ViT of the `pretrain_cpu` preset is trained whole (`model.backbone.trainable`, no
+adapters) on random spacecraft (`SynthConfig.craft = 'random'`: a new geometry and set of materials per
+sequence, never the target, at random attitudes, ranges, lighting and backgrounds) to find the 8 corners of
+each craft's box: generic keypoints that carry over to any spacecraft. It runs on the same machinery as
+`talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume by run name,
+an MLflow run), so a user with GPUs pretrains a larger one the same way, with a bigger preset and more data.
+
+Outputs, beside each other: `<out>.pth`, the backbone's weights in the official DINOv3 key layout (the strict
+loader reads it as it reads a downloaded checkpoint), and `<out>.json`, its recipe: the resolved config, the
+data parameters, epochs and optimizer steps, validation figures, the MLflow run and the file's sha256. Both
+are written atomically and logged to the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from talon.config import dump_yaml, load_config
+from talon.data.synthetic import SynthConfig, generate
+from talon.io import atomic_write_json, file_sha256
+from talon.model.backbone import build_backbone
+from talon.model.weights import BUILTIN_DIR, load_backbone_weights
+
+PRESET = "pretrain_cpu"
+EXPERIMENT = "talon-pretrain"
+STANDIN = "standin"  # `builtin:standin` in a preset names BUILTIN_DIR / standin.pth
+REPORTED = ("val/loss_hm", "val/E_R_deg", "val/E_t_norm", "val/E_P")
+
+
+@dataclass(frozen=True)
+class PretrainData:
+    """The random-craft dataset: many short sequences (each a new craft), rendered small."""
+
+    sequences: int = 10000
+    frames: int = 4
+    image: int = 384
+    seed: int = 1000  # other seeds than the embedded target datasets' (0, 7, ...)
+
+    def synth_config(self) -> SynthConfig:
+        return SynthConfig(format="spades", craft="random", sequences=self.sequences, frames=self.frames,
+                           width=self.image, height=self.image, seed=self.seed, split_fractions=(0.97, 0.02, 0.01))
+
+
+SMOKE_DATA = PretrainData(sequences=12, frames=2, image=128, seed=1000)
+SMOKE_OVERRIDES = ("optim.epochs=2", "train.batch_size=2", "model.backbone.depth=2", "model.decoder.channels=16")
+
+
+def ensure_data(workdir: Path, data: PretrainData) -> Path:
+    """The random-craft dataset under `workdir/data/`, generated once (a complete folder is reused)."""
+    cfg = data.synth_config()
+    root = Path(workdir) / "data" / f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px"
+    if (root / "dataset_card.json").is_file():
+        print(f"reusing the pretraining data at {root}")
+        return root
+    print(f"generating the pretraining data at {root}: {data.sequences} random spacecraft x {data.frames} frames")
+    return generate(root, cfg)
+
+
+def export_backbone(checkpoint: Path, out: Path) -> Path:
+    """Write the `backbone.*` weights of a fine-tuned checkpoint's `model.pt` to `out` with the prefix removed
+    (the official DINOv3 `.pth` layout), atomically."""
+    state = torch.load(Path(checkpoint) / "model.pt", map_location="cpu", weights_only=True)
+    backbone = {k.removeprefix("backbone."): v.contiguous() for k, v in state.items() if k.startswith("backbone.")}
+    if not backbone:
+        raise ValueError(f"{checkpoint}: model.pt holds no backbone weights (was model.backbone.trainable set?)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", delete=False) as tmp:
+        torch.save(backbone, tmp.name)
+    Path(tmp.name).replace(out)
+    return out
+
+
+def run_pretrain(workdir: Path, out: Path, data: PretrainData, overrides: list[str], run_name: str,
+                 preset: str = PRESET) -> dict[str, Any]:
+    """Generate the data, train, export the best checkpoint's backbone to `out` and write its recipe beside it;
+    returns the recipe."""
+    from talon.tracking import log_artifact
+    from talon.train.checkpoint import read_state
+    from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
+    from talon.train.session import connect
+
+    cfg = load_config(preset, overrides)
+    if not cfg.model.backbone.trainable:
+        raise ValueError("model.backbone.trainable: pretraining trains the backbone; it must be true")
+    root = ensure_data(workdir, data)
+    job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run_name, experiment=EXPERIMENT,
+                   torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm")
+    connect()
+    store, run_id = start_tracking(job)
+    outcome = fit(job, store, run_id)
+    weights = export_backbone(outcome.best_checkpoint, Path(out))
+    load_backbone_weights(build_backbone(cfg.model.backbone), weights, cfg.model.backbone)  # strict: it must load
+    best = min(outcome.history, key=lambda row: row.get("val/loss_hm", float("inf")))
+    recipe = {
+        "file": weights.name, "sha256": file_sha256(weights), "preset": preset, "overrides": list(overrides),
+        "config_yaml": dump_yaml(cfg), "data": {**asdict(data), "synth": data.synth_config().to_dict()},
+        "epochs": len(outcome.history), "steps": read_state(outcome.latest_checkpoint)[0].step,
+        "best_epoch": int(best["epoch"]), "best": {k: best[k] for k in REPORTED if k in best},
+        "mlflow": {"tracking_uri": store.tracking_uri, "experiment": EXPERIMENT, "run_id": run_id,
+                   "run_name": run_name},
+        "regenerate": " ".join(["talon pretrain", f"--sequences {data.sequences}", f"--frames {data.frames}",
+                                f"--image {data.image}", f"--data-seed {data.seed}", *overrides]),
+    }
+    card = weights.with_suffix(".json")
+    atomic_write_json(card, recipe)
+    for path in (weights, card):
+        log_artifact(store, run_id, path, "backbone")
+    return recipe
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workdir", default="work", help="holds the data, shards, Ray storage and the MLflow store")
+    p.add_argument("--out", type=Path, default=BUILTIN_DIR / f"{STANDIN}.pth",
+                   help="weights file to write; its recipe goes beside it as .json (default: the shipped stand-in)")
+    p.add_argument("--run-name", default="standin", help="stable MLflow / Ray run name; an existing one resumes")
+    p.add_argument("--sequences", type=int, default=PretrainData.sequences, help="random crafts (one per sequence)")
+    p.add_argument("--frames", type=int, default=PretrainData.frames, help="frames per sequence")
+    p.add_argument("--image", type=int, default=PretrainData.image, help="rendered image side in pixels")
+    p.add_argument("--data-seed", type=int, default=PretrainData.seed)
+    p.add_argument("--smoke-test", action="store_true", help="12 crafts x 2 frames, a 2-block model, 2 epochs")
+    p.add_argument("overrides", nargs="*", help="dotted overrides of the pretrain_cpu preset, e.g. optim.epochs=4")
+
+
+def run(args: argparse.Namespace) -> int:
+    data = PretrainData(sequences=args.sequences, frames=args.frames, image=args.image, seed=args.data_seed)
+    overrides = list(args.overrides)
+    if args.smoke_test:
+        data, overrides = SMOKE_DATA, [*SMOKE_OVERRIDES, *overrides]
+    recipe = run_pretrain(Path(args.workdir), args.out, data, overrides, args.run_name)
+    print(f"{args.out}: sha256 {recipe['sha256']}, {recipe['epochs']} epochs, {recipe['steps']} steps, "
+          f"best epoch {recipe['best_epoch']}: " + ", ".join(f"{k}={v:.4g}" for k, v in recipe["best"].items()))
+    print(f"recipe: {args.out.with_suffix('.json')}; MLflow run {recipe['mlflow']['run_id']} in {EXPERIMENT}")
+    return 0

@@ -1,0 +1,55 @@
+"""`talon pretrain` and the shipped stand-in backbone: real Ray Train, a real MLflow store, the strict loader."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import torch
+import yaml
+from mlflow.tracking import MlflowClient
+
+from talon.cli import main
+from talon.config import dump_yaml, load_config
+from talon.model.backbone import build_backbone
+from talon.model.weights import BUILTIN_DIR, load_backbone_weights
+from talon.train.pretrain import SMOKE_OVERRIDES
+
+SHIPPED = BUILTIN_DIR / "standin.pth"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_its_init(ray_head, tmp_path) -> None:
+    out = tmp_path / "standin-smoke.pth"
+    assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out)]) == 0
+    cfg = load_config("pretrain_cpu", list(SMOKE_OVERRIDES))
+    loaded = build_backbone(cfg.model.backbone)
+    load_backbone_weights(loaded, out, cfg.model.backbone)  # strict: raises on any missing or extra key
+    init = build_backbone(cfg.model.backbone, seed=cfg.train.seed).state_dict()  # the worker's initialisation
+    moved = [k for k, v in loaded.state_dict().items() if not torch.equal(v, init[k])]
+    assert {f"blocks.{i}.attn.qkv.weight" for i in range(2)} | {"patch_embed.proj.weight"} <= set(moved)
+    recipe = json.loads(out.with_suffix(".json").read_text())
+    assert recipe["sha256"] == _sha256(out) and recipe["epochs"] == 2 and recipe["steps"] > 0
+    client = MlflowClient(recipe["mlflow"]["tracking_uri"])
+    logged = {a.path for a in client.list_artifacts(recipe["mlflow"]["run_id"], "backbone")}
+    assert logged == {"backbone/standin-smoke.pth", "backbone/standin-smoke.json"}
+    assert "optim.precision_resolved" in client.get_run(recipe["mlflow"]["run_id"]).data.params
+
+
+def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:
+    recipe = json.loads(SHIPPED.with_suffix(".json").read_text())
+    assert recipe["file"] == SHIPPED.name and recipe["sha256"] == _sha256(SHIPPED)
+    assert SHIPPED.stat().st_size <= 10 * 2**20
+    cfg = load_config(recipe["preset"], recipe["overrides"])
+    assert yaml.safe_load(recipe["config_yaml"]) == yaml.safe_load(dump_yaml(cfg))
+    assert recipe["data"]["synth"]["craft"] == "random" and recipe["steps"] > 0
+    # The CPU presets freeze exactly this architecture and name this file.
+    tiny = load_config("tiny_cpu")
+    assert tiny.model.backbone.weights == "builtin:standin" and not tiny.model.backbone.trainable
+    arch = ("embed_dim", "depth", "num_heads", "patch_size", "mlp_ratio", "n_storage_tokens")
+    assert all(getattr(tiny.model.backbone, a) == getattr(cfg.model.backbone, a) for a in arch)
+    load_backbone_weights(build_backbone(tiny.model.backbone), "builtin:standin", tiny.model.backbone)
