@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
 from talon.geometry.crop import CropTransform, normalize, square_crop
 
+BLOCK_BYTES = 16 * 2**20  # pixels per Ray Data block of the clip stream (`clips_per_block`)
 
 @dataclass(frozen=True)
 class Augment:
@@ -171,11 +172,23 @@ class ClipLoader:
         return {key: np.stack(values) for key, values in out.items()}
 
 
+def clips_per_block(folder: Path, clip_len: int) -> int:
+    """Clips per Ray Data block: about `BLOCK_BYTES` of pixels (2 clips of 8 frames at 512 px, 170 of 2 frames
+    at 128 px). Ray Data pays a fixed cost per block on the consuming side (metadata, stats, object refs): with
+    a few clips per block, a fast model at small crops spends nearly all its time waiting on that bookkeeping."""
+    size = read_manifest(folder)["size"]
+    return max(1, BLOCK_BYTES // (clip_len * size * size * 3))
+
+
 def clip_dataset(folder: Path, clips: list[dict], augment: Augment | None = None, seed: int = 0,
-                 concurrency: int = 1, clips_per_task: int = 2):
+                 concurrency: int = 1, clips_per_task: int | None = None):
     """A Ray Data stream of loaded clips, in order (so a rank's batches are reproducible). `clips` may span
-    several epochs (`epochs_of`): one stream for a whole run saves the pipeline start-up at every epoch."""
+    several epochs (`epochs_of`): one stream for a whole run saves the pipeline start-up at every epoch.
+    `clips_per_task` defaults to `clips_per_block`."""
     import ray.data
+
+    if clips_per_task is None:
+        clips_per_task = clips_per_block(folder, len(clips[0]["frames"])) if clips else 1
 
     ctx = ray.data.DataContext.get_current()
     ctx.execution_options.preserve_order = True
