@@ -1,6 +1,7 @@
 # The paper's ablation rows that matter at CPU scale, all on the stand-in backbone that `talon pretrain` made
 # (tiny_cpu: frozen `builtin:standin`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size), plus
-# the full fine-tune baseline the paper argues against. FIFO: every row trains to the end, as in the paper.
+# the full fine-tune baseline the paper argues against, and the frozen decoder-only row on a RANDOM backbone of
+# the same architecture (what the stand-in must beat). FIFO: every row trains to the end, as in the paper.
 # About 60 minutes on 2 cores: `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.
 name: cpu_ablation
 base: tiny_cpu
@@ -17,3 +18,4 @@ configs:
   - {model.adapter.placement: post_mhsa, loss.token.enabled: true}
   - {model.adapter.placement: pre_mhsa, loss.token.enabled: true}
   - {model.adapter.placement: none, loss.token.enabled: false, model.backbone.trainable: true}
+  - {model.adapter.placement: none, loss.token.enabled: false, model.backbone.weights: null}

@@ -1,14 +1,18 @@
-# A tiny randomly initialised model on small crops: trains in minutes on 2 CPUs (tests, demo, smoke sweeps).
-# Not the paper's model: the backbone is a 4-block, 64-wide ViT of the DINOv3 architecture with random weights.
+# The CPU preset (tests, the main job, CPU sweeps): TALON on the stand-in backbone that `talon pretrain` made
+# on random spacecraft (talon/backbones/standin.pth: a 6-block, 128-wide ViT of the DINOv3 architecture,
+# patch 16), frozen, with 4 pre-MHSA adapters (4 of 6 blocks, as 8 of 12 in the paper), 128-px crops, T = 4.
+# Not the paper's model and not DINOv3's weights (none can be downloaded here); `model.backbone.weights: null`
+# gives the same architecture randomly initialised.
 model:
   backbone:
-    name: tiny
-    embed_dim: 64
-    depth: 4
-    num_heads: 2
+    name: standin
+    embed_dim: 128
+    depth: 6
+    num_heads: 4
+    weights: builtin:standin
   adapter:
-    depth: 2
-    bottleneck: 16
+    depth: 4
+    bottleneck: 32
     dropout: 0.0
   decoder:
     channels: 32

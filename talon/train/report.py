@@ -1,8 +1,9 @@
 """The paper's ablation table (`tab:ablation`) built from a sweep's MLflow runs, as markdown and CSV, and a
 plot of the sweep metric per epoch for every trial.
 
-Each row is one trial (a child run of the sweep's parent run): Injection, N_ad, Token, Crop from its params,
-then `E_t_norm`, `E_R_deg`, `E_P` at the trial's best epoch by the sweep metric (what its best checkpoint holds).
+Each row is one trial (a child run of the sweep's parent run): Injection, N_ad, Token, Crop and Backbone (the
+weights file's name or `random`, with `fine-tuned` when the backbone trains) from its params, then `E_t_norm`,
+`E_R_deg`, `E_P` at the trial's best epoch by the sweep metric (what its best checkpoint holds).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from talon.plots import save_figure
 from talon.tracking import Store, children, log_artifact
 
 INJECTION = {"pre_mhsa": "Pre-MHSA", "post_mhsa": "Post-MHSA", "none": "Frozen"}
-COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "E_t_norm", "E_R_deg", "E_P", "best epoch", "epochs")
+COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg", "E_P", "best epoch",
+           "epochs")
 METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
 
 
@@ -33,6 +35,7 @@ class Row:
     n_ad: int
     token: bool
     crop: bool
+    backbone: str
     values: dict[str, float]
     best_epoch: int
     epochs: int
@@ -41,7 +44,7 @@ class Row:
 
     def cells(self) -> list[str]:
         mark = {True: "yes", False: "no"}
-        return [self.trial, self.injection, str(self.n_ad), mark[self.token], mark[self.crop],
+        return [self.trial, self.injection, str(self.n_ad), mark[self.token], mark[self.crop], self.backbone,
                 f"{self.values['val/E_t_norm']:.4f}", f"{self.values['val/E_R_deg']:.2f}",
                 f"{self.values['val/E_P']:.4f}", str(self.best_epoch), str(self.epochs)]
 
@@ -90,9 +93,13 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
     cfg = load_config(None, {"model.adapter.placement": placement, "model.adapter.depth": int(p["model.adapter.depth"]),
                              "model.backbone.depth": int(p["model.backbone.depth"])})
     n_ad = len(adapted_blocks(cfg.model.backbone, cfg.model.adapter))
+    weights = p.get("model.backbone.weights", "None")
+    backbone = "random" if weights == "None" else Path(weights.removeprefix("builtin:")).stem
+    if p.get("model.backbone.trainable") == "True":
+        backbone += ", fine-tuned"
     return Row(run_id=run.info.run_id, trial=run.info.run_name, injection=INJECTION.get(placement, placement),
                n_ad=n_ad, token=p.get("loss.token.enabled") == "True" and n_ad > 0,
-               crop=p.get("data.crop", "bbox") == "bbox", values=values, best_epoch=best.step,
+               crop=p.get("data.crop", "bbox") == "bbox", backbone=backbone, values=values, best_epoch=best.step,
                epochs=len(history), curve=sorted((m.step, m.value) for m in history),
                finished=run.info.status == "FINISHED")
 
@@ -113,7 +120,7 @@ def curves_plot(table: Table, path: Path, title: str) -> Path:
     for r in table.rows:
         steps, values = zip(*r.curve, strict=True)
         ax.plot(steps, values, marker="o", label=f"{r.injection} L={r.n_ad} tok={'y' if r.token else 'n'} "
-                f"crop={'y' if r.crop else 'n'} ({r.trial[-5:]})")
+                f"crop={'y' if r.crop else 'n'} {r.backbone} ({r.trial[-5:]})")
     ax.set_xlabel("epoch")
     ax.set_ylabel(table.metric)
     ax.set_title(title)

@@ -11,6 +11,7 @@ from talon.config import parse_overrides
 from talon.train.space import load_space
 
 SMOKE_SPACE = Path(__file__).resolve().parents[2] / "search_spaces" / "smoke.yaml"
+SMOKE_EPOCHS = 3  # `--smoke-test` trains every trial this long, whatever its space says
 
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,7 +23,7 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alias", default="champion", help="alias given to the best trial's registered model")
     p.add_argument("--resume", action="store_true", help="finish an interrupted sweep; finished trials are kept")
     p.add_argument("--smoke-test", action="store_true",
-                   help="the smallest synthetic data; search_spaces/smoke.yaml unless --space is given")
+                   help="the smallest synthetic data and 3 epochs; search_spaces/smoke.yaml unless --space is given")
     p.add_argument("overrides", nargs="*", help="dotted config overrides applied to every trial")
 
 
@@ -34,9 +35,11 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     if path is None:
         raise ValueError("--space: a search space file is required (or --smoke-test)")
     space = load_space(path)
-    if args.smoke_test:  # the smallest embedded data, whatever the space says
+    overrides = parse_overrides(args.overrides)
+    if args.smoke_test:  # the smallest embedded data and SMOKE_EPOCHS, whatever the space says
         space = dataclasses.replace(space, dataset=dataclasses.replace(space.dataset, root=None, synthetic="smoke"))
-    sweep = Sweep(space=space, workdir=args.workdir, overrides=parse_overrides(args.overrides),
+        overrides = {"optim.epochs": SMOKE_EPOCHS, **overrides}
+    sweep = Sweep(space=space, workdir=args.workdir, overrides=overrides,
                   experiment=args.experiment, alias=args.alias, storage=args.storage)
     connect()
     out = run_sweep(sweep, resume=args.resume)

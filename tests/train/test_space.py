@@ -27,6 +27,16 @@ def test_paper_ablation_has_the_eight_rows_of_the_table():
     assert space.trial_overrides({ROW_KEY: 1})["model.adapter.depth"] == 8
 
 
+def test_cpu_ablation_holds_the_cpu_rows_on_the_stand_in():
+    space = load_space(SPACES / "cpu_ablation.yaml")
+    assert space.base == "tiny_cpu" and space.scheduler.type == "fifo"
+    rows = {(r["model.adapter.placement"], r["loss.token.enabled"], r.get("model.backbone.trainable", False),
+             r.get("model.backbone.weights", "builtin:standin")) for r in space.configs}
+    assert rows == {("none", False, False, "builtin:standin"), ("pre_mhsa", False, False, "builtin:standin"),
+                    ("post_mhsa", True, False, "builtin:standin"), ("pre_mhsa", True, False, "builtin:standin"),
+                    ("none", False, True, "builtin:standin"), ("none", False, False, None)}
+
+
 def test_trial_overrides_layer_rows_and_samples(tmp_path):
     f = tmp_path / "s.yaml"
     f.write_text("base: tiny_cpu\noverrides: {optim.epochs: 2, model.adapter.depth: 1}\n"

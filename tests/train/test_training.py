@@ -44,13 +44,15 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlf
     for key in ("val/E_P", "val/E_R_deg", "val/E_t_norm", "val/E_P_speedplus", "val/ADD_0.1d", "val/loss_hm"):
         assert [m.step for m in client.get_metric_history(run_id, key)] == [0, 1], key
     run = client.get_run(run_id)
-    assert run.data.params["model.adapter.depth"] == "2" and run.data.tags["backbone_weights"] == "random-init"
+    assert run.data.params["model.adapter.depth"] == "4" and run.data.tags["backbone_weights"] == "builtin:standin"
+    assert run.data.params["optim.precision"] == "auto"
+    assert run.data.params["optim.precision_resolved"] in {"bf16", "fp32"}
     assert run.info.status == "FINISHED"
     names = {a.path for a in client.list_artifacts(run_id, "checkpoint")}
     assert {"checkpoint/model.pt", "checkpoint/config.yaml", "checkpoint/state.json"} <= names
     assert client.get_model_version_by_alias("talon", "champion").run_id == run_id
     model, cfg, keypoints = load_model(outcome.best_checkpoint)
-    assert not model.training and cfg.model.adapter.depth == 2 and len(keypoints.names) >= 8
+    assert not model.training and cfg.model.adapter.depth == 4 and len(keypoints.names) >= 8
 
     # Evaluating the registered model on the validation split with ground-truth crops is the training loop's own
     # validation: the same metrics as the best epoch's, and the evaluation run is nested under the training run.

@@ -1,0 +1,34 @@
+"""The ablation table from MLflow runs (a real SQLite store): one row per trial, the backbone named."""
+
+from __future__ import annotations
+
+from talon.tracking import Store, ensure_experiment, ensure_run, log_metrics, log_params
+from talon.train.report import ablation_table
+
+
+def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> None:
+    store = Store.for_workdir(tmp_path)
+    exp = ensure_experiment(store, "talon")
+    parent = ensure_run(store, exp, "sweep/x")
+    trials = {  # name: (weights, trainable, placement, val/E_P per epoch)
+        "stand-in": ("builtin:standin", False, "pre_mhsa", [0.9, 0.4, 0.5]),
+        "random": ("None", False, "none", [1.2, 1.1, 1.0]),
+        "fine-tune": ("builtin:standin", True, "none", [0.8, 0.7, 0.75]),
+    }
+    for name, (weights, trainable, placement, curve) in trials.items():
+        run = ensure_run(store, exp, name, parent_run_id=parent)
+        log_params(store, run, {"model.backbone.weights": weights, "model.backbone.trainable": trainable,
+                                "model.adapter.placement": placement, "model.adapter.depth": 4,
+                                "model.backbone.depth": 6, "loss.token.enabled": True, "data.crop": "bbox"})
+        for epoch, value in enumerate(curve):
+            log_metrics(store, run, {"val/E_P": value, "val/E_R_deg": 100 * value, "val/E_t_norm": value / 10},
+                        step=epoch)
+    table = ablation_table(store, exp, parent)
+    cells = {r.trial: dict(zip(("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg",
+                                "E_P", "best epoch", "epochs"), r.cells(), strict=True)) for r in table.rows}
+    assert cells["stand-in"]["Backbone"] == "standin" and cells["stand-in"]["N_ad"] == "4"
+    assert cells["random"]["Backbone"] == "random" and cells["random"]["Token"] == "no"  # no adapters: no L_tok
+    assert cells["fine-tune"]["Backbone"] == "standin, fine-tuned"
+    assert cells["stand-in"]["E_P"] == "0.4000" and cells["stand-in"]["E_R_deg"] == "40.00"
+    assert cells["stand-in"]["best epoch"] == "1" and cells["fine-tune"]["best epoch"] == "1"
+    assert "| Backbone |" in table.markdown()
