@@ -13,7 +13,9 @@ model:
   adapter:
     placement: none
   decoder:
-    channels: 64
+    # 32: 0.17 s per step in the probe above; 64 took 0.74 s per step in the shipped stand-in's run (its recipe
+    # says so), all of it in a decoder that is thrown away after pretraining.
+    channels: 32
 loss:
   smooth_weight: 0.0
   token:

@@ -19,7 +19,7 @@ import argparse
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -28,6 +28,9 @@ from talon.data.synthetic import SynthConfig, generate
 from talon.io import atomic_write_json, file_sha256
 from talon.model.backbone import build_backbone
 from talon.model.weights import BUILTIN_DIR, load_backbone_weights
+
+if TYPE_CHECKING:
+    from talon.tracking import Store
 
 PRESET = "pretrain_cpu"
 EXPERIMENT = "talon-pretrain"
@@ -78,38 +81,67 @@ def export_backbone(checkpoint: Path, out: Path) -> Path:
     return out
 
 
-def run_pretrain(workdir: Path, out: Path, data: PretrainData, overrides: list[str], run_name: str,
-                 preset: str = PRESET) -> dict[str, Any]:
+@dataclass(frozen=True)
+class PretrainRun:
+    """What one pretraining run is: its data, preset and overrides, run name and optional early stop."""
+
+    data: PretrainData
+    overrides: tuple[str, ...] = ()
+    run_name: str = STANDIN
+    preset: str = PRESET
+    stop_after_epoch: int | None = None
+
+    def command(self) -> str:
+        """The `talon pretrain` line that regenerates this run."""
+        stop = [f"--stop-after-epoch {self.stop_after_epoch}"] if self.stop_after_epoch is not None else []
+        return " ".join(["talon pretrain", f"--sequences {self.data.sequences}", f"--frames {self.data.frames}",
+                         f"--image {self.data.image}", f"--data-seed {self.data.seed}", *stop, *self.overrides])
+
+
+def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     """Generate the data, train, export the best checkpoint's backbone to `out` and write its recipe beside it;
     returns the recipe."""
-    from talon.tracking import log_artifact
-    from talon.train.checkpoint import read_state
     from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
     from talon.train.session import connect
 
-    cfg = load_config(preset, overrides)
+    cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
         raise ValueError("model.backbone.trainable: pretraining trains the backbone; it must be true")
-    root = ensure_data(workdir, data)
-    job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run_name, experiment=EXPERIMENT,
-                   torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm")
+    root = ensure_data(workdir, run.data)
+    job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
+                   experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",
+                   stop_after_epoch=run.stop_after_epoch)
     connect()
     store, run_id = start_tracking(job)
     outcome = fit(job, store, run_id)
-    weights = export_backbone(outcome.best_checkpoint, Path(out))
+    return publish(outcome.best_checkpoint, outcome.latest_checkpoint, Path(out), run, store, run_id)
+
+
+def publish(best_checkpoint: Path, latest_checkpoint: Path, out: Path, run: PretrainRun, store: Store,
+            run_id: str) -> dict[str, Any]:
+    """Export `best_checkpoint`'s backbone to `out`, check that the strict loader reads it, write the recipe
+    `<out>.json` and log both to the MLflow run `run_id`."""
+    from talon.tracking import log_artifact
+    from talon.train.checkpoint import read_state
+
+    cfg = load_config(run.preset, list(run.overrides))
+    weights = export_backbone(best_checkpoint, out)
     load_backbone_weights(build_backbone(cfg.model.backbone), weights, cfg.model.backbone)  # strict: it must load
-    best = min(outcome.history, key=lambda row: row.get("val/loss_hm", float("inf")))
+    latest, _ = read_state(latest_checkpoint)
+    best = min(latest.history, key=lambda row: row.get("val/loss_hm", float("inf")))
     recipe = {
-        "file": weights.name, "sha256": file_sha256(weights), "preset": preset, "overrides": list(overrides),
-        "config_yaml": dump_yaml(cfg), "data": {**asdict(data), "synth": data.synth_config().to_dict()},
-        "epochs": len(outcome.history), "steps": read_state(outcome.latest_checkpoint)[0].step,
-        "best_epoch": int(best["epoch"]), "best": {k: best[k] for k in REPORTED if k in best},
+        "file": weights.name, "sha256": file_sha256(weights), "preset": run.preset, "overrides": list(run.overrides),
+        "stop_after_epoch": run.stop_after_epoch, "config_yaml": dump_yaml(cfg),
+        "data": {**asdict(run.data), "synth": run.data.synth_config().to_dict()},
+        "epochs": len(latest.history), "steps": latest.step, "best_epoch": int(best["epoch"]),
+        "best": {k: best[k] for k in REPORTED if k in best},
+        "history": [{k: row[k] for k in ("epoch", "train/loss", "train/loss_hm", *REPORTED) if k in row}
+                    for row in latest.history],
         "mlflow": {"tracking_uri": store.tracking_uri, "experiment": EXPERIMENT, "run_id": run_id,
-                   "run_name": run_name},
-        "regenerate": " ".join(["talon pretrain", f"--sequences {data.sequences}", f"--frames {data.frames}",
-                                f"--image {data.image}", f"--data-seed {data.seed}", *overrides]),
+                   "run_name": run.run_name},
+        "regenerate": run.command(),
     }
-    card = weights.with_suffix(".json")
+    card = out.with_suffix(".json")
     atomic_write_json(card, recipe)
     for path in (weights, card):
         log_artifact(store, run_id, path, "backbone")
@@ -120,11 +152,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workdir", default="work", help="holds the data, shards, Ray storage and the MLflow store")
     p.add_argument("--out", type=Path, default=BUILTIN_DIR / f"{STANDIN}.pth",
                    help="weights file to write; its recipe goes beside it as .json (default: the shipped stand-in)")
-    p.add_argument("--run-name", default="standin", help="stable MLflow / Ray run name; an existing one resumes")
+    p.add_argument("--run-name", default=STANDIN, help="stable MLflow / Ray run name; an existing one resumes")
     p.add_argument("--sequences", type=int, default=PretrainData.sequences, help="random crafts (one per sequence)")
     p.add_argument("--frames", type=int, default=PretrainData.frames, help="frames per sequence")
     p.add_argument("--image", type=int, default=PretrainData.image, help="rendered image side in pixels")
     p.add_argument("--data-seed", type=int, default=PretrainData.seed)
+    p.add_argument("--stop-after-epoch", type=int, help="stop after this 0-based epoch (the schedule still spans "
+                   "optim.epochs)")
     p.add_argument("--smoke-test", action="store_true", help="12 crafts x 2 frames, a 2-block model, 2 epochs")
     p.add_argument("overrides", nargs="*", help="dotted overrides of the pretrain_cpu preset, e.g. optim.epochs=4")
 
@@ -134,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if args.smoke_test:
         data, overrides = SMOKE_DATA, [*SMOKE_OVERRIDES, *overrides]
-    recipe = run_pretrain(Path(args.workdir), args.out, data, overrides, args.run_name)
+    pretrain_run = PretrainRun(data=data, overrides=tuple(overrides), run_name=args.run_name,
+                                stop_after_epoch=args.stop_after_epoch)
+    recipe = run_pretrain(Path(args.workdir), args.out, pretrain_run)
     print(f"{args.out}: sha256 {recipe['sha256']}, {recipe['epochs']} epochs, {recipe['steps']} steps, "
           f"best epoch {recipe['best_epoch']}: " + ", ".join(f"{k}={v:.4g}" for k, v in recipe["best"].items()))
     print(f"recipe: {args.out.with_suffix('.json')}; MLflow run {recipe['mlflow']['run_id']} in {EXPERIMENT}")
