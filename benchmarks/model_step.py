@@ -49,7 +49,8 @@ def _seconds(fn: Callable[[], None], repeats: int, warmup: int) -> float:
 def _cases(args: argparse.Namespace) -> Iterator[tuple[str, int, ModelConfig]]:
     for backbone in args.backbones:
         for depth in args.depths:
-            yield backbone, depth, load_config(PRESETS[backbone], {"model.adapter.depth": depth}).model
+            overrides = {"model.adapter.depth": depth, "model.backbone.weights": None}  # the cost, not the weights
+            yield backbone, depth, load_config(PRESETS[backbone], overrides).model
 
 
 def measure(model: TalonModel, clip: torch.Tensor, precision: str, mode: str, repeats: int,

@@ -17,6 +17,7 @@ from typing import Any, Literal, TypeVar
 import yaml
 
 PRESET_DIR = Path(__file__).parent / "presets"
+BUILTIN_DIR = Path(__file__).parent / "backbones"  # stand-in backbones made by `talon pretrain` (`builtin:NAME`)
 
 
 class ConfigError(ValueError):

@@ -53,7 +53,7 @@ def test_override_parsing_and_flattening_round_trip():
         parse_overrides(["nonsense"])
     cfg = load_config("tiny_cpu")
     flat = flatten(cfg)
-    assert flat["model.adapter.depth"] == 2 and flat["loss.token.sigma"] == 0.35
+    assert flat["model.adapter.depth"] == 4 and flat["loss.token.sigma"] == 0.35
     assert from_yaml_text(dump_yaml(cfg), "roundtrip") == cfg
 
 

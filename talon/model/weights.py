@@ -18,11 +18,10 @@ import torch
 from safetensors import safe_open
 from torch import Tensor, nn
 
-from talon.config import BackboneConfig
+from talon.config import BUILTIN_DIR, BackboneConfig
 from talon.io import file_sha256
 
 BUILTIN = "builtin:"
-BUILTIN_DIR = Path(__file__).resolve().parents[1] / "backbones"  # talon/backbones: stand-ins made by `talon pretrain`
 HF_LAYER = re.compile(r"^(?:model\.)?layer\.(\d+)\.(.+)$")
 HF_TOP = {
     "embeddings.cls_token": "cls_token",

@@ -16,18 +16,15 @@ are written atomically and logged to the run.
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import torch
-
-from talon.config import dump_yaml, load_config
+from talon.config import BUILTIN_DIR, dump_yaml, load_config
 from talon.data.synthetic import SynthConfig, generate
 from talon.io import atomic_write_json, file_sha256
-from talon.model.backbone import build_backbone
-from talon.model.weights import BUILTIN_DIR, load_backbone_weights
 
 if TYPE_CHECKING:
     from talon.tracking import Store
@@ -70,6 +67,8 @@ def ensure_data(workdir: Path, data: PretrainData) -> Path:
 def export_backbone(checkpoint: Path, out: Path) -> Path:
     """Write the `backbone.*` weights of a fine-tuned checkpoint's `model.pt` to `out` with the prefix removed
     (the official DINOv3 `.pth` layout), atomically."""
+    import torch  # not at import time: `talon --help` builds this parser
+
     state = torch.load(Path(checkpoint) / "model.pt", map_location="cpu", weights_only=True)
     backbone = {k.removeprefix("backbone."): v.contiguous() for k, v in state.items() if k.startswith("backbone.")}
     if not backbone:
@@ -77,6 +76,7 @@ def export_backbone(checkpoint: Path, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", delete=False) as tmp:
         torch.save(backbone, tmp.name)
+    os.chmod(tmp.name, 0o644)  # a file to ship and share, not mkstemp's private 0600
     Path(tmp.name).replace(out)
     return out
 
@@ -121,6 +121,8 @@ def publish(best_checkpoint: Path, latest_checkpoint: Path, out: Path, run: Pret
             run_id: str) -> dict[str, Any]:
     """Export `best_checkpoint`'s backbone to `out`, check that the strict loader reads it, write the recipe
     `<out>.json` and log both to the MLflow run `run_id`."""
+    from talon.model.backbone import build_backbone
+    from talon.model.weights import load_backbone_weights
     from talon.tracking import log_artifact
     from talon.train.checkpoint import read_state
 

@@ -179,7 +179,7 @@ def test_multipart_like_curl_gives_the_json_result(service, clip):
 
 def test_model_metadata_health_and_docs(service, trained):
     info = httpx.get(f"{service.url}/v1/model", timeout=30).json()
-    assert info["clip_len"] == T and info["input_size"] == 128 and info["backbone"] == "tiny"
+    assert info["clip_len"] == T and info["input_size"] == 128 and info["backbone"] == "standin"
     assert info["model"]["version"] == trained.version and info["max_frames"] == MAX_FRAMES
     assert len(info["keypoints"]["names"]) == len(info["keypoints"]["points_3d"]) >= 4
     assert info["crop_without_boxes"] == "two-pass"
