@@ -22,6 +22,7 @@ from talon.plots import save_figure
 from talon.tracking import Store, children, log_artifact
 
 INJECTION = {"pre_mhsa": "Pre-MHSA", "post_mhsa": "Post-MHSA", "none": "Frozen"}
+FINE_TUNE = "Full fine-tune"  # no adapters, every backbone weight trained
 COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg", "E_P", "best epoch",
            "epochs")
 METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
@@ -95,9 +96,11 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
     n_ad = len(adapted_blocks(cfg.model.backbone, cfg.model.adapter))
     weights = p.get("model.backbone.weights", "None")
     backbone = "random" if weights == "None" else Path(weights.removeprefix("builtin:")).stem
+    injection = INJECTION.get(placement, placement)
     if p.get("model.backbone.trainable") == "True":
         backbone += ", fine-tuned"
-    return Row(run_id=run.info.run_id, trial=run.info.run_name, injection=INJECTION.get(placement, placement),
+        injection = FINE_TUNE if placement == "none" else injection
+    return Row(run_id=run.info.run_id, trial=run.info.run_name, injection=injection,
                n_ad=n_ad, token=p.get("loss.token.enabled") == "True" and n_ad > 0,
                crop=p.get("data.crop", "bbox") == "bbox", backbone=backbone, values=values, best_epoch=best.step,
                epochs=len(history), curve=sorted((m.step, m.value) for m in history),

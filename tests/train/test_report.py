@@ -29,6 +29,7 @@ def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> No
     assert cells["stand-in"]["Backbone"] == "standin" and cells["stand-in"]["N_ad"] == "4"
     assert cells["random"]["Backbone"] == "random" and cells["random"]["Token"] == "no"  # no adapters: no L_tok
     assert cells["fine-tune"]["Backbone"] == "standin, fine-tuned"
+    assert cells["fine-tune"]["Injection"] == "Full fine-tune" and cells["random"]["Injection"] == "Frozen"
     assert cells["stand-in"]["E_P"] == "0.4000" and cells["stand-in"]["E_R_deg"] == "40.00"
     assert cells["stand-in"]["best epoch"] == "1" and cells["fine-tune"]["best epoch"] == "1"
     assert "| Backbone |" in table.markdown()
