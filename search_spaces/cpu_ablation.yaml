@@ -2,11 +2,11 @@
 # (tiny_cpu: frozen `builtin:standin`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size), plus
 # the full fine-tune baseline the paper argues against, and the frozen decoder-only row on a RANDOM backbone of
 # the same architecture (what the stand-in must beat). FIFO: every row trains to the end, as in the paper.
-# About 60 minutes on 2 cores: `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.
+# About 30 minutes on 2 cores: `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.
 name: cpu_ablation
 base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
-overrides: {optim.epochs: 24, optim.warmup_epochs: 2, optim.lr: 1.0e-3, train.patience: 24}
+overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 1.0e-3, train.patience: 12}
 metric: val/E_P
 mode: min
 scheduler: {type: fifo}
