@@ -1,20 +1,20 @@
-"""Every TALON setting as one tree of frozen dataclasses, with the paper's values as defaults.
+"""Every TALON setting as one tree of frozen pydantic models, with the paper's values as defaults.
 
 Merge order (DESIGN section 4): defaults <- preset YAML <- search-space sample <- command-line overrides
-(`key.sub=value`). Unknown keys and wrong types raise `ConfigError` naming the dotted key and its source.
+(`key.sub=value`). Validation is pydantic's: strict types, `Field` bounds, `Literal` choices and cross-field
+rules in model validators. `validated` turns its errors into one `ConfigError` naming each dotted key and the
+source (a file, `<overrides>`, ...). Kept here because pydantic does not do them: dotted keys and the layered
+merge of nested mappings.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import types
-import typing
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 PRESET_DIR = Path(__file__).parent / "presets"
 BUILTIN_DIR = Path(__file__).parent / "backbones"  # stand-in backbones made by `talon pretrain` (`builtin:NAME`)
@@ -24,203 +24,270 @@ class ConfigError(ValueError):
     """A configuration value that is unknown, mistyped or out of range; the message names key and source."""
 
 
-@dataclass(frozen=True)
-class BackboneConfig:
+def _yaml_number(value: Any) -> Any:
+    """PyYAML reads `1e-3` (no dot) as a string; accept such numeric literals for float fields."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+Number = Annotated[float, BeforeValidator(_yaml_number)]
+Positive = Annotated[float, BeforeValidator(_yaml_number), Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, lt=1)]
+Count = Annotated[int, Field(ge=1)]
+
+
+def _tuples(value: Any) -> Any:
+    """YAML and JSON give lists; the settings hold tuples (hashable, comparable after a round trip)."""
+    if isinstance(value, Mapping):
+        return {k: _tuples(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+class Settings(BaseModel):
+    """Base of every settings tree: frozen (hashable, safe to share), unknown keys rejected, strict types (a
+    string is not a number, a bool is not an integer; an integer is a valid float)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _lists_as_tuples(cls, data: Any) -> Any:
+        return _tuples(data) if isinstance(data, Mapping) else data
+
+
+S = TypeVar("S", bound=BaseModel)
+
+
+def _odd(name: str, value: int) -> None:
+    if value % 2 == 0:
+        raise ValueError(f"{name}: {value} must be odd so that frames stay aligned")
+
+
+class BackboneConfig(Settings):
     """Frozen DINOv3 ViT. Defaults: ViT-B/16 (D=768, 12 heads, 12 blocks). `weights=None` builds a randomly
     initialised backbone (tests), otherwise a local official `.pth`, a Hugging Face folder, or `builtin:NAME`
     (a stand-in shipped in `talon/backbones/`). `trainable=True` is the full fine-tune baseline: every backbone
     weight gets a gradient (the paper argues against it: catastrophic forgetting on scarce data)."""
 
     name: str = "vitb16"
-    embed_dim: int = 768
-    depth: int = 12
-    num_heads: int = 12
-    mlp_ratio: float = 4.0
-    patch_size: int = 16
-    n_storage_tokens: int = 4
-    rope_base: float = 100.0
-    layerscale_init: float = 1e-5
-    layernorm_eps: float = 1e-5
+    embed_dim: Count = 768
+    depth: Count = 12
+    num_heads: Count = 12
+    mlp_ratio: Positive = 4.0
+    patch_size: Count = 16
+    n_storage_tokens: Annotated[int, Field(ge=0)] = 4
+    rope_base: Positive = 100.0
+    layerscale_init: NonNegative = 1e-5
+    layernorm_eps: Positive = 1e-5
     weights: str | None = None
     trainable: bool = False
 
+    @model_validator(mode="after")
+    def _heads(self) -> BackboneConfig:
+        if self.embed_dim % self.num_heads or (self.embed_dim // self.num_heads) % 4:
+            raise ValueError(f"embed_dim: {self.embed_dim} must split into {self.num_heads} heads of a multiple of "
+                             "4 channels (num_heads divides embed_dim; RoPE needs 4 channels per pair of axes)")
+        return self
 
-@dataclass(frozen=True)
-class AdapterConfig:
-    """Spatiotemporal adapter (paper eq. 2-3) in the last `depth` blocks; `placement='none'` is the frozen
-    baseline. `depth <= 0` or `depth >= backbone.depth` means every block."""
+
+class AdapterConfig(Settings):
+    """Spatiotemporal adapter (paper eq. 2-3) in the last `depth` blocks (1 to the backbone's depth);
+    `placement='none'` is the frozen baseline."""
 
     placement: Literal["pre_mhsa", "post_mhsa", "none"] = "pre_mhsa"
-    depth: int = 8
-    bottleneck: int = 128
-    dropout: float = 0.1
-    alpha_init: float = 1e-3
-    temporal_kernel: int = 3
+    depth: Count = 8
+    bottleneck: Count = 128
+    dropout: Fraction = 0.1
+    alpha_init: Number = 1e-3
+    temporal_kernel: Count = 3
+
+    @model_validator(mode="after")
+    def _kernel(self) -> AdapterConfig:
+        _odd("temporal_kernel", self.temporal_kernel)
+        return self
 
 
-@dataclass(frozen=True)
-class DecoderConfig:
+class DecoderConfig(Settings):
     """Temporal heatmap decoder (paper section 3.4). The paper does not state `C_m`; 180 reproduces its
     trainable-parameter counts (tab:spades) within 1 %."""
 
-    channels: int = 180
-    temporal_kernel: int = 3
+    channels: Count = 180
+    temporal_kernel: Count = 3
     # The refinement gate `sigmoid(gamma)`: the paper's "gamma initialised to zero" opens it half (0.5) at the
     # start; "mirroring alpha" reads as near identity, gamma = logit(alpha_init) = -6.9068 for alpha 1e-3.
-    gamma_init: float = 0.0
+    gamma_init: Number = 0.0
+
+    @model_validator(mode="after")
+    def _kernel(self) -> DecoderConfig:
+        _odd("temporal_kernel", self.temporal_kernel)
+        return self
 
 
-@dataclass(frozen=True)
-class ModelConfig:
-    backbone: BackboneConfig = field(default_factory=BackboneConfig)
-    adapter: AdapterConfig = field(default_factory=AdapterConfig)
-    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+class ModelConfig(Settings):
+    backbone: BackboneConfig = BackboneConfig()
+    adapter: AdapterConfig = AdapterConfig()
+    decoder: DecoderConfig = DecoderConfig()
+
+    @model_validator(mode="after")
+    def _adapter_depth(self) -> ModelConfig:
+        if self.adapter.placement != "none" and self.adapter.depth > self.backbone.depth:
+            raise ValueError(f"adapter.depth: {self.adapter.depth} adapters do not fit in "
+                             f"{self.backbone.depth} backbone blocks")
+        return self
 
 
-@dataclass(frozen=True)
-class TokenLossConfig:
+class TokenLossConfig(Settings):
     """Patch-token alignment loss (paper eq. 4-8); weight 0 during warm-up, then `weight_start` decaying
     (cosine) to `weight_end` at the last epoch. `source`: the last adapter's tokens or all adapters averaged."""
 
     enabled: bool = True
-    sigma: float = 0.35
-    tau: float = 0.1
-    w_div: float = 0.05
-    weight_start: float = 0.3
-    weight_end: float = 0.1
+    sigma: Positive = 0.35
+    tau: Positive = 0.1
+    w_div: NonNegative = 0.05
+    weight_start: NonNegative = 0.3
+    weight_end: NonNegative = 0.1
     source: Literal["last", "mean"] = "last"
     detach_prototype: bool = False  # eq. (5)'s mu as a fixed target (no gradient through it) or not
 
 
-@dataclass(frozen=True)
-class LossConfig:
-    kp_weight: float = 1.0
-    kp_beta: float = 0.02
-    hm_weight: float = 1.0
-    hm_sigma: float = 2.0
-    hm_sharpen: float = 1.5
-    smooth_weight: float = 0.3
+class LossConfig(Settings):
+    kp_weight: NonNegative = 1.0
+    kp_beta: Positive = 0.02
+    hm_weight: NonNegative = 1.0
+    hm_sigma: Positive = 2.0
+    hm_sharpen: Positive = 1.5
+    smooth_weight: NonNegative = 0.3
     # L_smooth on the second differences of the predicted keypoints (`prediction`, the paper's words) or of
     # the prediction's error (`error`: predicted minus ground-truth), which leaves true motion unpenalised:
     # clip strides of up to 16 frames and per-frame crops give real acceleration in crop coordinates.
     smooth_on: Literal["prediction", "error"] = "error"
-    token: TokenLossConfig = field(default_factory=TokenLossConfig)
+    token: TokenLossConfig = TokenLossConfig()
 
 
-@dataclass(frozen=True)
-class DataConfig:
+class DataConfig(Settings):
     """How frames become model inputs: crop, size, clip length, training strides and jitter. Which dataset is
     read is a property of the run (`--data`, `--format`, a search space's `dataset`), not of the model."""
 
-    image_size: int = 512
-    clip_len: int = 8
-    train_strides: tuple[int, ...] = (4, 8, 12, 16)
+    image_size: Count = 512
+    clip_len: Count = 8
+    train_strides: Annotated[tuple[Count, ...], Field(min_length=1)] = (4, 8, 12, 16)
     crop: Literal["bbox", "full"] = "bbox"
-    crop_margin: float = 0.15
-    jitter_scale: float = 0.1
-    jitter_shift: float = 0.05
+    crop_margin: NonNegative = 0.15
+    jitter_scale: Fraction = 0.1
+    jitter_shift: Fraction = 0.05
 
 
-@dataclass(frozen=True)
-class OptimConfig:
-    lr: float = 3e-4
-    weight_decay: float = 0.05
-    warmup_epochs: int = 5
-    epochs: int = 150
-    grad_clip: float | None = None
+class OptimConfig(Settings):
+    lr: NonNegative = 3e-4  # 0 is a valid no-learning control
+    weight_decay: NonNegative = 0.05
+    warmup_epochs: Annotated[int, Field(ge=0)] = 5
+    epochs: Count = 150
+    grad_clip: Positive | None = None
     lr_step: Literal["epoch", "step"] = "step"  # schedule stepped per epoch or per iteration (talon.train.optim)
     decay: Literal["all", "matrices"] = "matrices"  # matrices: no weight decay on biases, norms, alpha, gamma
     precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 where native (talon.precision), else fp32
 
+    @model_validator(mode="after")
+    def _warmup(self) -> OptimConfig:
+        if self.warmup_epochs >= self.epochs:
+            raise ValueError(f"warmup_epochs: {self.warmup_epochs} must be below epochs ({self.epochs}), or the "
+                             "run never leaves the warm-up")
+        return self
 
-@dataclass(frozen=True)
-class TrainConfig:
-    batch_size: int = 4
-    num_workers: int = 4
+
+class TrainConfig(Settings):
+    batch_size: Count = 4
+    num_workers: Count = 4
     use_gpu: bool = True
-    patience: int = 15
-    seed: int = 0
+    patience: Count = 15
+    seed: Annotated[int, Field(ge=0)] = 0
 
 
-@dataclass(frozen=True)
-class TalonConfig:
+class TalonConfig(Settings):
     """The root of every setting."""
 
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    model: ModelConfig = ModelConfig()
+    loss: LossConfig = LossConfig()
+    data: DataConfig = DataConfig()
+    optim: OptimConfig = OptimConfig()
+    train: TrainConfig = TrainConfig()
+
+    @model_validator(mode="after")
+    def _image_size(self) -> TalonConfig:
+        patch = self.model.backbone.patch_size
+        if self.data.image_size % patch:
+            raise ValueError(f"data.image_size: {self.data.image_size} is not a multiple of {patch} "
+                             "(model.backbone.patch_size)")
+        return self
 
 
-C = TypeVar("C")
+def _known_keys(cls: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    """The field names of the model at `loc` (the parent of an unknown key)."""
+    for part in loc:
+        annotation = cls.model_fields[part].annotation if part in cls.model_fields else None
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return []
+        cls = annotation
+    return sorted(cls.model_fields)
 
 
-def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
-    """Check `value` against the type hint `hint`; returns it (tuples from lists, floats from ints)."""
-    origin = typing.get_origin(hint)
-    if origin is typing.Literal:
-        if value not in typing.get_args(hint):
-            raise ConfigError(f"{source}: {key}: {value!r} is not one of {list(typing.get_args(hint))}")
-        return value
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in (a for a in args if a is not type(None)):
-            try:
-                return _coerce(value, arg, key, source)
-            except ConfigError as err:
-                errors.append(str(err))
-        raise ConfigError(errors[0])
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{source}: {key}: expected a list, got {type(value).__name__} {value!r}")
-        (item, _ellipsis) = typing.get_args(hint)
-        return tuple(_coerce(v, item, f"{key}[{i}]", source) for i, v in enumerate(value))
-    if hint is float:
-        if isinstance(value, str):
-            value = _float_literal(value, key, source)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{source}: {key}: expected a number, got {type(value).__name__} {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{source}: {key}: expected an integer, got {type(value).__name__} {value!r}")
-        return value
-    if hint in (bool, str):
-        if not isinstance(value, hint):
-            raise ConfigError(f"{source}: {key}: expected {hint.__name__}, got {type(value).__name__} {value!r}")
-        return value
-    raise ConfigError(f"{source}: {key}: unsupported type {hint}")
+def _describe(err: Mapping[str, Any], cls: type[BaseModel]) -> str:
+    """One pydantic error as `dotted.key: problem`, in the wording the project's messages have always used."""
+    loc = tuple(p for p in err["loc"] if isinstance(p, str))
+    key = ".".join(str(p) for p in err["loc"])
+    value, kind = err["input"], err["type"]
+    got = f"got {type(value).__name__} {value!r}"
+    if kind == "missing" and isinstance(err["loc"][-1], int):  # a fixed-length tuple given too few items
+        return f"{'.'.join(loc)}: too few items (no item {err['loc'][-1]})"
+    if kind == "missing":
+        return f"missing key {key!r}"
+    if kind == "extra_forbidden":
+        return f"unknown key {key!r} (known: {_known_keys(cls, loc[:-1])})"
+    if kind == "value_error":  # a model validator's rule; its message starts with the field it names
+        where = ".".join(loc)
+        return f"{where}.{err['ctx']['error']}" if where else str(err["ctx"]["error"])
+    expected = {"int_type": "an integer", "float_type": "a number", "bool_type": "bool", "string_type": "str",
+                "tuple_type": "a list", "model_type": "a mapping", "dict_type": "a mapping"}.get(kind)
+    if expected:
+        return f"{key}: expected {expected}, {got}"
+    if kind == "literal_error":
+        return f"{key}: {value!r} is not one of {err['ctx']['expected']}"
+    return f"{key}: {err['msg'][0].lower()}{err['msg'][1:]}, {got}"
 
 
-def _float_literal(text: str, key: str, source: str) -> float:
-    """PyYAML reads `1e-3` (no dot) as a string; accept such numeric literals for float fields."""
+def validated(cls: type[S], data: Any, source: str) -> S:
+    """`cls` built from plain `data`; every problem is named in one `ConfigError` as
+    `source: dotted.key: problem`."""
     try:
-        return float(text)
-    except ValueError as err:
-        raise ConfigError(f"{source}: {key}: expected a number, got str {text!r}") from err
+        return cls.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_explain(err, cls, source)) from None
 
 
-def _merge(obj: C, updates: Mapping[str, Any], source: str, prefix: str = "") -> C:
-    """A copy of dataclass `obj` with the nested mapping `updates` applied."""
-    if not isinstance(updates, Mapping):
-        raise ConfigError(f"{source}: {prefix.rstrip('.') or '<root>'}: expected a mapping, got {updates!r}")
-    hints = typing.get_type_hints(type(obj))
-    names = {f.name for f in dataclasses.fields(obj)}
-    changes: dict[str, Any] = {}
-    for name, value in updates.items():
-        key = f"{prefix}{name}"
-        if name not in names:
-            raise ConfigError(f"{source}: unknown key {key!r} (known: {sorted(names)})")
-        current = getattr(obj, name)
-        if dataclasses.is_dataclass(current):
-            changes[name] = _merge(current, value, source, f"{key}.")
-        else:
-            changes[name] = _coerce(value, hints[name], key, source)
-    return dataclasses.replace(obj, **changes)
+def _explain(err: ValidationError, cls: type[BaseModel], source: str) -> str:
+    """`source: key: problem; key: problem` for every error of `err`."""
+    errors = err.errors()
+    # a failed item also fails its container's own checks (`min_length`); report the item only
+    errors = [e for e in errors if not any(len(o["loc"]) > len(e["loc"]) and o["loc"][:len(e["loc"])] == e["loc"]
+                                           for o in errors)]
+    return f"{source}: " + "; ".join(dict.fromkeys(_describe(e, cls) for e in errors))
+
+
+def _deep_update(base: dict[str, Any], updates: Mapping[str, Any]) -> dict[str, Any]:
+    """`base` with the nested mapping `updates` applied; a mapping meets a mapping key by key."""
+    out = dict(base)
+    for key, value in updates.items():
+        current = out.get(key)
+        out[key] = _deep_update(current, value) if isinstance(current, dict) and isinstance(value, Mapping) \
+            else value
+    return out
 
 
 def _unflatten(dotted: Mapping[str, Any]) -> dict[str, Any]:
@@ -236,11 +303,15 @@ def _unflatten(dotted: Mapping[str, Any]) -> dict[str, Any]:
     return nested
 
 
-def merge(cfg: C, updates: Mapping[str, Any], source: str = "<overrides>") -> C:
-    """Apply nested or dotted (`{'adapter.depth': 4}`) updates to a config; unknown keys raise."""
-    nested = _unflatten({k: v for k, v in updates.items() if "." in k})
+def merge(cfg: S, updates: Mapping[str, Any], source: str = "<overrides>") -> S:
+    """A validated copy of `cfg` with nested or dotted (`{'adapter.depth': 4}`) updates applied; unknown keys,
+    wrong types and broken bounds raise `ConfigError` naming the key and `source`."""
+    if not isinstance(updates, Mapping):
+        raise ConfigError(f"{source}: <root>: expected a mapping, got {updates!r}")
     plain = {k: v for k, v in updates.items() if "." not in k}
-    return _merge(_merge(cfg, plain, source), nested, source)
+    nested = _unflatten({k: v for k, v in updates.items() if "." in k})
+    data = _deep_update(_deep_update(cfg.model_dump(), plain), nested)
+    return validated(type(cfg), data, source)
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -287,49 +358,23 @@ def load_config(preset: str | None = None, overrides: Mapping[str, Any] | Sequen
         cfg = merge(cfg, load_yaml(path), source=str(path))
     if not isinstance(overrides, Mapping):
         overrides = parse_overrides(overrides)
-    cfg = merge(cfg, overrides, source="<overrides>")
-    validate(cfg)
-    return cfg
+    return merge(cfg, overrides, source="<overrides>")
 
 
-def validate(cfg: TalonConfig) -> None:
-    """Range checks that types alone cannot express."""
-    b, a = cfg.model.backbone, cfg.model.adapter
-    if b.embed_dim % b.num_heads or (b.embed_dim // b.num_heads) % 4:
-        raise ConfigError(f"model.backbone: embed_dim {b.embed_dim} must split into heads of a multiple of 4")
-    if cfg.data.image_size % b.patch_size:
-        raise ConfigError(f"data.image_size: {cfg.data.image_size} is not a multiple of {b.patch_size}")
-    if cfg.data.clip_len < 1:
-        raise ConfigError(f"data.clip_len: {cfg.data.clip_len} must be >= 1")
-    if a.temporal_kernel % 2 == 0 or cfg.model.decoder.temporal_kernel % 2 == 0:
-        raise ConfigError("temporal_kernel must be odd so frames stay aligned")
-    if not 0 <= a.dropout < 1:
-        raise ConfigError(f"model.adapter.dropout: {a.dropout} must be in [0, 1)")
+def to_dict(cfg: BaseModel) -> dict[str, Any]:
+    """Nested plain dict (tuples as lists) for YAML and JSON."""
+    return cfg.model_dump(mode="json")
 
 
-def to_dict(cfg: Any) -> dict[str, Any]:
-    """Nested plain dict (tuples as lists) for YAML."""
-    def plain(v: Any) -> Any:
-        if isinstance(v, tuple):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        return v
-
-    return plain(dataclasses.asdict(cfg))
-
-
-def flatten(cfg: Any, prefix: str = "") -> dict[str, Any]:
+def flatten(cfg: BaseModel) -> dict[str, Any]:
     """Dotted params (`model.adapter.depth`) as logged to MLflow."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        key = f"{prefix}{f.name}"
-        if dataclasses.is_dataclass(value):
-            out.update(flatten(value, f"{key}."))
-        else:
-            out[key] = list(value) if isinstance(value, tuple) else value
-    return out
+    def walk(data: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, value in data.items():
+            out.update(walk(value, f"{prefix}{name}.") if isinstance(value, Mapping) else {f"{prefix}{name}": value})
+        return out
+
+    return walk(to_dict(cfg), "")
 
 
 def dump_yaml(cfg: TalonConfig) -> str:
@@ -338,7 +383,4 @@ def dump_yaml(cfg: TalonConfig) -> str:
 
 def from_yaml_text(text: str, source: str) -> TalonConfig:
     """The inverse of `dump_yaml` (a resolved config stored beside a checkpoint)."""
-    data = yaml.safe_load(text) or {}
-    cfg = merge(TalonConfig(), data, source=source)
-    validate(cfg)
-    return cfg
+    return merge(TalonConfig(), yaml.safe_load(text) or {}, source=source)

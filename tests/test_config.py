@@ -60,3 +60,42 @@ def test_override_parsing_and_flattening_round_trip():
 def test_missing_preset_lists_the_known_ones():
     with pytest.raises(ConfigError, match="tiny_cpu"):
         load_config("no_such_preset")
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"data.image_size": 0}, r"data\.image_size: input should be greater than or equal to 1, got int 0"),
+        ({"loss.token.tau": -1}, r"loss\.token\.tau: input should be greater than 0, got int -1"),
+        ({"loss.token.sigma": 0.0}, r"loss\.token\.sigma: input should be greater than 0"),
+        ({"model.backbone.embed_dim": -64}, r"model\.backbone\.embed_dim: input should be greater than or equal to 1"),
+        ({"model.backbone.num_heads": 5}, r"model\.backbone\.embed_dim: 768 must split into 5 heads"),
+        ({"model.adapter.dropout": 1.0}, r"model\.adapter\.dropout: input should be less than 1"),
+        ({"model.adapter.dropout": -0.1}, r"model\.adapter\.dropout: input should be greater than or equal to 0"),
+        ({"data.train_strides": [2, 0]}, r"data\.train_strides\.1: input should be greater than or equal to 1"),
+        ({"data.train_strides": []}, r"data\.train_strides: tuple should have at least 1 item"),
+        ({"model.adapter.depth": 13}, r"model\.adapter\.depth: 13 adapters do not fit in 12 backbone blocks"),
+        ({"optim.warmup_epochs": 150}, r"optim\.warmup_epochs: 150 must be below epochs \(150\)"),
+        ({"model.decoder.temporal_kernel": 2}, r"model\.decoder\.temporal_kernel: 2 must be odd"),
+        ({"optim.lr": float("inf")}, r"optim\.lr: input should be a finite number"),
+        ({"optim.grad_clip": 0}, r"optim\.grad_clip: input should be greater than 0"),
+        ({"model.adapter": 3}, r"model\.adapter: expected a mapping, got int 3"),
+    ],
+)
+def test_out_of_range_settings_name_the_dotted_key_and_the_source(override, message):
+    with pytest.raises(ConfigError, match="^<overrides>: " + message):
+        load_config(None, override)
+
+
+def test_a_bad_value_in_a_preset_names_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("loss:\n  token:\n    tau: -1\n")
+    with pytest.raises(ConfigError, match=r"^.*bad\.yaml: loss\.token\.tau: input should be greater than 0"):
+        load_config(str(bad))
+
+
+def test_settings_are_frozen_and_hashable():
+    cfg = load_config("tiny_cpu")
+    with pytest.raises(ValueError, match="frozen"):
+        cfg.optim.lr = 1.0
+    assert hash(cfg) == hash(load_config("tiny_cpu")) and isinstance(cfg.data.train_strides, tuple)

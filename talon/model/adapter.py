@@ -46,13 +46,11 @@ class SpatioTemporalAdapter(nn.Module):
 
 
 def adapted_blocks(backbone_cfg: BackboneConfig, cfg: AdapterConfig) -> list[int]:
-    """Indices of the blocks that get an adapter: the last `depth` (every block if `depth <= 0` or
-    `depth >= backbone depth`); none for placement `none`."""
+    """Indices of the blocks that get an adapter: the last `depth` (`ModelConfig` keeps it within the
+    backbone's depth); none for placement `none`."""
     if WIRING[cfg.placement] is None:
         return []
-    n = backbone_cfg.depth
-    depth = n if cfg.depth <= 0 or cfg.depth >= n else cfg.depth
-    return list(range(n - depth, n))
+    return list(range(backbone_cfg.depth - cfg.depth, backbone_cfg.depth))
 
 
 def build_adapters(backbone_cfg: BackboneConfig, cfg: AdapterConfig) -> nn.ModuleList:

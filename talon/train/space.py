@@ -23,68 +23,60 @@ A bad key, an unknown distribution or a wrong type fails with the file and the k
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from talon.config import ConfigError, load_config, load_yaml, merge
+from pydantic import Field
+
+from talon.config import ConfigError, Count, NonNegative, Positive, Settings, load_config, load_yaml, validated
 from talon.data.formats import FORMATS
 
 DISTRIBUTIONS = {"grid", "choice", "uniform", "loguniform", "randint"}
-TOP_KEYS = {"name", "base", "dataset", "overrides", "metric", "mode", "num_samples", "scheduler", "resources",
-            "max_concurrent_trials", "param_space", "configs"}
 ROW_KEY = "__row"
-SYNTHETIC = {"smoke", "demo"}  # sizes of the embedded synthetic dataset (talon.data.embedded)
+SYNTHETIC = ("smoke", "demo")  # sizes of the embedded synthetic dataset (talon.data.embedded)
 
 
-@dataclass(frozen=True)
-class Scheduler:
-    type: str = "asha"
+class Scheduler(Settings):
+    type: Literal["asha", "fifo"] = "asha"
     time_attr: str = "epoch"
-    max_t: int = 150
-    grace_period: int = 5
-    reduction_factor: int = 2
+    max_t: Count = 150
+    grace_period: Count = 5
+    reduction_factor: Annotated[int, Field(ge=2)] = 2
 
 
-@dataclass(frozen=True)
-class Resources:
-    workers: int = 1
-    cpus_per_worker: float = 1.0
-    gpus_per_worker: float = 0.0
+class Resources(Settings):
+    workers: Count = 1
+    cpus_per_worker: Positive = 1.0
+    gpus_per_worker: NonNegative = 0.0
 
 
-@dataclass(frozen=True)
-class Dataset:
+class Dataset(Settings):
     root: str | None = None
-    format: str = "spades"
-    synthetic: str = "smoke"
+    format: Literal[FORMATS] = "spades"
+    synthetic: Literal[SYNTHETIC] = "smoke"
 
 
-@dataclass(frozen=True)
-class SearchSpace:
+class SearchSpace(Settings):
+    """A validated search-space file; `path` is where it was read from, `name` defaults to the file's stem."""
+
     path: Path
     name: str
     base: str
-    dataset: Dataset = field(default_factory=Dataset)
-    overrides: dict[str, Any] = field(default_factory=dict)
-    metric: str = "val/E_P"
-    mode: str = "min"
-    num_samples: int = 1
-    scheduler: Scheduler = field(default_factory=Scheduler)
-    resources: Resources = field(default_factory=Resources)
-    max_concurrent_trials: int = 1
-    param_space: dict[str, dict[str, Any]] = field(default_factory=dict)
-    configs: list[dict[str, Any]] = field(default_factory=list)
+    dataset: Dataset = Dataset()
+    overrides: dict[str, Any] = {}
+    metric: Annotated[str, Field(pattern=r"^(val|train)/")] = "val/E_P"
+    mode: Literal["min", "max"] = "min"
+    num_samples: Count = 1
+    scheduler: Scheduler = Scheduler()
+    resources: Resources = Resources()
+    max_concurrent_trials: Count = 1
+    param_space: dict[str, dict[str, Any]] = {}
+    configs: tuple[dict[str, Any], ...] = ()
 
     def trial_overrides(self, sampled: dict[str, Any]) -> dict[str, Any]:
         """The dotted overrides of one trial: space-wide overrides <- its explicit row <- its sampled keys."""
         row = self.configs[sampled[ROW_KEY]] if ROW_KEY in sampled else {}
         return {**self.overrides, **row, **{k: v for k, v in sampled.items() if k != ROW_KEY}}
-
-
-def _section(cls: type, data: Any, path: Path, key: str) -> Any:
-    """A section as its dataclass; unknown keys and wrong types fail through the config machinery."""
-    return merge(cls(), data or {}, source=f"{path}: {key}")
 
 
 def _check_values(base: str, key: str, values: list[Any], path: Path) -> None:
@@ -103,63 +95,33 @@ def _distribution(key: str, spec: Any, path: Path) -> tuple[str, Any]:
     (kind, args), = spec.items()
     if kind not in DISTRIBUTIONS:
         raise ConfigError(f"{path}: param_space.{key}: unknown distribution {kind!r} (known: {sorted(DISTRIBUTIONS)})")
-    if not isinstance(args, list) or not args:
+    if not isinstance(args, tuple) or not args:  # YAML lists arrive as tuples (talon.config.validated)
         raise ConfigError(f"{path}: param_space.{key}.{kind}: expected a non-empty list, got {args!r}")
     if kind in ("uniform", "loguniform", "randint") and (
             len(args) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)
             or args[0] >= args[1]):
         raise ConfigError(f"{path}: param_space.{key}.{kind}: expected [low, high] numbers with low < high, "
-                          f"got {args!r}")
+                          f"got {list(args)!r}")
     return kind, args
 
 
 def load_space(path: str | Path) -> SearchSpace:
-    """Read and validate a search space file."""
+    """Read and validate a search space file: its own keys through `SearchSpace`, then every override, row
+    and sampled value by building the trial's config from the base preset."""
     path = Path(path)
     data = load_yaml(path)
-    unknown = sorted(set(data) - TOP_KEYS)
-    if unknown:
-        raise ConfigError(f"{path}: unknown keys {unknown} (known: {sorted(TOP_KEYS)})")
-    if "base" not in data:
-        raise ConfigError(f"{path}: missing key 'base' (the preset every trial starts from)")
-    base = data["base"]
-    overrides = data.get("overrides") or {}
+    space = validated(SearchSpace, {"name": path.stem, **{k: v for k, v in data.items() if v is not None},
+                                    "path": path}, source=str(path))
     try:
-        load_config(base, overrides)
+        load_config(space.base, space.overrides)
     except ConfigError as err:
         raise ConfigError(f"{path}: overrides: {err}") from err
-    if data.get("mode", "min") not in ("min", "max"):
-        raise ConfigError(f"{path}: mode: expected 'min' or 'max', got {data['mode']!r}")
-    for key in ("num_samples", "max_concurrent_trials"):
-        value = data.get(key, 1)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ConfigError(f"{path}: {key}: expected a positive integer, got {value!r}")
-    space = {}
-    for key, spec in (data.get("param_space") or {}).items():
-        kind, args = _distribution(key, spec, path)
-        _check_values(base, key, args, path)
-        space[key] = {kind: args}
-    configs = data.get("configs") or []
-    if not isinstance(configs, list) or not all(isinstance(r, dict) for r in configs):
-        raise ConfigError(f"{path}: configs: expected a list of mappings of dotted keys")
-    for i, row in enumerate(configs):
+    for key, spec in space.param_space.items():
+        _kind, args = _distribution(key, spec, path)
+        _check_values(space.base, key, args, path)
+    for i, row in enumerate(space.configs):
         try:
-            load_config(base, {**overrides, **row})
+            load_config(space.base, {**space.overrides, **row})
         except ConfigError as err:
             raise ConfigError(f"{path}: configs[{i}]: {err}") from err
-    dataset = _section(Dataset, data.get("dataset"), path, "dataset")
-    if dataset.synthetic not in SYNTHETIC or dataset.format not in FORMATS:
-        raise ConfigError(f"{path}: dataset: synthetic must be one of {sorted(SYNTHETIC)} and format one of "
-                          f"{list(FORMATS)}, got {dataset.synthetic!r} / {dataset.format!r}")
-    metric = data.get("metric", "val/E_P")
-    if not isinstance(metric, str) or not metric.startswith(("val/", "train/")):
-        raise ConfigError(f"{path}: metric: expected a reported metric such as 'val/E_P', got {metric!r}")
-    scheduler = _section(Scheduler, data.get("scheduler"), path, "scheduler")
-    if scheduler.type not in ("asha", "fifo"):
-        raise ConfigError(f"{path}: scheduler.type: expected 'asha' or 'fifo', got {scheduler.type!r}")
-    return SearchSpace(
-        path=path, name=data.get("name") or path.stem, base=base,
-        dataset=dataset, overrides=overrides, metric=metric, mode=data.get("mode", "min"),
-        num_samples=data.get("num_samples", 1),
-        scheduler=scheduler, resources=_section(Resources, data.get("resources"), path, "resources"),
-        max_concurrent_trials=data.get("max_concurrent_trials", 1), param_space=space, configs=list(configs))
+    return space

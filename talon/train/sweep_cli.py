@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -37,7 +36,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     space = load_space(path)
     overrides = parse_overrides(args.overrides)
     if args.smoke_test:  # the smallest embedded data and SMOKE_EPOCHS, whatever the space says
-        space = dataclasses.replace(space, dataset=dataclasses.replace(space.dataset, root=None, synthetic="smoke"))
+        smoke = space.dataset.model_copy(update={"root": None, "synthetic": "smoke"})
+        space = space.model_copy(update={"dataset": smoke})
         overrides = {"optim.epochs": SMOKE_EPOCHS, **overrides}
     sweep = Sweep(space=space, workdir=args.workdir, overrides=overrides,
                   experiment=args.experiment, alias=args.alias, storage=args.storage)

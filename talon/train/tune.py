@@ -62,8 +62,9 @@ class Sweep:
 
 def tune_space(space: SearchSpace) -> dict[str, Any]:
     """The search space in Tune's terms (explicit rows become a grid over their indices)."""
-    makers = {"grid": tune.grid_search, "choice": tune.choice, "uniform": lambda a: tune.uniform(*a),
-              "loguniform": lambda a: tune.loguniform(*a), "randint": lambda a: tune.randint(*a)}
+    makers = {"grid": lambda a: tune.grid_search(list(a)), "choice": lambda a: tune.choice(list(a)),
+              "uniform": lambda a: tune.uniform(*a), "loguniform": lambda a: tune.loguniform(*a),
+              "randint": lambda a: tune.randint(*a)}
     out = {key: makers[kind](args) for key, spec in space.param_space.items() for kind, args in spec.items()}
     if space.configs:
         out[ROW_KEY] = tune.grid_search(list(range(len(space.configs))))

@@ -62,5 +62,5 @@ def test_a_random_craft_dataset_has_one_box_keypoint_model_and_a_craft_per_seque
         assert np.array_equal(frame.visibility, inside)
     meshes = [SequenceRenderer(cfg, i).craft.mesh.vertices for i in range(4)]
     assert len({m.shape for m in meshes}) > 1 or not all(np.allclose(meshes[0], m) for m in meshes[1:])
-    with pytest.raises(ValueError, match="craft: 'other' is not one of"):
+    with pytest.raises(ValueError, match=r"craft\n.*'target' or 'random'"):  # pydantic's own message
         SynthConfig(craft="other")

@@ -164,7 +164,7 @@ def test_each_layout_writes_its_files(tmp_path, fmt):
     assert len(kp["keypoints_3d"]) == len(kp["names"]) >= 8 and kp["diameter"] == pytest.approx(5.18, abs=0.01)
     card = json.loads((root / "dataset_card.json").read_text())
     assert card["format"] == fmt and card["seed"] == 4 and card["splits"] == splits
-    assert set(card["config"]) == set(SynthConfig.__dataclass_fields__) and card["counts"]["frames"] == 18
+    assert set(card["config"]) == set(SynthConfig.model_fields) and card["counts"]["frames"] == 18
     frames = [f"{i:06d}.jpg" for i in range(6)]
     for split in SPLITS:
         for seq in splits[split]:
@@ -276,3 +276,17 @@ def test_benchmark_smoke_test_runs():
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     assert "frames/s" in proc.stdout and "2 x 3 frames at 320x180" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [({"fly_around_deg": [1.0, 2.0, 3.0]}, r"fly_around_deg: tuple should have at most 2 items"),
+     ({"split_fractions": [0.5, 0.5]}, r"split_fractions: too few items \(no item 2\)"),
+     ({"split_fractions": [0.5, 0.4, 0.2]}, r"split_fractions: must sum to 1"),
+     ({"nutation_deg": [40.0, 5.0]}, r"nutation_deg: must be \(low, high\) with low <= high"),
+     ({"profiles": ["orbit"]}, r"profiles\.0: 'orbit' is not one of 'approach', 'retreat' or 'fly_around'"),
+     ({"sequences": True}, r"sequences: expected an integer, got bool True")],
+)
+def test_fixed_length_and_ranged_parameters_are_checked(changes, message):
+    with pytest.raises(ValueError, match="^generator parameters: " + message):
+        SynthConfig().replace(**changes)

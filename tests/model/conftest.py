@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import pytest
@@ -14,7 +13,7 @@ TINY_BACKBONE = BackboneConfig(name="tiny", embed_dim=32, depth=3, num_heads=2, 
 
 
 def _tiny_model_config(placement: str = "pre_mhsa", depth: int = 2, **backbone: object) -> ModelConfig:
-    return ModelConfig(backbone=dataclasses.replace(TINY_BACKBONE, **backbone),
+    return ModelConfig(backbone=TINY_BACKBONE.model_copy(update=backbone),
                        adapter=AdapterConfig(placement=placement, depth=depth, bottleneck=8, dropout=0.0),
                        decoder=DecoderConfig(channels=8))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from talon.config import AdapterConfig, BackboneConfig
+from talon.config import AdapterConfig, BackboneConfig, ConfigError, load_config
 from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks
 from talon.model.backbone import Block, RopePositionEmbedding
 from talon.model.tokens import TokenGrid
@@ -31,11 +31,24 @@ def test_adapter_changes_patch_tokens_only_and_mixes_neighbouring_frames() -> No
 
 
 @pytest.mark.parametrize(("placement", "depth", "want"), [
-    ("pre_mhsa", 2, [10, 11]), ("post_mhsa", 8, list(range(4, 12))), ("pre_mhsa", 0, list(range(12))),
-    ("pre_mhsa", 20, list(range(12))), ("none", 8, []),
+    ("pre_mhsa", 2, [10, 11]), ("post_mhsa", 8, list(range(4, 12))), ("pre_mhsa", 12, list(range(12))),
+    ("none", 8, []),
 ])
 def test_adapted_blocks_are_the_last_depth(placement: str, depth: int, want: list[int]) -> None:
     assert adapted_blocks(BackboneConfig(), AdapterConfig(placement=placement, depth=depth)) == want
+
+
+@pytest.mark.parametrize(("depth", "message"), [
+    (0, r"<overrides>: model\.adapter\.depth: input should be greater than or equal to 1"),
+    (13, r"<overrides>: model\.adapter\.depth: 13 adapters do not fit in 12 backbone blocks"),
+])
+def test_adapter_depth_must_fit_the_backbone(depth: int, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, {"model.adapter.depth": depth})
+
+
+def test_a_baseline_without_adapters_ignores_the_adapter_depth() -> None:
+    assert load_config(None, {"model.adapter.depth": 13, "model.adapter.placement": "none"}).model.adapter.depth == 13
 
 
 @pytest.mark.parametrize("placement", ["pre_mhsa", "post_mhsa"])

@@ -3,7 +3,6 @@ form (issue: training that visibly learns pose, item 5)."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest
@@ -44,7 +43,7 @@ def test_smoothness_on_the_error_leaves_true_motion_unpenalised() -> None:
 
 
 def test_talon_loss_uses_the_configured_smoothness_target(make_cfg) -> None:
-    model = build_model(make_cfg("none", 0), 1)
+    model = build_model(make_cfg("none"), 1)
     out = model(torch.rand(1, 5, 3, 32, 32))
     out.coords = _quadratic_tracks(0.02)
     visible = torch.ones(1, 5, 1, dtype=torch.bool)
@@ -102,8 +101,8 @@ def test_token_loss_source_last_or_mean_of_all_adapters(make_cfg) -> None:
 
 
 def test_full_fine_tune_gives_every_backbone_parameter_a_gradient(make_cfg) -> None:
-    cfg = make_cfg("none", 0)
-    cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, trainable=True))
+    cfg = make_cfg("none")
+    cfg = cfg.model_copy(update={"backbone": cfg.backbone.model_copy(update={"trainable": True})})
     model = build_model(cfg, 4).train()
     assert model.backbone.training
     out = model(torch.rand(2, 2, 3, 32, 32))

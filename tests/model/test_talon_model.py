@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 
@@ -13,7 +11,7 @@ from talon.model.losses import talon_loss
 from talon.model.tokens import fold_time
 
 PLACEMENTS = ["pre_mhsa", "post_mhsa", "none"]
-DEPTHS = [1, 2, 0]  # 0: every block
+DEPTHS = [1, 2, 3]  # 3: every block of the tiny backbone
 B, T, S, K = 2, 3, 32, 4
 
 
@@ -30,7 +28,7 @@ def _clip_and_labels(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.T
 def test_forward_backward_and_freezing(make_cfg, placement: str, depth: int) -> None:
     torch.manual_seed(0)
     model = build_model(make_cfg(placement, depth), K).train()
-    n_adapters = 0 if placement == "none" else (depth or 3)
+    n_adapters = 0 if placement == "none" else depth
     assert len(model.adapters) == n_adapters
     assert not model.backbone.training and model.decoder.training
     clip, keypoints, visibility = _clip_and_labels()
@@ -58,7 +56,7 @@ def test_forward_backward_and_freezing(make_cfg, placement: str, depth: int) -> 
 
 @pytest.mark.parametrize("placement", ["pre_mhsa", "post_mhsa"])
 def test_adapters_at_init_barely_change_the_tokens(make_cfg, placement: str) -> None:
-    adapted = build_model(make_cfg(placement, 0), K).eval()
+    adapted = build_model(make_cfg(placement, 3), K).eval()
     frozen = build_model(make_cfg("none"), K).eval()  # same seed: the same backbone
     clip, _, _ = _clip_and_labels()
     with torch.no_grad():
@@ -169,6 +167,6 @@ def test_backbone_identity_names_the_weights_file(make_cfg, tmp_path) -> None:
     path = tmp_path / "backbone.pth"
     cfg = make_cfg()
     torch.save(build_model(cfg, K).backbone.state_dict(), path)
-    model = build_model(dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, weights=str(path))), K)
+    model = build_model(cfg.model_copy(update={"backbone": cfg.backbone.model_copy(update={"weights": str(path)})}), K)
     identity = model.backbone_identity()
     assert identity["weights"] == str(path.resolve()) and len(identity["sha256"]) == 64

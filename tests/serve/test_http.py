@@ -72,7 +72,7 @@ def png(jpeg: bytes) -> bytes:
 @pytest.fixture(scope="module")
 def trained(mlflow_server, tiny_dataset, tmp_path_factory) -> Trained:
     """One epoch of the tiny preset on 1 worker, registered as `models:/talon@champion` on the MLflow server."""
-    cfg = load_config("tiny_cpu", ["optim.epochs=1", "train.num_workers=1"])
+    cfg = load_config("tiny_cpu", ["optim.epochs=1", "optim.warmup_epochs=0", "train.num_workers=1"])
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
         job = TrainJob(cfg=cfg, workdir=tmp_path_factory.mktemp("serve-train"), data=tiny_dataset, format="spades",

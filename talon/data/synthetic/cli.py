@@ -4,9 +4,9 @@ plus `--out`, `--workers`, `--overwrite` and `--quiet`."""
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
+from talon.config import validated
 from talon.data.synthetic.config import CRAFTS, FORMATS, PROFILES, SynthConfig
 from talon.data.synthetic.generator import generate_dataset
 
@@ -44,20 +44,20 @@ HELP = {
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the generator's flags to `parser` (defaults from `SynthConfig`)."""
     parser.add_argument("--out", required=True, type=Path, help="dataset folder to create")
-    for f in dataclasses.fields(SynthConfig):
-        flag, default = "--" + f.name.replace("_", "-"), f.default
-        kwargs: dict = {"default": default, "help": f"{HELP[f.name]} (default: %(default)s)"}
-        if f.name == "format":
+    for name, field in SynthConfig.model_fields.items():
+        flag, default = "--" + name.replace("_", "-"), field.default
+        kwargs: dict = {"default": default, "help": f"{HELP[name]} (default: %(default)s)"}
+        if name == "format":
             kwargs["choices"] = FORMATS
-        elif f.name == "craft":
+        elif name == "craft":
             kwargs["choices"] = CRAFTS
-        elif f.name == "profiles":
+        elif name == "profiles":
             kwargs.update(nargs="+", choices=PROFILES)
         elif isinstance(default, tuple):
             kwargs.update(nargs=len(default), type=float,
                           metavar=("TRAIN", "VAL", "TEST") if len(default) == 3 else ("LOW", "HIGH"))
         else:
-            kwargs["type"] = float if f.name == "focal" else type(default)
+            kwargs["type"] = float if name == "focal" else type(default)
         parser.add_argument(flag, **kwargs)
     parser.add_argument("--workers", type=int, default=2, help="processes rendering sequences (default: 2)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
@@ -66,7 +66,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> SynthConfig:
     """The `SynthConfig` of parsed flags."""
-    return SynthConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(SynthConfig)})
+    return validated(SynthConfig, {name: getattr(args, name) for name in SynthConfig.model_fields}, "arguments")
 
 
 def run_from_args(args: argparse.Namespace) -> Path:
