@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import base64
 import json
-import socket
 import statistics
 import tempfile
 import time
@@ -37,14 +36,9 @@ from talon.inference import PoseEstimator
 from talon.model_source import random_init_checkpoint
 from talon.serve.deployment import response_body
 from talon.serve.requests import decode_image
+from talon.train.head import free_port
 
 PRESETS = {"tiny": ("tiny_cpu", {}), "vits16": ("vits16_paper", {"data.image_size": 512})}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _median_ms(values: list[float]) -> float:
@@ -173,7 +167,7 @@ def main() -> None:
                                                         width=args.width, height=args.height, seed=0),
                         progress=False)
         connect()
-        port = _free_port()
+        port = free_port()
         serve.start(http_options={"host": "127.0.0.1", "port": port})
         try:
             for name in args.presets:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from talon.config import DataConfig
 from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
 from talon.geometry.crop import CropTransform, normalize, square_crop
 
@@ -28,8 +29,8 @@ BLOCK_BYTES = 16 * 2**20  # pixels per Ray Data block of the clip stream (`clips
 class Augment:
     """Training-time crop jitter (inside the shard's margin) and photometric changes."""
 
-    jitter_scale: float = 0.1
-    jitter_shift: float = 0.05
+    jitter_scale: float = DataConfig.model_fields["jitter_scale"].default
+    jitter_shift: float = DataConfig.model_fields["jitter_shift"].default
     gain: float = 0.2
     noise: float = 3.0
 

@@ -21,7 +21,7 @@ from talon.model.backbone import DinoV3ViT, build_backbone
 from talon.model.decoder import HeatmapDecoder
 from talon.model.dsnt import dsnt, mass_near
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
-from talon.model.weights import load_backbone_weights, resolve_weights, weights_sha256
+from talon.model.weights import WeightsError, load_backbone_weights, load_strictly, resolve_weights, weights_sha256
 
 TRAINABLE_PREFIXES = ("adapters.", "decoder.")
 FINE_TUNE_PREFIXES = ("backbone.", *TRAINABLE_PREFIXES)
@@ -126,15 +126,15 @@ class TalonModel(nn.Module):
         prefixes = FINE_TUNE_PREFIXES if self.cfg.backbone.trainable else TRAINABLE_PREFIXES
         return {k: v for k, v in self.state_dict().items() if k.startswith(prefixes)}
 
-    def load_trainable_state_dict(self, state: dict[str, Tensor]) -> None:
-        """Load what `trainable_state_dict` returned; missing, unexpected or mis-shaped keys raise `ValueError`."""
-        expected = self.trainable_state_dict()
-        missing, unexpected = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
-        shapes = [k for k in set(expected) & set(state) if tuple(expected[k].shape) != tuple(state[k].shape)]
-        if missing or unexpected or shapes:
-            raise ValueError(f"trainable state dict: missing keys {missing}, unexpected keys {unexpected}, "
-                             f"shape mismatches {sorted(shapes)}")
-        self.load_state_dict(state, strict=False)
+    def load_trainable_state_dict(self, state: dict[str, Tensor], source: str = "trainable state dict") -> None:
+        """Load what `trainable_state_dict` returned, strictly: missing, unexpected or mis-shaped keys raise
+        `WeightsError` naming `source` (the checkpoint). The frozen part is loaded as it already is."""
+        prefixes = FINE_TUNE_PREFIXES if self.cfg.backbone.trainable else TRAINABLE_PREFIXES
+        frozen = {k: v for k, v in self.state_dict().items() if not k.startswith(prefixes)}
+        foreign = sorted(set(state) & set(frozen))
+        if foreign:
+            raise WeightsError(f"{source}: holds weights of the frozen backbone {foreign[:3]}")
+        load_strictly(self, {**frozen, **state}, source)
 
     def backbone_identity(self) -> dict[str, Any]:
         """`{'weights': path, 'sha256': ...}`, or the seed of a randomly initialised backbone."""

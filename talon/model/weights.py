@@ -47,18 +47,13 @@ class WeightsError(ValueError):
     """Backbone weights that do not fit the configured architecture; the message lists what is wrong."""
 
 
-def check_state_dict(model: nn.Module, state: Mapping[str, Tensor], source: str) -> None:
-    """Raise `WeightsError` listing missing keys, unexpected keys and shape mismatches of `state` vs `model`."""
-    expected = model.state_dict()
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    shapes = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(expected[k].shape)}"
-              for k in sorted(set(expected) & set(state)) if tuple(state[k].shape) != tuple(expected[k].shape)]
-    problems = [f"missing keys {missing}" if missing else "", f"unexpected keys {unexpected}" if unexpected else "",
-                f"shape mismatches {shapes}" if shapes else ""]
-    if any(problems):
-        raise WeightsError(f"{source}: backbone weights do not match the architecture: "
-                           + "; ".join(p for p in problems if p))
+def load_strictly(module: nn.Module, state: Mapping[str, Tensor], source: str) -> None:
+    """`module.load_state_dict(state, strict=True)`; torch's list of missing, unexpected and mis-shaped keys
+    becomes a `WeightsError` naming `source` (the file)."""
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        raise WeightsError(f"{source}: weights do not match the architecture: {err}") from None
 
 
 def read_official(path: Path) -> dict[str, Tensor]:
@@ -157,8 +152,7 @@ def load_backbone_weights(backbone: nn.Module, path: str | Path, cfg: BackboneCo
     if not path.exists():
         raise WeightsError(f"{path}: backbone weights not found (nothing is downloaded; give a local path)")
     state = read_hf_folder(path, cfg) if path.is_dir() else read_official(path)
-    check_state_dict(backbone, state, str(path))
-    backbone.load_state_dict(state, strict=True)
+    load_strictly(backbone, state, str(path))
 
 
 def weights_sha256(path: str | Path) -> str:

@@ -116,15 +116,16 @@ def load_model(folder: Path, overrides: dict[str, Any] | None = None, device: st
     identity = model.backbone_identity()
     if backbone.get("sha256") != identity.get("sha256"):
         raise CheckpointError(f"{folder}: backbone {identity} differs from the one trained with {backbone}")
-    state = torch.load(_require(folder, "model.pt"), map_location="cpu", weights_only=True)
-    model.load_trainable_state_dict(state)
+    weights = _require(folder, "model.pt")
+    model.load_trainable_state_dict(torch.load(weights, map_location="cpu", weights_only=True), str(weights))
     return model.to(device).eval(), cfg, keypoints
 
 
 def load_training_state(folder: Path, model: TalonModel, optimizer: torch.optim.Optimizer,
                         scheduler: torch.optim.lr_scheduler.LRScheduler, rank: int) -> TrainState:
     """Restore weights, optimizer, scheduler and this rank's RNG from `folder`; returns the train state."""
-    model.load_trainable_state_dict(torch.load(_require(folder, "model.pt"), map_location="cpu", weights_only=True))
+    weights = _require(folder, "model.pt")
+    model.load_trainable_state_dict(torch.load(weights, map_location="cpu", weights_only=True), str(weights))
     opt = torch.load(_require(folder, "optimizer.pt"), map_location="cpu", weights_only=True)
     optimizer.load_state_dict(opt["optimizer"])
     scheduler.load_state_dict(opt["scheduler"])

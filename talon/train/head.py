@@ -18,7 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
-HEAD_CPUS = 6  # logical: Train workers, Ray Data and Tune trials each claim CPUs (see session.py)
+# Logical CPUs for a local Ray (this head, or the in-process one of `talon.train.session`) on a small machine:
+# Train workers, Ray Data tasks and a Tune trial each claim CPUs, and with only the physical count (2 here) Data
+# gets none and the stream stalls.
+LOCAL_CPUS = 6
 
 
 def free_port() -> int:
@@ -55,7 +58,7 @@ class Head:
 
 
 @contextmanager
-def local_head(num_cpus: int = HEAD_CPUS, temp_dir: Path | None = None) -> Iterator[Head]:
+def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iterator[Head]:
     """Start a head on loopback, yield its addresses, stop it (and only it) afterwards."""
     env = ray_env()
     # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).

@@ -6,9 +6,7 @@ import os
 
 import ray
 
-# Logical CPUs for an in-process Ray on a small machine: Train workers, Ray Data tasks and a Tune trial each
-# claim CPUs, and with only the physical count (2 here) Data gets none and the stream stalls.
-LOCAL_CPUS = 6
+from talon.train.head import LOCAL_CPUS
 
 
 def connect(num_cpus: int = LOCAL_CPUS) -> None:

@@ -83,7 +83,8 @@ def test_strict_loading_names_missing_unexpected_and_misshaped_keys(tmp_path: Pa
     with pytest.raises(WeightsError) as err:
         load_backbone_weights(build_backbone(CFG), path, CFG)
     message = str(err.value)
-    assert "blocks.1.ls1.gamma" in message and "head.weight" in message and "norm.weight: file (7,)" in message
+    assert "blocks.1.ls1.gamma" in message and "head.weight" in message
+    assert "size mismatch for norm.weight: copying a param with shape torch.Size([7])" in message
     assert str(path) in message
 
 

@@ -158,8 +158,10 @@ def test_trainable_state_dict_round_trip(make_cfg) -> None:
     broken = dict(state)
     broken.pop("decoder.head.bias")
     broken["decoder.extra"] = torch.zeros(1)
-    with pytest.raises(ValueError, match=r"decoder\.head\.bias.*decoder\.extra"):
-        b.load_trainable_state_dict(broken)
+    with pytest.raises(ValueError, match=r"(?s)^ckpt/model\.pt: .*decoder\.head\.bias.*decoder\.extra"):
+        b.load_trainable_state_dict(broken, "ckpt/model.pt")
+    with pytest.raises(ValueError, match=r"holds weights of the frozen backbone \['backbone\.cls_token'\]"):
+        b.load_trainable_state_dict({**state, "backbone.cls_token": torch.zeros(1, 1, 32)})
     assert a.backbone_identity() == {"weights": None, "sha256": None, "random_seed": 0}
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import base64
 import io
 import json
-import socket
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -29,6 +28,7 @@ from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.serve.requests import decode_image
 from talon.train.driver import TrainJob, fit, start_tracking
+from talon.train.head import free_port
 
 pytestmark = pytest.mark.integration
 T = 4  # the tiny preset's clip length
@@ -91,12 +91,6 @@ def clip(tiny_dataset) -> Clip:
                 boxes=np.array([f.bbox for f in frames]))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass(frozen=True)
 class Service:
     url: str  # the open application (no token), models:/talon@champion
@@ -107,7 +101,7 @@ class Service:
 def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
     from ray import serve
 
-    port = _free_port()
+    port = free_port()
     serve.start(http_options={"host": "127.0.0.1", "port": port})
     cache = str(tmp_path_factory.mktemp("model-cache"))
     common = {"max_frames": MAX_FRAMES, "max_payload_mb": MAX_PAYLOAD_MB, "max_batch_clips": 8,
