@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from talon.data.formats import FORMATS, read_dataset
+from talon.errors import reporting_input_errors
+from talon.signals import Stopped, exit_status, stopping_on_signals
 
 
 def _inspect(args: argparse.Namespace) -> int:
@@ -158,20 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def reporting_input_errors(prog: str, run: Callable[[], int]) -> int:
-    """`run()`, with an input error shown as `prog: error: ...` and exit status 2 instead of a traceback: every
-    input error of the project (ConfigError, DatasetError, ShardError, CameraError, ...) is a ValueError whose
-    message names the input."""
-    try:
-        return run()
-    except (ValueError, FileNotFoundError) as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return 2
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return reporting_input_errors(f"talon {args.command}", lambda: args.func(args))
+    prog = f"talon {args.command}"
+    with stopping_on_signals():
+        try:
+            return reporting_input_errors(prog, lambda: args.func(args))
+        except (Stopped, KeyboardInterrupt) as stop:
+            print(f"{prog}: stopped ({stop or 'SIGINT'})", file=sys.stderr)
+            return exit_status(stop)
 
 
 if __name__ == "__main__":

@@ -16,11 +16,13 @@ from typing import Annotated, Any, Literal, TypeVar
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
+from talon.errors import InputError
+
 PRESET_DIR = Path(__file__).parent / "presets"
 BUILTIN_DIR = Path(__file__).parent / "backbones"  # stand-in backbones made by `talon pretrain` (`builtin:NAME`)
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A configuration value that is unknown, mistyped or out of range; the message names key and source."""
 
 

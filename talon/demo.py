@@ -37,9 +37,9 @@ def run_demo(workdir: Path, smoke_test: bool = False, fmt: str = "spades") -> in
         status = submit(head.dashboard, REPO, entrypoint)
     if status != 0:
         return status
-    from talon.cli import main as talon_main
+    from talon.evaluate.cli import main as evaluate_main
 
-    evaluate = ["evaluate", "--model", "models:/talon@champion", "--data", str(root), "--format", fmt, "--split",
+    evaluate = ["--model", "models:/talon@champion", "--data", str(root), "--format", fmt, "--split",
                 "test", "--workdir", str(workdir), "--out", str(workdir / "evaluations" / "champion-test")]
-    print(f"\ntalon {' '.join(evaluate)}", flush=True)
-    return talon_main(evaluate)
+    print(f"\ntalon evaluate {' '.join(evaluate)}", flush=True)
+    return evaluate_main(evaluate, prog="talon evaluate", actors=0)

@@ -20,6 +20,7 @@ import torch
 
 from talon.config import TalonConfig
 from talon.data.formats.base import KeypointModel
+from talon.errors import InputError
 from talon.model.talon import build_model
 from talon.train.checkpoint import CheckpointError, TrainState, read_tracking, save_checkpoint
 
@@ -53,12 +54,12 @@ def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str
         else:
             name, _, version = ref.partition("/")
             if not version.isdigit():
-                raise ValueError(f"model {uri!r}: expected models:/<name>@<alias> or models:/<name>/<version>")
+                raise InputError(f"model {uri!r}: expected models:/<name>@<alias> or models:/<name>/<version>")
         run_id = client.get_model_version(name, version).run_id or None
         # The version's own source URI: `models:/` downloads would consult the process-wide registry URI.
         return name, version, client.get_model_version_download_uri(name, version), run_id
     except MlflowException as err:
-        raise ValueError(f"model {uri!r} in the registry of {tracking_uri}: {err.message}") from err
+        raise InputError(f"model {uri!r} in the registry of {tracking_uri}: {err.message}") from err
 
 
 def _checkpoint_in(folder: Path) -> Path:
@@ -110,7 +111,7 @@ def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | N
         run_id = uri.removeprefix("runs:/").split("/", 1)[0] if uri.startswith("runs:/") else _folder_run(folder)
         return ModelSource(uri=uri, folder=folder, name=uri.rstrip("/").rsplit("/", 1)[-1], version=None,
                            run_id=run_id)
-    raise ValueError(f"model {uri!r}: neither an MLflow model URI (models:/name@alias) nor a checkpoint folder")
+    raise InputError(f"model {uri!r}: neither an MLflow model URI (models:/name@alias) nor a checkpoint folder")
 
 
 def random_init_checkpoint(folder: Path, cfg: TalonConfig, keypoints: KeypointModel, seed: int = 0) -> Path:

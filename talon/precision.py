@@ -14,6 +14,8 @@ from typing import Literal
 
 import torch
 
+from talon.errors import InputError
+
 Precision = Literal["auto", "bf16", "fp32"]
 Resolved = Literal["bf16", "fp32"]
 
@@ -46,7 +48,7 @@ def resolve_precision(requested: Precision, device: torch.device) -> Resolved:
     if requested == "auto":
         return "bf16" if bf16_support(device).native else "fp32"
     if requested not in ("bf16", "fp32"):
-        raise ValueError(f"precision: {requested!r} is not one of ['auto', 'bf16', 'fp32']")
+        raise InputError(f"precision: {requested!r} is not one of ['auto', 'bf16', 'fp32']")
     return requested
 
 

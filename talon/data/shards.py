@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
+from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
 from talon.io import atomic_write_json, file_sha256, read_json
 
@@ -40,7 +41,7 @@ SHARD_VERSION = 2
 ROW_GROUP = 1
 
 
-class ShardError(ValueError):
+class ShardError(InputError):
     """A shard file or manifest that is missing, corrupt or does not match what was asked for."""
 
 

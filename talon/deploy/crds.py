@@ -19,6 +19,8 @@ from typing import Any
 import jsonschema
 import yaml
 
+from talon.errors import InputError
+
 CRDS_ENV = "TALON_KUBERAY_CRDS"
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CRDS = REPO.parent / "shared" / "kuberay-crds"
@@ -89,7 +91,7 @@ def load_crds(folder: Path) -> CrdSchemas:
         spec = crd["spec"]
         served = [v for v in spec["versions"] if v["name"] == VERSION]
         if not served:
-            raise ValueError(f"{folder / name}: no version {VERSION!r} in the CRD")
+            raise InputError(f"{folder / name}: no version {VERSION!r} in the CRD")
         kind = spec["names"]["kind"]
         schema = strict_schema(served[0]["schema"]["openAPIV3Schema"])
         validators[kind] = jsonschema.Draft7Validator(schema)

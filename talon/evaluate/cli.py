@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from talon.config import parse_overrides
 from talon.data.formats import FORMATS
+from talon.errors import InputError, reporting_input_errors
 from talon.evaluate import CROP_MODES
 
 if TYPE_CHECKING:
@@ -42,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from talon.tracking import Store
 
     if args.actors < 0:
-        raise ValueError(f"--actors: expected 0 or more, got {args.actors}")
+        raise InputError(f"--actors: expected 0 or more, got {args.actors}")
     overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] if args.backbone_weights else [])
     job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
                   out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow)
@@ -67,10 +68,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ray_jobs/evaluate.py", description="Evaluate a TALON model on Ray.")
-    add_arguments(parser, actors=2)
+def main(argv: Sequence[str] | None = None, prog: str = "ray_jobs/evaluate.py", actors: int = 2) -> int:
+    """The evaluation command line: `ray_jobs/evaluate.py` (Ray actors by default), or `talon evaluate`'s
+    (`actors=0`: in-process) for callers such as the demo."""
+    parser = argparse.ArgumentParser(prog=prog, description="Evaluate a TALON model.")
+    add_arguments(parser, actors=actors)
     args = parser.parse_args(argv)
-    from talon.cli import reporting_input_errors
 
     return reporting_input_errors(parser.prog, lambda: run(args))

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, KeypointModel
+from talon.errors import InputError
 from talon.evaluate import CROP_MODES
 from talon.evaluate.plots import all_plots
 from talon.evaluate.predict import CropSpec, ModelKeypoints, SequencePrediction, predict_sequence
@@ -50,7 +51,7 @@ KEYPOINT_TOLERANCE_M = 1e-6
 EVAL_EXPERIMENT = "talon-eval"
 
 
-class EvaluationError(ValueError):
+class EvaluationError(InputError):
     """An evaluation that cannot run as asked (mismatched keypoint model, an output folder not ours, ...)."""
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from talon.config import DataConfig
 from talon.data.clips import clip_windows
 from talon.data.formats.base import Sequence, read_image_rgb
+from talon.errors import InputError
 from talon.evaluate import CROP_MODES
 from talon.geometry.camera import Camera, project
 from talon.geometry.crop import CropTransform, bbox_from_points, crop_from_bbox, crops_around, full_frame_crop
@@ -127,7 +128,7 @@ def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec,
     """Poses of every frame of `sequence` with crops chosen by `mode` (one of `CROP_MODES`). A frame whose
     PnP failed gets NaN `q`, `t` and `reprojection_px` (its metrics are the worst pose's)."""
     if mode not in CROP_MODES:
-        raise ValueError(f"crop mode {mode!r}: expected one of {', '.join(CROP_MODES)}")
+        raise InputError(f"crop mode {mode!r}: expected one of {', '.join(CROP_MODES)}")
     camera, n, k = sequence.camera, len(sequence.frames), len(keypoints_3d)
     out = SequencePrediction(sequence=sequence.id, q=np.full((n, 4), np.nan), t=np.full((n, 3), np.nan),
                              ok=np.zeros(n, bool), keypoints_px=np.zeros((n, k, 2)), confidence=np.zeros((n, k)),

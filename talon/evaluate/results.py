@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from talon.data.formats.base import Dataset
+from talon.errors import InputError
 from talon.evaluate.predict import SequencePrediction
 from talon.geometry.metrics import DEPTH_BINS, depth_bins, frame_metrics, summarize
 from talon.io import atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -56,7 +57,7 @@ def frame_table(dataset: Dataset, predictions: Mapping[str, SequencePrediction])
     """Join the labels of `dataset` with one prediction per sequence (keyed by sequence id)."""
     missing = [s.id for s in dataset.sequences if s.id not in predictions]
     if missing:
-        raise ValueError(f"predictions: no prediction for sequences {missing}")
+        raise InputError(f"predictions: no prediction for sequences {missing}")
     frames = [(s.id, f) for s in dataset.sequences for f in s.frames]
     preds = [predictions[s.id] for s in dataset.sequences]
 

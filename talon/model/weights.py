@@ -19,6 +19,7 @@ from safetensors import safe_open
 from torch import Tensor, nn
 
 from talon.config import BUILTIN_DIR, BackboneConfig
+from talon.errors import InputError
 from talon.io import file_sha256
 
 BUILTIN = "builtin:"
@@ -43,7 +44,7 @@ QKV = ("q_proj", "k_proj", "v_proj")
 HF_QKV = re.compile(r"^attention\.(q_proj|k_proj|v_proj)\.(weight|bias)$")
 
 
-class WeightsError(ValueError):
+class WeightsError(InputError):
     """Backbone weights that do not fit the configured architecture; the message lists what is wrong."""
 
 

@@ -23,6 +23,7 @@ from fastapi.responses import JSONResponse
 from ray import serve
 from ray.serve import Application
 
+from talon.errors import InputError
 from talon.inference import ModelOutput, PoseEstimate, PoseEstimator
 from talon.model_source import resolve_model
 from talon.serve.options import ServeOptions
@@ -93,7 +94,7 @@ class PoseService:
         self.estimator = PoseEstimator.from_checkpoint(self.source.folder, overrides)
         windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
         if windows > self.options.max_batch_clips:
-            raise ValueError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
+            raise InputError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
                              f"T={self.estimator.clip_len} that max_frames={self.options.max_frames} needs")
         self._predict_batch.set_max_batch_size(self.options.max_batch_clips)
         self._predict_batch.set_batch_wait_timeout_s(self.options.batch_wait_s)

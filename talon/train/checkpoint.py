@@ -26,13 +26,14 @@ import torch
 
 from talon.config import TalonConfig, dump_yaml, from_yaml_text, merge
 from talon.data.formats.base import KeypointModel
+from talon.errors import InputError
 from talon.io import atomic_write_json, atomic_write_text, replace_dir
 from talon.model.talon import TalonModel, build_model
 
 TRACKING_FILE = "tracking.json"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(InputError):
     """A checkpoint folder that is missing files or does not fit the model asked for."""
 
 

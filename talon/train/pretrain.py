@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from talon.config import BUILTIN_DIR, dump_yaml, load_config
 from talon.data.synthetic import SynthConfig, generate
+from talon.errors import InputError
 from talon.io import atomic_write_json, file_sha256
 
 if TYPE_CHECKING:
@@ -72,7 +73,7 @@ def export_backbone(checkpoint: Path, out: Path) -> Path:
     state = torch.load(Path(checkpoint) / "model.pt", map_location="cpu", weights_only=True)
     backbone = {k.removeprefix("backbone."): v.contiguous() for k, v in state.items() if k.startswith("backbone.")}
     if not backbone:
-        raise ValueError(f"{checkpoint}: model.pt holds no backbone weights (was model.backbone.trainable set?)")
+        raise InputError(f"{checkpoint}: model.pt holds no backbone weights (was model.backbone.trainable set?)")
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", delete=False) as tmp:
         torch.save(backbone, tmp.name)
@@ -106,7 +107,7 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
 
     cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
-        raise ValueError("model.backbone.trainable: pretraining trains the backbone; it must be true")
+        raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",

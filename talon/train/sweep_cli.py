@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from talon.config import parse_overrides
+from talon.errors import InputError
 from talon.train.space import load_space
 
 SMOKE_SPACE = Path(__file__).resolve().parents[2] / "search_spaces" / "smoke.yaml"
@@ -32,7 +33,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     path = args.space or (SMOKE_SPACE if args.smoke_test else None)
     if path is None:
-        raise ValueError("--space: a search space file is required (or --smoke-test)")
+        raise InputError("--space: a search space file is required (or --smoke-test)")
     space = load_space(path)
     overrides = parse_overrides(args.overrides)
     if args.smoke_test:  # the smallest embedded data and SMOKE_EPOCHS, whatever the space says
@@ -69,7 +70,7 @@ def run_report_command(args: argparse.Namespace) -> int:
     experiment_id = ensure_experiment(store, args.experiment)
     parent = find_run(store, experiment_id, f"sweep/{args.sweep}")
     if parent is None:
-        raise ValueError(f"--sweep {args.sweep!r}: no sweep run of that name in experiment {args.experiment!r} "
+        raise InputError(f"--sweep {args.sweep!r}: no sweep run of that name in experiment {args.experiment!r} "
                          f"at {store.tracking_uri}")
     table = ablation_table(store, experiment_id, parent, args.metric, args.mode)
     files = log_report(store, parent, table, args.workdir / "reports" / args.sweep)

@@ -20,6 +20,7 @@ from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 
 from talon.config import load_config
 from talon.data.embedded import DEMO, SMOKE, ensure_synthetic
+from talon.errors import InputError
 from talon.tracking import (
     Store,
     children,
@@ -128,7 +129,7 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     experiment_id = ensure_experiment(store, sweep.experiment)
     if not resume and (old := find_run(store, experiment_id, sweep.parent_name)) and children(store, experiment_id,
                                                                                               old):
-        raise ValueError(f"sweep {space.name!r}: already has trials in MLflow ({store.tracking_uri}); pass --resume to "
+        raise InputError(f"sweep {space.name!r}: already has trials in MLflow ({store.tracking_uri}); pass --resume to "
                          f"finish it, or give the space another `name`")
     parent = ensure_run(store, experiment_id, sweep.parent_name, tags={"sweep": space.name})
     log_params(store, parent, {"space": str(space.path), "base": space.base, "metric": space.metric,

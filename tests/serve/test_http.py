@@ -9,6 +9,10 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
+import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -320,3 +324,29 @@ def test_concurrent_load_from_eight_clients_has_no_errors_and_no_mixups(service,
         assert len(frames) == len(expected[which])
         for got, want in zip(frames, expected[which], strict=True):
             np.testing.assert_allclose(got["keypoints"], want["keypoints"], atol=0.05)
+
+
+def test_talon_serve_stops_cleanly_on_sigterm(trained, tmp_path):
+    """A real SIGTERM (what Kubernetes sends) to `talon serve`: Serve shuts down, one line says so, exit 0 within
+    15 s, and no native stack dump from Ray's own handler."""
+    port = free_port()
+    env = {**os.environ, "RAY_ADDRESS": "", "TALON_API_TOKEN": ""}
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "talon"), "serve", "--model", str(trained.checkpoint),
+                             "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=5).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(2)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    assert "talon serve: stopped (SIGTERM); Serve shut down" in out
+    assert "SIGTERM received" not in err and "Traceback" not in err

@@ -12,13 +12,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from talon.errors import InputError
 from talon.geometry.camera import Camera, in_image, project
 from talon.geometry.crop import bbox_from_points
 from talon.geometry.rotations import canonical_quat, is_unit, quat_to_matrix
 from talon.io import read_json as read_json_file
 
 
-class DatasetError(ValueError):
+class DatasetError(InputError):
     """A dataset file that is missing or malformed; the message names the file (and row)."""
 
 

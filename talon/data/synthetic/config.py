@@ -8,6 +8,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from talon.config import Count, Positive, Settings, validated
+from talon.errors import InputError
 from talon.geometry.camera import SPADES_K, Camera
 
 FORMATS = ("spark", "spades", "bop")
@@ -91,5 +92,5 @@ class SynthConfig(Settings):
         """A validated copy with some fields changed; unknown names raise ValueError naming them."""
         unknown = sorted(set(changes) - set(type(self).model_fields))
         if unknown:
-            raise ValueError(f"unknown generator parameter(s) {unknown}")
+            raise InputError(f"unknown generator parameter(s) {unknown}")
         return validated(SynthConfig, {**self.model_dump(), **changes}, source="generator parameters")

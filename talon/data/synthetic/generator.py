@@ -28,6 +28,7 @@ from talon.data.synthetic.layouts import (
     write_layout,
 )
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, keypoint_craft
+from talon.errors import InputError
 from talon.io import atomic_write_json, replace_dir
 
 GENERATOR_VERSION = "1.0"
@@ -120,7 +121,7 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
     `out_dir` raises FileExistsError unless `overwrite`, and is replaced only once the new dataset is complete.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers <= 0:
-        raise ValueError(f"workers: must be a positive integer, got {workers!r}")
+        raise InputError(f"workers: must be a positive integer, got {workers!r}")
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise FileExistsError(f"out_dir {out}: exists and is not empty (pass overwrite=True to replace it)")

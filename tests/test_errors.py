@@ -1,0 +1,48 @@
+"""Command-line error handling and stopping: input errors exit 2 with one line, bugs keep their traceback, and
+SIGTERM stops a long command cleanly with nothing half-written."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from talon.errors import InputError, reporting_input_errors
+
+TALON = str(Path(sys.executable).parent / "talon")
+
+
+def test_an_input_error_is_one_line_and_exit_2(capsys):
+    def bad() -> int:
+        raise InputError("--data /nowhere: no such dataset")
+
+    assert reporting_input_errors("talon x", bad) == 2
+    assert capsys.readouterr().err == "talon x: error: --data /nowhere: no such dataset\n"
+
+
+def test_a_bug_surfaces_with_its_traceback():
+    def bug() -> int:
+        raise ValueError("operands could not be broadcast together")  # what numpy raises: not the user's fault
+
+    with pytest.raises(ValueError, match="broadcast"):
+        reporting_input_errors("talon x", bug)
+
+
+def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_path):
+    out = tmp_path / "data"
+    proc = subprocess.Popen([TALON, "synth", "--out", str(out), "--sequences", "500", "--frames", "20", "--workers",
+                             "1", "--width", "320", "--height", "180"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "data.partial" / "train").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=15)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert err.strip().endswith("talon synth: stopped (SIGTERM)") and "Traceback" not in err
+    assert not out.exists() and not (tmp_path / "data.partial").exists()
