@@ -49,13 +49,18 @@ class Store:
         return f"mlflow ui --backend-store-uri {self.tracking_uri} --host 127.0.0.1 --port 5000"
 
 
+# The MLflow UI (3.x) opens an experiment without this tag in its GenAI view ("Send your first trace").
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+
+
 def ensure_experiment(store: Store, name: str) -> str:
-    """The experiment's id, creating it (with the store's artifact root) if it does not exist."""
+    """The experiment's id, creating it (with the store's artifact root, as a model-training experiment) if it
+    does not exist."""
     client = store.client()
     exp = client.get_experiment_by_name(name)
     if exp is not None:
         return exp.experiment_id
-    return client.create_experiment(name, artifact_location=store.artifact_root)
+    return client.create_experiment(name, artifact_location=store.artifact_root, tags=EXPERIMENT_KIND)
 
 
 def find_run(store: Store, experiment_id: str, run_name: str, parent_run_id: str | None = None) -> str | None:

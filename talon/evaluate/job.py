@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import tempfile
+import uuid
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -151,25 +150,19 @@ def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Itera
             "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop}
     result = finite(summary(table, dataset.keypoints.diameter, info))
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.partial"
+    tmp.mkdir()  # mode from the umask, like any new folder (mkdtemp's would be private)
     try:
         write_csv(table, tmp / "per_frame.csv")
         write_predictions(table, tmp / "predictions.npz")
         write_summary(result, tmp)
         all_plots(table, dataset, tmp / "plots")
-        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the results are as readable as any new folder
         replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     run_id = log_evaluation(store, job, source, dataset, result, out) if job.mlflow else None
     return EvalResult(out=out, summary=result, run_id=run_id)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def eval_metrics(result: Mapping[str, Any], split: str) -> dict[str, float]:

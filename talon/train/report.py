@@ -19,7 +19,7 @@ from talon.config import load_config
 from talon.io import atomic_write_text
 from talon.model.adapter import adapted_blocks
 from talon.plots import save_figure
-from talon.tracking import Store, children, log_artifact
+from talon.tracking import Store, children, log_artifact, log_metrics
 
 INJECTION = {"pre_mhsa": "Pre-MHSA", "post_mhsa": "Post-MHSA", "none": "Frozen"}
 FINE_TUNE = "Full fine-tune"  # no adapters, every backbone weight trained
@@ -56,13 +56,22 @@ class Table:
     mode: str
     rows: list[Row]
 
-    def best_run_id(self) -> str | None:
+    def best_row(self) -> Row | None:
         """The best trial that finished (and so logged its checkpoint); stopped or failed trials are not."""
         done = [r for r in self.rows if r.finished]
         if not done:
             return None
         pick = min if self.mode == "min" else max
-        return pick(done, key=lambda r: r.values[self.metric]).run_id
+        return pick(done, key=lambda r: r.values[self.metric])
+
+    def best_run_id(self) -> str | None:
+        best = self.best_row()
+        return best.run_id if best else None
+
+    def columns(self) -> dict[str, list[str]]:
+        """The table as columns (`run_id` first), for `mlflow.log_table`."""
+        return {"run_id": [r.run_id for r in self.rows],
+                **{name: [r.cells()[i] for r in self.rows] for i, name in enumerate(COLUMNS)}}
 
     def markdown(self) -> str:
         lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
@@ -133,7 +142,9 @@ def curves_plot(table: Table, path: Path, title: str) -> Path:
 
 
 def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> dict[str, Path]:
-    """Write `ablation.md`, `ablation.csv` and `curves.png` into `folder` and log them to the parent run."""
+    """Write `ablation.md`, `ablation.csv` and `curves.png` into `folder` and log them to the parent run, with the
+    table as an MLflow table (`report/ablation.json`, shown in the UI's artifact view) and the champion's best-epoch
+    metrics as the parent's own, so that the runs table shows the sweep's result on its row."""
     folder = Path(folder)
     files = {"md": atomic_write_text(folder / "ablation.md", table.markdown()),
              "csv": atomic_write_text(folder / "ablation.csv", table.csv())}
@@ -141,4 +152,9 @@ def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> 
         files["png"] = curves_plot(table, folder / "curves.png", f"{table.metric} per epoch")
     for path in files.values():
         log_artifact(store, parent_run_id, path, "report")
+    if table.rows:
+        store.client().log_table(parent_run_id, table.columns(), "report/ablation.json")
+    best = table.best_row()
+    if best is not None:
+        log_metrics(store, parent_run_id, best.values, step=best.best_epoch)
     return files

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
-from talon.tracking import Store, ensure_experiment, ensure_run, log_metrics, log_params
-from talon.train.report import ablation_table
+import json
+from pathlib import Path
+
+from talon.tracking import Store, end_run, ensure_experiment, ensure_run, log_metrics, log_params
+from talon.train.report import ablation_table, log_report
 
 
 def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> None:
     store = Store.for_workdir(tmp_path)
     exp = ensure_experiment(store, "talon")
+    # the MLflow UI opens it on its training runs, not in the GenAI view
+    assert store.client().get_experiment(exp).tags["mlflow.experimentKind"] == "custom_model_development"
     parent = ensure_run(store, exp, "sweep/x")
     trials = {  # name: (weights, trainable, placement, val/E_P per epoch)
         "stand-in": ("builtin:standin", False, "pre_mhsa", [0.9, 0.4, 0.5]),
@@ -23,6 +28,7 @@ def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> No
         for epoch, value in enumerate(curve):
             log_metrics(store, run, {"val/E_P": value, "val/E_R_deg": 100 * value, "val/E_t_norm": value / 10},
                         step=epoch)
+        end_run(store, run, "FINISHED")
     table = ablation_table(store, exp, parent)
     cells = {r.trial: dict(zip(("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg",
                                 "E_P", "best epoch", "epochs"), r.cells(), strict=True)) for r in table.rows}
@@ -33,3 +39,13 @@ def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> No
     assert cells["stand-in"]["E_P"] == "0.4000" and cells["stand-in"]["E_R_deg"] == "40.00"
     assert cells["stand-in"]["best epoch"] == "1" and cells["fine-tune"]["best epoch"] == "1"
     assert "| Backbone |" in table.markdown()
+
+    # the parent run carries the champion's best-epoch metrics (stand-in: E_P 0.4 at epoch 1) and the table
+    log_report(store, parent, table, tmp_path / "report")
+    client = store.client()
+    assert client.get_run(parent).data.metrics == {"val/E_P": 0.4, "val/E_R_deg": 40.0, "val/E_t_norm": 0.04}
+    (tmp_path / "download").mkdir()
+    logged = json.loads(Path(client.download_artifacts(parent, "report/ablation.json", str(tmp_path / "download")))
+                        .read_text())
+    assert logged["columns"][:2] == ["run_id", "Trial"] and len(logged["data"]) == 3
+
