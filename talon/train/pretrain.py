@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from talon.config import BUILTIN_DIR, dump_yaml, load_config
+from talon.data.formats.base import CARD
 from talon.data.synthetic import SynthConfig, generate
 from talon.errors import InputError
 from talon.io import atomic_write_json, file_sha256
@@ -58,7 +59,7 @@ def ensure_data(workdir: Path, data: PretrainData) -> Path:
     """The random-craft dataset under `workdir/data/`, generated once (a complete folder is reused)."""
     cfg = data.synth_config()
     root = Path(workdir) / "data" / f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px"
-    if (root / "dataset_card.json").is_file():
+    if (root / CARD).is_file():
         print(f"reusing the pretraining data at {root}")
         return root
     print(f"generating the pretraining data at {root}: {data.sequences} random spacecraft x {data.frames} frames")

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import talon.data.synthetic.generator as generator
+from talon.data.formats import DatasetError, read_dataset
 from talon.data.synthetic import (
     SynthConfig,
     add_cli_arguments,
@@ -290,3 +291,11 @@ def test_benchmark_smoke_test_runs():
 def test_fixed_length_and_ranged_parameters_are_checked(changes, message):
     with pytest.raises(ValueError, match="^generator parameters: " + message):
         SynthConfig().replace(**changes)
+
+
+def test_too_few_sequences_warn_at_generation_and_name_the_empty_split(tmp_path):
+    with pytest.warns(UserWarning, match=r"2 sequence\(s\) leave the test split\(s\) empty"):
+        generate(tmp_path / "two", "spades", sequences=2, frames=2, width=160, height=120, progress=False)
+    with pytest.raises(DatasetError, match=r"the 'test' split is empty \(dataset_card\.json lists no sequence"):
+        read_dataset(tmp_path / "two", "spades", "test")
+    assert len(read_dataset(tmp_path / "two", "spades", "val").sequences) == 1

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
 from talon.data.formats import bop, spades, spark
-from talon.data.formats.base import Dataset, DatasetError, Frame, KeypointModel, Sequence
+from talon.data.formats.base import CARD, Dataset, DatasetError, Frame, KeypointModel, Sequence
 
 READERS: dict[str, Callable[[Path, str], Dataset]] = {"spark": spark.read, "spades": spades.read, "bop": bop.read}
 FORMATS = tuple(READERS)
@@ -19,6 +20,10 @@ def read_dataset(root: str | Path, format: str, split: str) -> Dataset:
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found")
+    card = root / CARD
+    if card.is_file() and json.loads(card.read_text()).get("splits", {}).get(split) == []:
+        raise DatasetError(f"{root}: the {split!r} split is empty ({card.name} lists no sequence for it; a "
+                           "generated dataset has every split from 3 sequences on)")
     return READERS[format](root, split)
 
 

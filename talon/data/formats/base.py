@@ -18,6 +18,8 @@ from talon.geometry.crop import bbox_from_points
 from talon.geometry.rotations import canonical_quat, is_unit, quat_to_matrix
 from talon.io import read_json as read_json_file
 
+CARD = "dataset_card.json"  # written last by the generator: its presence marks a complete synthetic dataset
+
 
 class DatasetError(InputError):
     """A dataset file that is missing or malformed; the message names the file (and row)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import shutil
+import warnings
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
@@ -19,6 +20,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from talon.data.formats.base import CARD
 from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.layouts import (
     SPLITS,
@@ -131,6 +133,10 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
     partial.mkdir(parents=True)
     try:
         splits = assign_splits(cfg.sequences, cfg.seed, cfg.split_fractions)
+        empty = [split for split in SPLITS if not splits[split]]
+        if empty:
+            warnings.warn(f"{out}: {cfg.sequences} sequence(s) leave the {' and '.join(empty)} split(s) empty; "
+                          "3 or more give every split a sequence", stacklevel=2)
         split_of = {seq: split for split, seqs in splits.items() for seq in seqs}
         jobs = [(cfg, i, split_of[sequence_id(i)], partial) for i in range(cfg.sequences)]
         labels: dict[str, SequenceLabels] = {}
@@ -151,7 +157,7 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
                         bar.update()
         write_layout(partial, cfg.format, cfg.camera, keypoint_craft(cfg), splits, labels)
         # Last: the card marks a complete dataset.
-        atomic_write_json(partial / "dataset_card.json", _card(cfg, splits, labels))
+        atomic_write_json(partial / CARD, _card(cfg, splits, labels))
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
