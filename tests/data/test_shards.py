@@ -95,3 +95,29 @@ def test_bad_spec_is_rejected():
         ShardSpec(crop="tight")
     with pytest.raises(ShardError, match="size 100"):
         ShardSpec(size=100)
+
+
+def _flip_marker(jpeg: bytes, marker: bytes = b"\xff\xda") -> bytes:
+    """One bit flipped in the start-of-scan marker."""
+    pos = jpeg.index(marker) + 1
+    return jpeg[:pos] + bytes([jpeg[pos] ^ 0x10]) + jpeg[pos + 1:]
+
+
+@pytest.mark.parametrize(("damage", "decodes_in_opencv", "message"), [
+    (lambda b: b[:2000], True, r"truncated or corrupt: image file is truncated"),
+    (_flip_marker, False, r"not an image"),
+])
+def test_a_truncated_or_bit_flipped_frame_is_named_not_sharded(dataset, tmp_path, damage, decodes_in_opencv,
+                                                                 message):
+    """OpenCV decodes a truncated JPEG with a libjpeg warning into a half-grey frame; the reader refuses it. A
+    flipped marker bit is refused too. (A flip inside the Huffman tables or the entropy-coded data decodes to
+    wrong pixels in every libjpeg front end, without an error: JPEG has no checksum to catch it.)"""
+    root = tmp_path / "copy"
+    shutil.copytree(dataset.root, root)
+    copy = read_dataset(root, "spades", "train")
+    frame = copy.sequences[0].frames[2].image
+    frame.write_bytes(damage(frame.read_bytes()))
+    assert (cv2.imread(str(frame)) is not None) == decodes_in_opencv
+    with pytest.raises(ValueError, match=rf"{frame}: cannot decode image \({message}"):
+        write_shards(copy, tmp_path / "shards", ShardSpec(size=64, crop="bbox", margin=0.15), workers=1)
+    assert not (tmp_path / "shards").exists()

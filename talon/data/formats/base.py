@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 from talon.errors import InputError
 from talon.geometry.camera import Camera, in_image, project
@@ -91,15 +91,24 @@ class Dataset:
 
 
 def read_image_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
-    """An image file as RGB `uint8 (H, W, 3)`; unreadable, or (with `camera`) not the camera's size, is a
-    `DatasetError` naming the file."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise DatasetError(f"{path}: cannot decode image (missing or not an image)")
-    if camera is not None and bgr.shape[:2] != (camera.height, camera.width):
-        h, w = bgr.shape[:2]
-        raise DatasetError(f"{path}: image is {w}x{h}, camera says {camera.width}x{camera.height}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    """An image file as RGB `uint8 (H, W, 3)`. Missing, not an image, truncated or corrupt (a decoder error,
+    where OpenCV would print a libjpeg warning and return a half-grey frame), or (with `camera`) not the
+    camera's size: a `DatasetError` naming the file. Decoded by Pillow, which refuses truncated files."""
+    try:
+        img = Image.open(path)
+    except FileNotFoundError as err:
+        raise DatasetError(f"{path}: image file not found") from err
+    except UnidentifiedImageError as err:
+        raise DatasetError(f"{path}: cannot decode image (not an image)") from err
+    with img:
+        if camera is not None and img.size != (camera.width, camera.height):
+            raise DatasetError(f"{path}: image is {img.size[0]}x{img.size[1]}, camera says "
+                               f"{camera.width}x{camera.height}")
+        try:
+            img.load()
+        except (OSError, SyntaxError) as err:
+            raise DatasetError(f"{path}: cannot decode image (truncated or corrupt: {err})") from err
+        return np.asarray(img.convert("RGB"))
 
 
 def read_json(path: Path) -> dict:
