@@ -20,11 +20,9 @@ import torch
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset
 from talon.evaluate.job import EvalJob, predict_with
-from talon.evaluate.predict import SequencePrediction
+from talon.evaluate.predict import PER_FRAME, SequencePrediction
 from talon.inference import PoseEstimator
 from talon.model_source import ModelSource, resolve_model
-
-PER_FRAME = ("q", "t", "ok", "keypoints_px", "confidence", "reprojection_px", "crops")
 
 
 class SequenceEvaluator:

@@ -18,8 +18,8 @@ tests pass one derived from ground truth), so the cropping, PnP and bookkeeping 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -40,7 +40,7 @@ KeypointSource = Callable[[list[int], list[CropTransform]], ModelOutput]
 """`(frame indices (T,), crops (T,)) -> ModelOutput` with `coords (T, K, 2)` normalised in each frame's crop."""
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class CropSpec:
     """What every crop needs: the model input `size`, the training `margin`, and whether it takes full frames."""
 
@@ -54,7 +54,7 @@ class CropSpec:
         return cls(size=data.image_size, margin=data.crop_margin, full_frames=data.crop == "full")
 
 
-@dataclass
+@dataclasses.dataclass
 class SequencePrediction:
     """Per frame of one sequence (`n` frames): `q (n, 4)` xyzw, `t (n, 3)` m, `ok (n,)`, `keypoints_px (n, K, 2)`
     original pixels, `confidence (n, K)`, `reprojection_px (n,)`, `crops (n, 3)` as `CropTransform.to_array`."""
@@ -67,6 +67,10 @@ class SequencePrediction:
     confidence: np.ndarray
     reprojection_px: np.ndarray
     crops: np.ndarray
+
+
+# The per-frame arrays of a prediction: the one list that Ray actors, the frame table and `predictions.npz` use.
+PER_FRAME = tuple(f.name for f in dataclasses.fields(SequencePrediction) if f.name != "sequence")
 
 
 class ModelKeypoints:

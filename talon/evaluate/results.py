@@ -20,7 +20,7 @@ import numpy as np
 
 from talon.data.formats.base import Dataset
 from talon.errors import InputError
-from talon.evaluate.predict import SequencePrediction
+from talon.evaluate.predict import PER_FRAME, SequencePrediction
 from talon.geometry.metrics import DEPTH_BINS, depth_bins, frame_metrics, summarize
 from talon.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
@@ -32,7 +32,8 @@ HEADLINE = ("E_t_norm", "E_R_deg", "E_P", "E_P_speedplus")
 
 @dataclass
 class FrameTable:
-    """All evaluated frames in dataset order: ground truth, predictions and per-frame metrics, `(N, ...)`."""
+    """All evaluated frames in dataset order: ground truth, predictions (`PER_FRAME`, as in
+    `SequencePrediction`) and per-frame metrics, `(N, ...)`."""
 
     sequence: np.ndarray
     frame: np.ndarray
@@ -66,12 +67,12 @@ def frame_table(dataset: Dataset, predictions: Mapping[str, SequencePrediction])
 
     q_gt = np.stack([f.q for _, f in frames])
     t_gt = np.stack([f.t for _, f in frames])
-    q, t, ok = cat("q"), cat("t"), cat("ok").astype(bool)
+    per_frame = {name: cat(name) for name in PER_FRAME}
+    per_frame["ok"] = per_frame["ok"].astype(bool)
     return FrameTable(sequence=np.array([s for s, _ in frames]), frame=np.array([f.index for _, f in frames]),
-                      image=np.array([str(f.image) for _, f in frames]), q_gt=q_gt, t_gt=t_gt, q=q, t=t, ok=ok,
-                      keypoints_px=cat("keypoints_px"), confidence=cat("confidence"),
-                      reprojection_px=cat("reprojection_px"), crops=cat("crops"),
-                      metrics=frame_metrics(dataset.keypoints.points, q_gt, t_gt, q, t, ok))
+                      image=np.array([str(f.image) for _, f in frames]), q_gt=q_gt, t_gt=t_gt, **per_frame,
+                      metrics=frame_metrics(dataset.keypoints.points, q_gt, t_gt, per_frame["q"], per_frame["t"],
+                                            per_frame["ok"]))
 
 
 def summary(table: FrameTable, diameter: float, info: Mapping[str, object]) -> dict:
@@ -104,9 +105,8 @@ def write_csv(table: FrameTable, path: Path) -> Path:
 def write_predictions(table: FrameTable, path: Path) -> Path:
     """Keypoints and crops beside the CSV (`np.load(..., allow_pickle=False)` reads it)."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, sequence=table.sequence.astype(str), frame=table.frame, q=table.q, t=table.t,
-                        ok=table.ok, keypoints_px=table.keypoints_px, confidence=table.confidence,
-                        reprojection_px=table.reprojection_px, crops=table.crops)
+    np.savez_compressed(buf, sequence=table.sequence.astype(str), frame=table.frame,
+                        **{name: getattr(table, name) for name in PER_FRAME})
     return atomic_write_bytes(path, buf.getvalue())
 
 
