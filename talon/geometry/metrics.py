@@ -58,11 +58,19 @@ def add_error(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndar
     return np.linalg.norm(p - p_gt, axis=-1).mean(axis=-1)
 
 
-def depth_bins(depth: np.ndarray) -> np.ndarray:
-    """WDR-6D's split: 0 near, 1 medium, 2 far; three equal-width bins over [min, max + 1e-5]."""
+def depth_bin_edges(depth: np.ndarray) -> np.ndarray:
+    """The 4 edges of WDR-6D's near / medium / far bins over a set's ground-truth depths (m): three equal widths
+    from the minimum to the maximum + 1e-5, as the SwissCube evaluation of WDR-6D's public code computes them
+    (cvlab-epfl/wide-depth-range-pose, `evaluate.py`: `depth_bin_width = (depth_max + 1e-5 - depth_min) / 3`
+    over every annotation's `T[2]`). The one definition of the bins: evaluation and dataset cards use it."""
     depth = np.asarray(depth, np.float64)
-    edges = np.linspace(depth.min(), depth.max() + 1e-5, 4)
-    return np.clip(np.digitize(depth, edges[1:-1]), 0, 2)
+    return np.linspace(depth.min(), depth.max() + 1e-5, len(DEPTH_BINS) + 1)
+
+
+def depth_bins(depth: np.ndarray) -> np.ndarray:
+    """WDR-6D's split of `depth_bin_edges`: 0 near, 1 medium, 2 far."""
+    edges = depth_bin_edges(depth)
+    return np.clip(np.digitize(np.asarray(depth, np.float64), edges[1:-1]), 0, len(DEPTH_BINS) - 1)
 
 
 def add_accuracy(add: np.ndarray, diameter: float, depth: np.ndarray, ok: np.ndarray | None = None) -> dict:

@@ -166,6 +166,9 @@ def test_each_layout_writes_its_files(tmp_path, fmt):
     card = json.loads((root / "dataset_card.json").read_text())
     assert card["format"] == fmt and card["seed"] == 4 and card["splits"] == splits
     assert set(card["config"]) == set(SynthConfig.model_fields) and card["counts"]["frames"] == 18
+    depth = np.array([f.t[2] for s in read_dataset(root, fmt, "test").sequences for f in s.frames])
+    third = (depth.max() + 1e-5 - depth.min()) / 3  # WDR-6D's bins over the split the evaluation would score
+    np.testing.assert_allclose(card["depth_bins_m"]["test"]["medium"], [depth.min() + third, depth.min() + 2 * third])
     frames = [f"{i:06d}.jpg" for i in range(6)]
     for split in SPLITS:
         for seq in splits[split]:

@@ -27,7 +27,8 @@ class SynthConfig(Settings):
     The default camera is SPADES' (1280 x 720, f = 1258.6 px, principal point at `(W/2, H/2)`, no distortion);
     `focal=None` keeps SPADES' field of view at other sizes (`f = 1258.6 W / 1280`).
     Ranges of 2 to 10 diameters keep the whole spacecraft (its diameter spans `f / r` pixels, 629 px at 2 D)
-    mostly inside a 1280 x 720 frame while spanning near (< 4 D), medium (4-7 D) and far (> 7 D).
+    mostly inside a 1280 x 720 frame over a wide depth range; near / medium / far are WDR-6D's thirds of each
+    split's observed depth (`talon.geometry.metrics.depth_bin_edges`), recorded in the dataset card.
     `craft='random'` draws a new spacecraft per sequence, labelled with the canonical box's corners
     (`talon.data.synthetic.random_craft`): pretraining data that holds no keypoint label of the target.
     """

@@ -31,6 +31,7 @@ from talon.data.synthetic.layouts import (
 )
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, keypoint_craft
 from talon.errors import InputError
+from talon.geometry.metrics import DEPTH_BINS, depth_bin_edges
 from talon.io import atomic_write_json, replace_dir
 
 GENERATOR_VERSION = "1.0"
@@ -94,9 +95,14 @@ def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> 
                           summary={"split": split, **renderer.summary()})
 
 
+def _bins(depth: np.ndarray) -> dict[str, list[float]]:
+    """A split's near / medium / far depth ranges (m), as the evaluation of that split bins its frames."""
+    edges = depth_bin_edges(depth)
+    return {name: edges[i:i + 2].tolist() for i, name in enumerate(DEPTH_BINS)}
+
+
 def _card(cfg: SynthConfig, splits: dict[str, list[str]], labels: dict[str, SequenceLabels]) -> dict:
     craft = keypoint_craft(cfg)
-    edges = np.geomspace(cfg.range_min, cfg.range_max, 4)
     frames_in = {s: sum(len(labels[q].t) for q in splits[s]) for s in SPLITS}
     hard = [k for lab in labels.values() for k in lab.summary["hard_frames"].values()]
     visible = np.concatenate([lab.visibility for lab in labels.values()])
@@ -105,7 +111,8 @@ def _card(cfg: SynthConfig, splits: dict[str, list[str]], labels: dict[str, Sequ
         "config": cfg.to_dict(), "camera": cfg.camera.to_json(),
         "keypoints": {"names": list(craft.names), "count": len(craft.names)}, "diameter_m": craft.diameter,
         "range_m": [cfg.range_min * craft.diameter, cfg.range_max * craft.diameter],
-        "range_bins_diameters": {"near": edges[:2].tolist(), "medium": edges[1:3].tolist(), "far": edges[2:].tolist()},
+        "depth_bins_m": {s: _bins(np.concatenate([labels[q].t[:, 2] for q in splits[s]])) for s in SPLITS
+                         if splits[s]},
         "splits": splits,
         "counts": {"sequences": cfg.sequences, "frames": cfg.sequences * cfg.frames,
                    "per_split": {s: {"sequences": len(splits[s]), "frames": frames_in[s]} for s in SPLITS},
