@@ -32,12 +32,6 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     return canonical_quat(q).reshape(*R.shape[:-2], 4)
 
 
-def from_scalar_first(q_wxyz: np.ndarray) -> np.ndarray:
-    """SPEED+ labels `(w, x, y, z)` -> canonical xyzw."""
-    q_wxyz = np.asarray(q_wxyz, dtype=np.float64)
-    return canonical_quat(np.concatenate([q_wxyz[..., 1:], q_wxyz[..., :1]], axis=-1))
-
-
 def from_bop(cam_R_m2c: np.ndarray) -> np.ndarray:
     """BOP's `cam_R_m2c`, 9 numbers row-major, -> a `(3, 3)` rotation matrix (model -> camera)."""
     return np.asarray(cam_R_m2c, dtype=np.float64).reshape(3, 3)

@@ -10,6 +10,7 @@ after a worker failure is never logged twice.
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -39,6 +40,13 @@ EPOCHS_PER_STREAM = 10
 RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
+
+
+def say(line: str) -> None:
+    """One line of progress, once. In a Ray Train V2 worker `print` is patched to go to Train's logger and,
+    because Ray wraps `sys.stdout`, also to the stream: every line reached the driver twice. The process's
+    real stdout is what Ray streams to the driver, so write there."""
+    print(line, file=sys.__stdout__, flush=True)
 
 def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
     """Ray Data numpy batch -> clip `(B, T, 3, S, S)` float in [0, 1], keypoints `(B, T, K, 2)`, visibility."""
@@ -92,7 +100,7 @@ class Worker:
         self.device = ray.train.torch.get_device()
         self.precision = resolve_precision(self.cfg.optim.precision, self.device)
         if self.rank == 0:
-            print(describe(self.cfg.optim.precision, self.device), flush=True)
+            say(describe(self.cfg.optim.precision, self.device))
         self.keypoints = keypoint_model(read_manifest(self.train_dir))
         self.size = read_manifest(self.train_dir)["size"]
         torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
@@ -236,8 +244,8 @@ class Worker:
             self.state.epoch = epoch
             self.state.history.append({k: float(v) for k, v in metrics.items()})
             if self.rank == 0:
-                print(f"epoch {epoch}: " + ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()
-                                                       if k in (*REPORTED, "train/loss", "val/loss_hm")), flush=True)
+                say(f"epoch {epoch}: " + ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()
+                                                     if k in (*REPORTED, "train/loss", "val/loss_hm")))
             self.checkpoint_and_report(epoch, metrics)
             if self.state.stopped_early or (self.stop_after is not None and epoch >= self.stop_after):
                 break

@@ -6,7 +6,6 @@ from talon.geometry.camera import SPADES_K, Camera, CameraError, project
 from talon.geometry.rotations import (
     canonical_quat,
     from_bop,
-    from_scalar_first,
     matrix_to_quat,
     quat_angle,
     quat_to_matrix,
@@ -32,11 +31,8 @@ def test_known_rotation_about_z():
     np.testing.assert_allclose(quat_to_matrix(q), expected, atol=1e-12)
 
 
-def test_scalar_first_and_bop_conversions():
+def test_bop_conversion():
     q_xyzw = canonical_quat(np.array([0.1, -0.2, 0.3, 0.9]))
-    q_wxyz = np.array([q_xyzw[3], *q_xyzw[:3]])
-    np.testing.assert_allclose(from_scalar_first(q_wxyz), q_xyzw, atol=1e-12)
-    np.testing.assert_allclose(from_scalar_first(-q_wxyz), q_xyzw, atol=1e-12)
     R = quat_to_matrix(q_xyzw)
     np.testing.assert_allclose(from_bop(R.ravel().tolist()), R)  # row-major: first three numbers are row 0
 

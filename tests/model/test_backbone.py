@@ -16,7 +16,7 @@ CFG = BackboneConfig(name="tiny", embed_dim=64, depth=3, num_heads=2, layerscale
 
 def _hf_model(tmp_path: Path) -> tuple[torch.nn.Module, Path]:
     """A tiny random `DINOv3ViTModel` with every parameter perturbed, saved with `save_pretrained`."""
-    transformers = pytest.importorskip("transformers")
+    import transformers  # a dev dependency: the equivalence must run, never be skipped
     config = transformers.DINOv3ViTConfig(
         hidden_size=CFG.embed_dim, intermediate_size=4 * CFG.embed_dim, num_hidden_layers=CFG.depth,
         num_attention_heads=CFG.num_heads, num_register_tokens=CFG.n_storage_tokens, patch_size=16,
