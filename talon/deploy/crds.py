@@ -36,8 +36,10 @@ def crd_folder(explicit: str | Path | None = None) -> Path:
     missing = [name for name in CRD_FILES if not (folder / name).is_file()]
     if missing:
         raise FileNotFoundError(
-            f"KubeRay CRDs: {folder} lacks {', '.join(missing)}; set {CRDS_ENV} (or --crds) to "
-            f"the folder of the KubeRay v1.7.0 CRDs (ray-operator/config/crd/bases/)"
+            f"KubeRay CRDs: {folder} lacks {', '.join(missing)}; set {CRDS_ENV} (or --crds) to a folder "
+            f"holding them. Get them from your cluster with `kubectl get crd rayclusters.ray.io rayjobs.ray.io "
+            f"rayservices.ray.io -o yaml` (one file per CRD, named as above), or from the `crds/` folder of "
+            f"KubeRay's Helm chart (kuberay-operator) for the version in use (this project targets v1.7.0)"
         )
     return folder
 

@@ -8,6 +8,8 @@ import copy
 import re
 import shlex
 import shutil
+import subprocess
+import sys
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -436,8 +438,17 @@ def test_cli_passes_the_folder_and_fails_a_broken_copy(tmp_path, capsys):
 
 def test_missing_crds_fail_with_the_variable_to_set(tmp_path, monkeypatch):
     monkeypatch.setenv(CRDS_ENV, str(tmp_path))
-    with pytest.raises(FileNotFoundError, match=f"{tmp_path}.*ray.io_rayclusters.yaml.*{CRDS_ENV}"):
+    with pytest.raises(FileNotFoundError, match=f"{tmp_path}.*ray.io_rayclusters.yaml.*{CRDS_ENV}") as err:
         crd_folder()
+    assert "kubectl get crd rayclusters.ray.io rayjobs.ray.io rayservices.ray.io -o yaml" in str(err.value)
+    assert "Helm chart" in str(err.value)
+
+
+def test_the_service_does_not_import_the_validators_dependencies():
+    code = ("import sys, talon.cli, talon.serve.deployment, talon.train.driver, talon.evaluate.job; "
+            "print(sorted(m for m in ('jsonschema', 'kubernetes_validate') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert done.stdout.strip() == "[]"
 
 
 def test_strict_schema_maps_int_or_string_and_closes_objects():
