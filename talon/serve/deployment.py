@@ -13,13 +13,15 @@ import hmac
 import logging
 import math
 import os
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
-from fastapi import FastAPI, Request
+from fastapi import Depends, Request
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi_offline import FastAPIOffline
 from ray import serve
 from ray.serve import Application
 
@@ -32,13 +34,18 @@ from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseRespo
 
 logger = logging.getLogger("ray.serve")
 TOKEN_ENV = "TALON_API_TOKEN"
+# The scheme OpenAPI documents; without a token (or with another scheme) the route sees None and answers 401.
+Bearer = Annotated[HTTPAuthorizationCredentials | None,
+                   Depends(HTTPBearer(auto_error=False, description=f"the replica's {TOKEN_ENV}, when it has one"))]
 ERRORS = {status: {"model": ErrorResponse} for status in (400, 401, 413, 415, 422)}
 MULTIPART = {"type": "object", "required": ["frames", "camera"], "properties": {
     "frames": {"type": "array", "items": {"type": "string", "format": "binary"}},
     "camera": {"type": "string", "description": "CameraIn as JSON"},
     "boxes": {"type": "string", "description": "[[x0, y0, x1, y1], ...] as JSON, one box per frame"}}}
 
-app = FastAPI(title="TALON pose service", version="1", description=(
+# FastAPIOffline: FastAPI whose /docs and /redoc serve Swagger UI's files from the installed package, not a CDN
+# (ground stations and test benches are often offline).
+app = FastAPIOffline(title="TALON pose service", version="1", description=(
     "6-DoF spacecraft pose from image sequences. Pose is body -> camera, quaternion (x, y, z, w) with w >= 0, "
     "translation in metres; pixels follow OpenCV. Without boxes the crop comes from a first pass over the "
     "letterboxed full frames. Any number of frames up to the limit: windows of the model's clip length cover "
@@ -110,11 +117,11 @@ class PoseService:
         """Serve's periodic probe: raises (and the replica is replaced) when the model cannot run."""
         self.estimator.self_check()
 
-    def _authorize(self, request: Request) -> None:
+    def _authorize(self, credentials: HTTPAuthorizationCredentials | None) -> None:
         if self.token is None:
             return
-        scheme, _, given = request.headers.get("authorization", "").partition(" ")
-        if scheme.lower() != "bearer" or not hmac.compare_digest(given.strip().encode(), self.token.encode()):
+        given = credentials.credentials if credentials is not None else ""
+        if not hmac.compare_digest(given.encode(), self.token.encode()):
             raise RequestError.one(401, "authorization", "missing or wrong bearer token")
 
     @serve.batch(max_batch_size=16, batch_wait_timeout_s=0.01, batch_size_fn=_clip_count)
@@ -129,17 +136,17 @@ class PoseService:
     @app.post("/v1/pose", response_model=PoseResponse, responses=ERRORS, openapi_extra={"requestBody": {
         "required": True, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/PoseRequest"}},
                                       "multipart/form-data": {"schema": MULTIPART}}}})
-    async def pose(self, request: Request) -> JSONResponse:
+    async def pose(self, request: Request, credentials: Bearer) -> JSONResponse:
         """Poses of posted frames: JSON (`PoseRequest`) or multipart/form-data (`frames` files, `camera` JSON)."""
-        self._authorize(request)
+        self._authorize(credentials)
         data = await parse_pose_request(request, self.limits)
         estimate = await self.estimator.estimate(data.images, data.camera, data.boxes, predict=self._predict_batch)
         return JSONResponse(response_body(estimate, self.model_ref, data.decode_s))
 
     @app.get("/v1/model", response_model=ModelInfo, responses=ERRORS)
-    async def model_info(self, request: Request) -> dict:
+    async def model_info(self, credentials: Bearer) -> dict:
         """The served model: registry name and version, keypoint model, input size and clip length."""
-        self._authorize(request)
+        self._authorize(credentials)
         cfg, kp = self.estimator.cfg, self.estimator.keypoints
         return {"model": self.model_ref, "keypoints": {"names": list(kp.names), "points_3d": kp.points.tolist(),
                                                        "diameter": kp.diameter},

@@ -10,6 +10,7 @@ import base64
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -183,12 +184,22 @@ def test_model_metadata_health_and_docs(service, trained):
     assert info["crop_without_boxes"] == "two-pass"
     health = httpx.get(f"{service.url}/healthz", timeout=30)
     assert health.status_code == 200 and health.json()["status"] == "ok"
-    docs = httpx.get(f"{service.url}/docs", timeout=30)
-    assert docs.status_code == 200 and "swagger" in docs.text.lower()
+    for base, prefix in ((service.url, ""), (service.secure, "/secure")):  # /docs works offline: no CDN
+        docs = httpx.get(f"{base}/docs", timeout=30)
+        assets = re.findall(r'(?:src|href)="([^"]+\.(?:js|css))"', docs.text)
+        assert docs.status_code == 200 and len(assets) == 2, docs.text
+        assert all(a.startswith(f"{prefix}/static-offline-docs/") for a in assets), assets
+        for asset in assets:
+            got = httpx.get(f"{service.url.rstrip('/')}{asset}", timeout=30)
+            assert got.status_code == 200 and len(got.content) > 10_000, asset
     spec = httpx.get(f"{service.url}/openapi.json", timeout=30).json()
     body = spec["paths"]["/v1/pose"]["post"]["requestBody"]["content"]
     assert {"application/json", "multipart/form-data"} <= set(body)
     assert {"frames", "camera", "boxes"} <= set(spec["components"]["schemas"]["PoseRequest"]["properties"])
+    assert spec["components"]["securitySchemes"] == {"HTTPBearer": {
+        "type": "http", "scheme": "bearer", "description": "the replica's TALON_API_TOKEN, when it has one"}}
+    assert spec["paths"]["/v1/pose"]["post"]["security"] == [{"HTTPBearer": []}]
+    assert "security" not in spec["paths"]["/healthz"]["get"]
 
 
 def _jpeg_truncated(jpeg: bytes) -> bytes:
