@@ -30,12 +30,14 @@ from talon.tracking import (
     find_run,
     log_params,
     register_model,
+    set_tags,
 )
 from talon.train.driver import MODEL_NAME, TrainJob, fit, start_tracking
 from talon.train.report import ablation_table, log_report
 from talon.train.space import ROW_KEY, SearchSpace
 
 SYNTHETIC_SIZES = {"smoke": SMOKE, "demo": DEMO}
+TRIAL_TAG = "tune.trial_id"  # on each trial's MLflow run: the Tune trial it belongs to
 TRIAL_CPUS = 0.25  # the trial function only waits on its trainer; its workers claim their own CPUs
 
 
@@ -99,6 +101,7 @@ def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: s
                    gpus_per_worker=res.gpus_per_worker, metric=space.metric, mode=space.mode,
                    callbacks=(TuneReportCallback(),))
     store, run_id = start_tracking(job, parent_run_id=parent_run_id)
+    set_tags(store, run_id, {TRIAL_TAG: tune.get_context().get_trial_id()})
     log_params(store, run_id, {f"sampled.{k}": v for k, v in space.trial_overrides(sampled).items()})
     fit(job, store, run_id)
 
@@ -111,14 +114,15 @@ def _scheduler(space: SearchSpace):
                          reduction_factor=s.reduction_factor)
 
 
-def _close_stopped_runs(store: Store, experiment_id: str, parent: str, results: Any) -> None:
+def _close_stopped_runs(store: Store, experiment_id: str, parent: str, results: tune.ResultGrid) -> None:
     """A trial the scheduler stopped is interrupted inside `fit`, which may leave its run RUNNING or mark it
-    FAILED; Tune knows it ended without error, so its run is KILLED (stopped early), not failed."""
-    errored = [str(r.path) for r in results if r.error is not None]  # trial folders name their trial ids
+    FAILED. Tune's own trial states decide: a trial in state ERROR failed; any other ended without error (the
+    scheduler stopped it), so its run is KILLED. Runs are matched to trials by the `TRIAL_TAG` tag."""
+    analysis = tune.ExperimentAnalysis(results.experiment_path, storage_filesystem=results.filesystem)
+    errored = {trial.trial_id for trial in analysis.trials if trial.status == "ERROR"}
     for run in children(store, experiment_id, parent):
         if run.info.status in ("RUNNING", "FAILED"):
-            trial_id = "_".join(run.info.run_name.rsplit("_", 2)[-2:])  # `<space>-<trainable>_<exp>_<index>`
-            failed = any(trial_id in path for path in errored)
+            failed = run.data.tags.get(TRIAL_TAG) in errored
             end_run(store, run.info.run_id, "FAILED" if failed else "KILLED")
 
 
@@ -157,5 +161,6 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     if best is not None:
         register_model(store, best, "checkpoint", MODEL_NAME, sweep.alias)
     end_run(store, parent, "FINISHED" if not results.errors else "FAILED")
-    return {"parent_run_id": parent, "table": table, "best_run_id": best, "errors": len(results.errors)}
+    return {"parent_run_id": parent, "table": table, "best_run_id": best, "errors": len(results.errors),
+            "experiment_path": results.experiment_path}
 

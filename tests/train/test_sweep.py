@@ -58,8 +58,10 @@ def test_smoke_sweep_through_ray_job_submit(ray_head, tmp_path):
 
 
 def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch):
+    from ray import tune
+
     from talon.train.space import load_space
-    from talon.train.tune import Sweep, run_sweep
+    from talon.train.tune import TRIAL_TAG, Sweep, run_sweep
 
     monkeypatch.chdir(tmp_path)  # a relative work folder, as `--workdir work` gives: trials run elsewhere
 
@@ -74,6 +76,8 @@ def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch)
     epochs = {lr: r.epochs for lr, r in zip(runs, out["table"].rows, strict=True)}
     assert epochs == {0.001: 4, 0.0: epochs[0.0]} and epochs[0.0] < 4
     assert runs[0.001].info.status == "FINISHED" and runs[0.0].info.status == "KILLED"
+    tuned = tune.ExperimentAnalysis(out["experiment_path"]).trials  # Tune's own trials, matched by the run tag
+    assert {r.data.tags[TRIAL_TAG] for r in runs.values()} == {t.trial_id for t in tuned}
     assert out["best_run_id"] == runs[0.001].info.run_id
 
 
