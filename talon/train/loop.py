@@ -41,12 +41,12 @@ RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
 
-
 def say(line: str) -> None:
     """One line of progress, once. In a Ray Train V2 worker `print` is patched to go to Train's logger and,
     because Ray wraps `sys.stdout`, also to the stream: every line reached the driver twice. The process's
     real stdout is what Ray streams to the driver, so write there."""
     print(line, file=sys.__stdout__, flush=True)
+
 
 def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
     """Ray Data numpy batch -> clip `(B, T, 3, S, S)` float in [0, 1], keypoints `(B, T, K, 2)`, visibility."""

@@ -6,11 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from talon.data.formats import FORMATS, DatasetError, read_dataset
 from talon.data.synthetic import SynthConfig, generate
-from talon.geometry.camera import project
-from talon.geometry.rotations import quat_to_matrix
 
 SPLITS = ("train", "val", "test")
 
@@ -47,8 +46,12 @@ def test_each_reader_reads_its_generated_layout(layouts, fmt):
             for f in seq.frames:
                 assert f.image.is_file()
                 assert np.linalg.norm(f.q) == pytest.approx(1.0) and f.q[3] >= 0 and f.t[2] > 0
-                np.testing.assert_allclose(f.keypoints_2d,
-                                           project(ds.keypoints.points, quat_to_matrix(f.q), f.t, seq.camera))
+                # expected by hand: scipy's rotation and the pinhole model (generated cameras have no distortion)
+                in_cam = Rotation.from_quat(f.q).apply(ds.keypoints.points) + f.t
+                K_ = seq.camera.K
+                uv = in_cam[:, :2] / in_cam[:, 2:] * [K_[0, 0], K_[1, 1]] + [K_[0, 2], K_[1, 2]]
+                assert not np.any(seq.camera.dist)
+                np.testing.assert_allclose(f.keypoints_2d, uv, rtol=1e-9, atol=1e-6)
                 assert f.visibility.shape == (K,) and f.visibility.any()
                 x0, y0, x1, y1 = f.bbox
                 assert 0 <= x0 < x1 <= seq.camera.width - 1 and 0 <= y0 < y1 <= seq.camera.height - 1

@@ -72,9 +72,17 @@ def test_serve_config_v2_is_the_project_config_but_for_the_cluster_values():
     cluster = yaml.safe_load(one("rayservice-pose.yaml")["spec"]["serveConfigV2"])
     project = yaml.safe_load((REPO / "deploy" / "serve_config.yaml").read_text())
     assert checks.serve_config_differences(cluster, project) == []
-    ours, theirs = checks.flatten(cluster), checks.flatten(project)
-    assert set(ours) == set(theirs)
-    assert {k for k in ours if ours[k] != theirs[k]} == set(checks.CLUSTER_VALUES)
+    # Expected by hand: the cluster's Serve config is the project's with exactly two values changed.
+    assert cluster["http_options"]["host"] == "0.0.0.0" and project["http_options"]["host"] == "127.0.0.1"
+    (cluster_app,), (project_app,) = cluster["applications"], project["applications"]
+    assert cluster_app["args"]["tracking_uri"] == "http://mlflow.talon.svc:5000"
+    assert project_app["args"].get("tracking_uri") != cluster_app["args"]["tracking_uri"]
+    cluster_app["args"]["tracking_uri"] = project_app["args"].get("tracking_uri")
+    if cluster_app["args"]["tracking_uri"] is None:
+        del cluster_app["args"]["tracking_uri"]
+    cluster["http_options"]["host"] = "127.0.0.1"
+    assert cluster == project
+    cluster = yaml.safe_load(one("rayservice-pose.yaml")["spec"]["serveConfigV2"])
     (app,) = ServeDeploySchema.model_validate(cluster).applications
     module, _, attr = app.import_path.partition(":")
     assert getattr(__import__(module, fromlist=[attr]), attr) is build_app

@@ -168,3 +168,19 @@ def test_a_model_uri_the_registry_does_not_have_is_named(trained, tiny_dataset):
     job = EvalJob(model="models:/talon@nowhere", data=tiny_dataset, format="spades", split="val", workdir=work)
     with pytest.raises(ValueError, match="model 'models:/talon@nowhere' in the registry of sqlite"):
         run_evaluation(job, oracle_predict)
+
+
+def test_ray_actors_load_the_version_the_driver_resolved_not_the_alias(tmp_path):
+    """An alias may move while actors start; they are given `models:/<name>/<version>` (or an absolute folder)."""
+    from talon.evaluate.distributed import actor_model
+    from talon.model_source import ModelSource
+
+    job = EvalJob(model="models:/talon@champion", data=tmp_path, format="spades", split="test")
+    source = ModelSource(uri=job.model, folder=tmp_path / "cache", name="talon", version="7")
+    assert actor_model(job, source) == "models:/talon/7"
+    (tmp_path / "ckpt").mkdir()
+    local = EvalJob(model="ckpt", data=tmp_path, format="spades", split="test")
+    folder = ModelSource(uri="ckpt", folder=tmp_path / "ckpt", name="ckpt", version=None)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp_path)
+        assert actor_model(local, folder) == str(tmp_path / "ckpt")

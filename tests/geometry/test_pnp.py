@@ -70,7 +70,5 @@ def test_degenerate_input_fails_without_raising(case):
     elif case == "collinear":
         pts = np.c_[np.linspace(0, 1, 6), np.zeros(6), np.zeros(6)]
         uv = np.c_[np.linspace(600, 700, 6), np.full(6, 360.0)]
-    res = solve_pnp(pts, uv, CAM, mask=mask)
-    assert not res.ok or res.reprojection_error_px < 1e-3 and case == "collinear"
-    if not res.ok:
-        assert res.reprojection_error_px == np.inf and not res.inliers.any()
+    res = solve_pnp(pts, uv, CAM, mask=mask)  # collinear points leave the rotation about their line free
+    assert not res.ok and res.reprojection_error_px == np.inf and not res.inliers.any()

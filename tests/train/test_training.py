@@ -10,7 +10,7 @@ import torch
 from talon.config import load_config
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
-from talon.train.checkpoint import load_model, read_state
+from talon.train.checkpoint import CheckpointError, load_model, read_state
 from talon.train.driver import TrainJob, fit, start_tracking
 
 pytestmark = pytest.mark.integration
@@ -53,6 +53,10 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlf
     assert client.get_model_version_by_alias("talon", "champion").run_id == run_id
     model, cfg, keypoints = load_model(outcome.best_checkpoint)
     assert not model.training and cfg.model.adapter.depth == 4 and len(keypoints.names) >= 8
+    other = tmp_path / "other-backbone.pth"  # the same architecture, other weights: the heads must refuse it
+    torch.save({k: v + 1.0 for k, v in model.backbone.state_dict().items()}, other)
+    with pytest.raises(CheckpointError, match=r"backbone .*differs from the one trained with"):
+        load_model(outcome.best_checkpoint, {"model.backbone.weights": str(other)})
 
     # Evaluating the registered model on the validation split with ground-truth crops is the training loop's own
     # validation: the same metrics as the best epoch's, and the evaluation run is nested under the training run.
@@ -99,3 +103,16 @@ def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "epoch 1:" in done.stdout and "MLflow store: sqlite:///" in done.stdout
     assert (tmp_path / "work" / "mlflow.db").is_file()
+
+
+def test_patience_stops_a_run_whose_validation_loss_does_not_improve(ray_head, tiny_dataset, tmp_path):
+    """lr 0: the validation heatmap loss of epoch 1 equals epoch 0's, no improvement, so patience 1 stops the run
+    after epoch 1 of 4."""
+    cfg = load_config("tiny_cpu", ["optim.epochs=4", "optim.warmup_epochs=1", "train.num_workers=1", "optim.lr=0",
+                                   "train.patience=1"])
+    job = TrainJob(cfg=cfg, workdir=tmp_path, data=tiny_dataset, format="spades", run_name="patience")
+    outcome = fit(job, *start_tracking(job))
+    assert [row["epoch"] for row in outcome.history] == [0, 1]
+    state = read_state(outcome.latest_checkpoint)[0]
+    assert state.stopped_early and state.bad_epochs == 1
+
