@@ -210,6 +210,9 @@ class TrainConfig(Settings):
     use_gpu: bool = True
     patience: Count = 15
     seed: Annotated[int, Field(ge=0)] = 0
+    # Epochs one Ray Data stream covers: its start-up is paid once per chunk, and the chunk bounds the clip list
+    # held in memory. The clips are a pure function of (seed, epoch), so the chunking never changes the result.
+    epochs_per_stream: Count = 10
 
 
 class TalonConfig(Settings):

@@ -45,8 +45,6 @@ def solve_pnp(
     camera: Camera,
     mask: np.ndarray | None = None,
     method: Literal["sqpnp", "epnp"] = "sqpnp",
-    ransac: bool = False,
-    ransac_threshold_px: float = 8.0,
     refine: bool = True,
 ) -> PnPResult:
     """Solve `min sum || pi(R X_j + t) - x_j ||^2` over the points where `mask` is true.
@@ -62,27 +60,17 @@ def solve_pnp(
         return _failure(n)
     Xu, xu = X[use], x[use]
     try:
-        if ransac:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(Xu, xu, camera.K, camera.dist, flags=METHODS[method],
-                                                     reprojectionError=ransac_threshold_px, iterationsCount=200)
-            inl_mask = np.zeros(len(Xu), bool)
-            if ok and inl is not None:
-                inl_mask[inl.ravel()] = True
-        else:
-            ok, rvec, tvec = cv2.solvePnP(Xu, xu, camera.K, camera.dist, flags=METHODS[method])
-            inl_mask = np.ones(len(Xu), bool)
-        if not ok or inl_mask.sum() < MIN_POINTS:
+        ok, rvec, tvec = cv2.solvePnP(Xu, xu, camera.K, camera.dist, flags=METHODS[method])
+        if not ok:
             return _failure(n)
         if refine:
-            rvec, tvec = cv2.solvePnPRefineLM(Xu[inl_mask], xu[inl_mask], camera.K, camera.dist, rvec, tvec)
+            rvec, tvec = cv2.solvePnPRefineLM(Xu, xu, camera.K, camera.dist, rvec, tvec)
     except cv2.error:
         return _failure(n)
     R = cv2.Rodrigues(rvec)[0]
     t = tvec.ravel()
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or t[2] <= 0:
         return _failure(n)
-    residual = project(Xu[inl_mask], R, t, camera) - xu[inl_mask]
-    inliers = np.zeros(n, bool)
-    inliers[np.flatnonzero(use)[inl_mask]] = True
+    residual = project(Xu, R, t, camera) - xu
     rms = float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
-    return PnPResult(R=R, t=t, ok=True, reprojection_error_px=rms, inliers=inliers)
+    return PnPResult(R=R, t=t, ok=True, reprojection_error_px=rms, inliers=use)

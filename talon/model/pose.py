@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
@@ -49,15 +48,12 @@ def recover_poses(
     camera: Camera | Sequence[Camera],
     keypoints_3d: np.ndarray,
     confidence: np.ndarray | None = None,
-    min_confidence: float | None = None,
-    method: Literal["sqpnp", "epnp"] = "sqpnp",
-    ransac: bool = False,
 ) -> list[FramePose]:
     """Poses of `F` frames from coords `(F, K, 2)` or `(B, T, K, 2)` (flattened to `F = B T`, clip-major).
 
     crops: one `CropTransform` per frame; camera: one for all frames or one per frame; keypoints_3d `(K, 3)`
-    body frame; confidence `(F, K)` or `(B, T, K)` (ones if absent); keypoints below `min_confidence` are left
-    out of PnP. A frame with fewer than 4 usable keypoints gets `ok=False` (never an exception).
+    body frame; confidence `(F, K)` or `(B, T, K)` (ones if absent), reported per keypoint. Every keypoint
+    enters PnP (SQPnP, then Levenberg-Marquardt); a frame whose PnP fails gets `ok=False` (never an exception).
     """
     c = _numpy(coords)
     if c.ndim not in (3, 4) or c.shape[-1] != 2:
@@ -76,8 +72,7 @@ def recover_poses(
     uv = to_original_pixels(c, crops)
     out = []
     for f in range(n_frames):
-        mask = None if min_confidence is None else conf[f] >= min_confidence
-        result = solve_pnp(points, uv[f], cameras[f], mask=mask, method=method, ransac=ransac)
+        result = solve_pnp(points, uv[f], cameras[f])
         out.append(FramePose(q=result.q, t=result.t, keypoints_px=uv[f], confidence=conf[f], used=result.inliers,
                              reprojection_error_px=result.reprojection_error_px, ok=result.ok))
     return out

@@ -36,7 +36,6 @@ from talon.precision import autocast, describe, resolve_precision
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 from talon.train.optim import build_optimizer, build_scheduler
 
-EPOCHS_PER_STREAM = 10
 RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
@@ -127,10 +126,10 @@ class Worker:
         return pad_to_batches(clips, self.cfg.train.batch_size)
 
     def _streams(self, first_epoch: int) -> tuple[Iterator, Iterator, int]:
-        """Train and validation batches of the next `EPOCHS_PER_STREAM` epochs, each from one Ray Data stream
-        (its start-up is paid once per chunk, not per epoch; the chunk bounds the clip list in memory).
+        """Train and validation batches of the next `train.epochs_per_stream` epochs, each from one Ray Data
+        stream (its start-up is paid once per chunk, not per epoch; the chunk bounds the clip list in memory).
         Returns the two iterators and the first epoch after the chunk."""
-        end = min(first_epoch + EPOCHS_PER_STREAM, self.cfg.optim.epochs)
+        end = min(first_epoch + self.cfg.train.epochs_per_stream, self.cfg.optim.epochs)
         epochs = range(first_epoch, end)
         d = self.cfg.data
         augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift)

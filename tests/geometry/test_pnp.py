@@ -3,7 +3,7 @@ import pytest
 
 from talon.geometry.camera import SPADES_K, Camera, project
 from talon.geometry.pnp import solve_pnp
-from talon.geometry.rotations import quat_angle, random_rotations
+from talon.geometry.rotations import random_rotations
 
 CAM = Camera(K=SPADES_K, width=1280, height=720, dist=np.array([-0.05, 0.01, 0.0, 0.0, 0.0]))
 MODEL = np.array([[x, y, z] for x in (-1, 1) for y in (-0.6, 0.6) for z in (-0.4, 0.4)] + [[0, 0, 1.5], [2.5, 0, 0]])
@@ -41,17 +41,16 @@ def test_error_grows_smoothly_with_pixel_noise():
     assert mean_err[0] < 5e-3  # a quarter pixel of noise is a small fraction of range
 
 
-def test_mask_and_ransac_reject_an_outlier():
+def test_a_masked_or_non_finite_point_is_left_out():
     R, t, _ = _poses(1, 2)
     uv = project(MODEL, R[0], t[0], CAM)
     uv[0] += 150.0
+    uv[1] = np.nan
     mask = np.ones(len(MODEL), bool)
     mask[0] = False
     masked = solve_pnp(MODEL, uv, CAM, mask=mask)
     np.testing.assert_allclose(masked.t, t[0], rtol=1e-6)
-    robust = solve_pnp(MODEL, uv, CAM, ransac=True)
-    assert robust.ok and not robust.inliers[0]
-    assert quat_angle(robust.q, solve_pnp(MODEL, project(MODEL, R[0], t[0], CAM), CAM).q) < 1e-6
+    assert masked.ok and not masked.inliers[:2].any() and masked.inliers[2:].all()
 
 
 @pytest.mark.parametrize(

@@ -37,8 +37,7 @@ def test_label_heatmaps_through_dsnt_and_pnp_recover_the_label_pose(scene: dict)
     probs, coords = dsnt(logits)
     confidence = mass_near(probs, coords)
     assert confidence.min() > 0.75  # continuous value 1 - exp(-3^2 / (2 * 2^2 / 1.5)) = 0.82
-    poses = recover_poses(coords, scene["crops"], scene["camera"], scene["points"], confidence=confidence,
-                          min_confidence=0.5)
+    poses = recover_poses(coords, scene["crops"], scene["camera"], scene["points"], confidence=confidence)
     assert len(poses) == 3
     for pose, R, t, uv in zip(poses, scene["R"], scene["t"], scene["uv"], strict=True):
         assert pose.ok and pose.used.all()
@@ -46,20 +45,6 @@ def test_label_heatmaps_through_dsnt_and_pnp_recover_the_label_pose(scene: dict)
         assert np.linalg.norm(pose.t - t) / np.linalg.norm(t) < 1e-3
         assert quat_angle(pose.q, matrix_to_quat(R)) < 1e-3
         assert pose.reprojection_error_px < 1e-2
-
-
-def test_low_confidence_keypoints_are_left_out(scene: dict) -> None:
-    coords = scene["labels"].copy()
-    coords[0, 0] += 0.5  # a wrong keypoint, flagged by a low confidence
-    confidence = np.ones(coords.shape[:2])
-    confidence[0, 0] = 0.1
-    confidence[1, :8] = 0.0  # only 3 keypoints left: PnP cannot run
-    poses = recover_poses(coords, scene["crops"], scene["camera"], scene["points"], confidence=confidence,
-                          min_confidence=0.5)
-    assert poses[0].ok and not poses[0].used[0] and poses[0].used[1:].all()
-    assert np.linalg.norm(poses[0].t - scene["t"][0]) / np.linalg.norm(scene["t"][0]) < 1e-3
-    assert not poses[1].ok
-    assert poses[2].ok
 
 
 def test_mismatched_inputs_are_named(scene: dict) -> None:

@@ -69,6 +69,20 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlf
     assert evaluation.data.tags["mlflow.parentRunId"] == run_id and result.summary["training_run_id"] == run_id
 
 
+def test_a_new_stream_per_epoch_trains_exactly_as_one_stream_for_all(ray_head, tiny_dataset, tmp_path):
+    """The stream rollover: with `train.epochs_per_stream=1` every epoch starts a new Ray Data stream; the clips
+    are a pure function of (seed, epoch), so the weights equal those of one stream for both epochs."""
+    outcomes = []
+    for per_stream in (1, 10):
+        cfg = load_config("tiny_cpu", ["optim.epochs=2", "optim.warmup_epochs=1", "train.num_workers=1",
+                                       "optim.lr=1e-3", f"train.epochs_per_stream={per_stream}"])
+        job = TrainJob(cfg=cfg, workdir=tmp_path, data=tiny_dataset, format="spades", run_name=f"stream-{per_stream}")
+        outcomes.append(fit(job, *start_tracking(job)))
+    a, b = (_weights(o.latest_checkpoint) for o in outcomes)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
+
+
 def test_resume_continues_exactly_where_it_stopped(ray_head, tiny_dataset, tmp_path):
     straight = _job(tmp_path, tiny_dataset, "straight", epochs=3)
     full = fit(straight, *start_tracking(straight))
