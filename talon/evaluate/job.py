@@ -27,7 +27,7 @@ from talon.data.formats.base import Dataset, KeypointModel
 from talon.errors import InputError
 from talon.evaluate import CROP_MODES
 from talon.evaluate.plots import all_plots
-from talon.evaluate.predict import CropSpec, ModelKeypoints, SequencePrediction, predict_sequence
+from talon.evaluate.predict import CropSpec, ModelKeypoints, SequencePrediction, mark_unreadable, predict_sequence
 from talon.evaluate.results import HEADLINE, finite, frame_table, summary, write_csv, write_predictions, write_summary
 from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
@@ -98,8 +98,10 @@ def check_keypoints(trained: KeypointModel, dataset: Dataset, model: str) -> Non
 def predict_with(estimator: PoseEstimator, dataset: Dataset, index: int, crop: str) -> SequencePrediction:
     """One sequence through the model (the unit both the local loop and the Ray actors run)."""
     sequence = dataset.sequences[index]
-    return predict_sequence(sequence, ModelKeypoints(estimator, sequence), CropSpec.of(estimator.cfg.data),
-                            estimator.cfg.data.clip_len, estimator.keypoints.points, crop)
+    source = ModelKeypoints(estimator, sequence)
+    prediction = predict_sequence(sequence, source, CropSpec.of(estimator.cfg.data), estimator.cfg.data.clip_len,
+                                  estimator.keypoints.points, crop)
+    return mark_unreadable(prediction, source.unreadable)
 
 
 def predict_local(estimator: PoseEstimator, dataset: Dataset, crop: str) -> Iterable[SequencePrediction]:

@@ -58,11 +58,11 @@ def trajectory(table: FrameTable, sequence: str, path: Path) -> Path:
 
 
 def _samples(table: FrameTable) -> list[tuple[str, int]]:
-    """(bin name, row) of the frame of median distance in each non-empty range bin."""
+    """(bin name, row) of the readable frame of median distance in each non-empty range bin."""
     distance, bins = np.linalg.norm(table.t_gt, axis=1), table.depth_bin
     out = []
     for b, name in enumerate(DEPTH_BINS):
-        rows = np.flatnonzero(bins == b)
+        rows = np.flatnonzero((bins == b) & table.readable)  # an unreadable image cannot be drawn
         if rows.size:
             out.append((name, int(rows[np.argsort(distance[rows])[rows.size // 2]])))
     return out

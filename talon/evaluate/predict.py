@@ -19,13 +19,14 @@ tests pass one derived from ground truth), so the cropping, PnP and bookkeeping 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
 from talon.config import DataConfig
 from talon.data.clips import clip_windows
-from talon.data.formats.base import Sequence, read_image_rgb
+from talon.data.formats.base import Sequence, UnreadableImage, read_image_rgb
 from talon.errors import InputError
 from talon.evaluate import CROP_MODES
 from talon.geometry.camera import Camera, project
@@ -57,7 +58,8 @@ class CropSpec:
 @dataclasses.dataclass
 class SequencePrediction:
     """Per frame of one sequence (`n` frames): `q (n, 4)` xyzw, `t (n, 3)` m, `ok (n,)`, `keypoints_px (n, K, 2)`
-    original pixels, `confidence (n, K)`, `reprojection_px (n,)`, `crops (n, 3)` as `CropTransform.to_array`."""
+    original pixels, `confidence (n, K)`, `reprojection_px (n,)`, `crops (n, 3)` as `CropTransform.to_array`,
+    `readable (n,)` false for a frame whose image could not be decoded (it is also a failed frame)."""
 
     sequence: str
     q: np.ndarray
@@ -67,6 +69,7 @@ class SequencePrediction:
     confidence: np.ndarray
     reprojection_px: np.ndarray
     crops: np.ndarray
+    readable: np.ndarray
 
 
 # The per-frame arrays of a prediction: the one list that Ray actors, the frame table and `predictions.npz` use.
@@ -75,17 +78,39 @@ PER_FRAME = tuple(f.name for f in dataclasses.fields(SequencePrediction) if f.na
 
 class ModelKeypoints:
     """The model's keypoints for frames of `sequence`, reading each window's images from disk (only the frames
-    of the window at hand are kept: the last, shifted window reuses those it shares with the one before)."""
+    of the window at hand are kept: the last, shifted window reuses those it shares with the one before).
+
+    A frame that cannot be decoded (truncated, corrupt) is recorded in `unreadable` with the reason, warned
+    about once, and enters its windows as a black image, so the sequence goes on; `predict_with` then counts
+    it as an unreadable, failed frame rather than scoring a pose from it."""
 
     def __init__(self, estimator: PoseEstimator, sequence: Sequence) -> None:
         self.estimator, self.sequence = estimator, sequence
         self._cache: dict[int, np.ndarray] = {}
+        self.unreadable: dict[int, str] = {}
+
+    def _read(self, f: int) -> np.ndarray:
+        camera = self.sequence.camera
+        try:
+            return read_image_rgb(self.sequence.frames[f].image, camera)
+        except UnreadableImage as err:  # one bad frame; a wrong image size stays an error of the dataset
+            if f not in self.unreadable:
+                warnings.warn(f"unreadable frame, counted as a failure: {err}", stacklevel=2)
+            self.unreadable[f] = str(err)
+            return np.zeros((camera.height, camera.width, 3), np.uint8)
 
     def __call__(self, frames: list[int], crops: list[CropTransform]) -> ModelOutput:
-        camera = self.sequence.camera
-        self._cache = {f: self._cache[f] if f in self._cache else
-                       read_image_rgb(self.sequence.frames[f].image, camera) for f in frames}
+        self._cache = {f: self._cache[f] if f in self._cache else self._read(f) for f in frames}
         return self.estimator.predict_keypoints([self._cache[f] for f in frames], crops)
+
+
+def mark_unreadable(prediction: SequencePrediction, unreadable: Iterable[int]) -> SequencePrediction:
+    """`prediction` with the frames `unreadable` failed (no pose) and flagged as unreadable."""
+    frames = list(unreadable)
+    prediction.readable[frames] = False
+    prediction.ok[frames] = False
+    prediction.q[frames], prediction.t[frames], prediction.reprojection_px[frames] = np.nan, np.nan, np.nan
+    return prediction
 
 
 def _run(source: KeypointSource, frames: list[int], crops: list[CropTransform], camera: Camera,
@@ -136,7 +161,7 @@ def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec,
     camera, n, k = sequence.camera, len(sequence.frames), len(keypoints_3d)
     out = SequencePrediction(sequence=sequence.id, q=np.full((n, 4), np.nan), t=np.full((n, 3), np.nan),
                              ok=np.zeros(n, bool), keypoints_px=np.zeros((n, k, 2)), confidence=np.zeros((n, k)),
-                             reprojection_px=np.full(n, np.nan), crops=np.zeros((n, 3)))
+                             reprojection_px=np.full(n, np.nan), crops=np.zeros((n, 3)), readable=np.ones(n, bool))
     track: tuple[list[int], np.ndarray] | None = None
     for frames, counted in clip_windows(n, clip_len):
         if spec.full_frames:

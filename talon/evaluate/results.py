@@ -47,6 +47,7 @@ class FrameTable:
     confidence: np.ndarray
     reprojection_px: np.ndarray
     crops: np.ndarray
+    readable: np.ndarray
     metrics: dict[str, np.ndarray]
 
     @property
@@ -68,7 +69,7 @@ def frame_table(dataset: Dataset, predictions: Mapping[str, SequencePrediction])
     q_gt = np.stack([f.q for _, f in frames])
     t_gt = np.stack([f.t for _, f in frames])
     per_frame = {name: cat(name) for name in PER_FRAME}
-    per_frame["ok"] = per_frame["ok"].astype(bool)
+    per_frame["ok"], per_frame["readable"] = per_frame["ok"].astype(bool), per_frame["readable"].astype(bool)
     return FrameTable(sequence=np.array([s for s, _ in frames]), frame=np.array([f.index for _, f in frames]),
                       image=np.array([str(f.image) for _, f in frames]), q_gt=q_gt, t_gt=t_gt, **per_frame,
                       metrics=frame_metrics(dataset.keypoints.points, q_gt, t_gt, per_frame["q"], per_frame["t"],
@@ -78,7 +79,9 @@ def frame_table(dataset: Dataset, predictions: Mapping[str, SequencePrediction])
 def summary(table: FrameTable, diameter: float, info: Mapping[str, object]) -> dict:
     """`info` (model, data, split, crop, ...) and the metrics of `talon.geometry.metrics.summarize`."""
     metrics = summarize(table.metrics, table.ok, diameter, table.t_gt[:, 2], table.sequence)
-    return {**info, "sequences": len(metrics["per_sequence"]), **metrics}
+    unreadable = [str(image) for image, readable in zip(table.image, table.readable, strict=True) if not readable]
+    return {**info, "sequences": len(metrics["per_sequence"]), **metrics, "unreadable": len(unreadable),
+            "unreadable_frames": unreadable}
 
 
 def _cell(value: object) -> str:
@@ -125,7 +128,8 @@ def summary_markdown(s: Mapping) -> str:
     """The summary as markdown: what was evaluated, the headline table, ADD-0.1d by range, per sequence."""
     lines = [f"# Evaluation: {s['model']} on {s['format']}:{s['data']} ({s['split']})", "",
              f"{s['frames']} frames in {s['sequences']} sequences; crop `{s['crop']}`; "
-             f"{s['failures']} PnP failures (counted as the worst pose).", "",
+             f"{s['failures']} failed frames (counted as the worst pose), {s['unreadable']} of them unreadable "
+             "images.", "",
              "| metric | mean | median |", "|---|---|---|"]
     lines += [f"| {k} | {_fmt(s[k])} | {_fmt(s[k + '_median'])} |" for k in HEADLINE]
     lines += ["", "| ADD-0.1d | overall | near | medium | far |", "|---|---|---|---|---|",

@@ -184,3 +184,25 @@ def test_ray_actors_load_the_version_the_driver_resolved_not_the_alias(tmp_path)
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(tmp_path)
         assert actor_model(local, folder) == str(tmp_path / "ckpt")
+
+
+def test_an_unreadable_frame_is_counted_and_reported_not_scored(trained, tiny_dataset, tmp_path):
+    from talon.evaluate.job import predict_local
+    from talon.inference import PoseEstimator
+
+    work, folder, _ = trained
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    dataset = read_dataset(data, "spades", "val")
+    bad = dataset.sequences[0].frames[3].image
+    bad.write_bytes(bad.read_bytes()[:2000])  # truncated: OpenCV would decode a half-grey frame
+    job = EvalJob(model=str(folder), data=data, format="spades", split="val", out=tmp_path / "eval", workdir=work,
+                  mlflow=False)
+    with pytest.warns(UserWarning, match=rf"unreadable frame, counted as a failure: {bad}: cannot decode image"):
+        result = run_evaluation(job, lambda source, ds: predict_local(PoseEstimator.from_checkpoint(source.folder),
+                                                                      ds, "gt"))
+    assert result.summary["unreadable"] == 1 and result.summary["unreadable_frames"] == [str(bad)]
+    rows = list(csv.DictReader((result.out / "per_frame.csv").open()))
+    row = next(r for r in rows if r["image"] == str(bad))
+    assert row["pnp_ok"] == "0" and row["qx"] == "" and float(row["E_R_deg"]) == 180.0
+    assert "1 of them unreadable" in (result.out / "summary.md").read_text()

@@ -90,6 +90,10 @@ class Dataset:
         return sum(len(s.frames) for s in self.sequences)
 
 
+class UnreadableImage(DatasetError):
+    """A frame's image file is missing, not an image, truncated or corrupt (one frame, not the dataset)."""
+
+
 def read_image_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
     """An image file as RGB `uint8 (H, W, 3)`. Missing, not an image, truncated or corrupt (a decoder error,
     where OpenCV would print a libjpeg warning and return a half-grey frame), or (with `camera`) not the
@@ -97,9 +101,9 @@ def read_image_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
     try:
         img = Image.open(path)
     except FileNotFoundError as err:
-        raise DatasetError(f"{path}: image file not found") from err
+        raise UnreadableImage(f"{path}: image file not found") from err
     except UnidentifiedImageError as err:
-        raise DatasetError(f"{path}: cannot decode image (not an image)") from err
+        raise UnreadableImage(f"{path}: cannot decode image (not an image)") from err
     with img:
         if camera is not None and img.size != (camera.width, camera.height):
             raise DatasetError(f"{path}: image is {img.size[0]}x{img.size[1]}, camera says "
@@ -107,7 +111,7 @@ def read_image_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
         try:
             img.load()
         except (OSError, SyntaxError) as err:
-            raise DatasetError(f"{path}: cannot decode image (truncated or corrupt: {err})") from err
+            raise UnreadableImage(f"{path}: cannot decode image (truncated or corrupt: {err})") from err
         return np.asarray(img.convert("RGB"))
 
 
