@@ -1,4 +1,4 @@
-"""Microseconds per PnP solve (OpenCV SQPnP / EPnP + LM refinement, optional RANSAC) on synthetic
+"""Microseconds per PnP solve (OpenCV SQPnP / EPnP, with and without LM refinement) on synthetic
 correspondences with 1 px noise, and the median pose error they reach. Prints a table."""
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ def run(n: int, noise_px: float) -> list[tuple[str, float, float, float]]:
     uv = project(MODEL, R, t, cam) + rng.normal(0, noise_px, (n, len(MODEL), 2))
     rows = []
     for name, kwargs in (("sqpnp+LM", {"method": "sqpnp"}), ("epnp+LM", {"method": "epnp"}),
-                         ("sqpnp no refine", {"method": "sqpnp", "refine": False}),
-                         ("ransac sqpnp+LM", {"method": "sqpnp", "ransac": True})):
+                         ("sqpnp no refine", {"method": "sqpnp", "refine": False})):
         start = time.perf_counter()
         results = [solve_pnp(MODEL, uv[i], cam, **kwargs) for i in range(n)]
         us = (time.perf_counter() - start) / n * 1e6

@@ -43,14 +43,27 @@ class Store:
     def client(self) -> MlflowClient:
         return MlflowClient(tracking_uri=self.tracking_uri, registry_uri=self.tracking_uri)
 
-    def ui_command(self) -> str:
+    def ui_command(self, experiment: str) -> str:
+        """How to look at `experiment`'s runs in the MLflow UI: the page to open (and the server to start
+        first, for a local store)."""
+        exp = self.client().get_experiment_by_name(experiment)
         if self.tracking_uri.startswith("http"):
-            return f"open {self.tracking_uri}"
-        return f"mlflow ui --backend-store-uri {self.tracking_uri} --host 127.0.0.1 --port 5000"
+            return f"open {experiment_url(self.tracking_uri, exp.experiment_id if exp else None)}"
+        return (f"mlflow ui --backend-store-uri {self.tracking_uri} --host 127.0.0.1 --port 5000, then open "
+                f"{experiment_url('http://127.0.0.1:5000', exp.experiment_id if exp else None)}")
 
 
 # The MLflow UI (3.x) opens an experiment without this tag in its GenAI view ("Send your first trace").
 EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+# MLflow 3.18's UI lets a global GenAI / Model training switch (default GenAI, kept in the browser) override the
+# experiment's kind; a link that names the workflow opens the runs table whatever the browser remembers.
+WORKFLOW = "workflowType=machine_learning"
+
+
+def experiment_url(server: str, experiment_id: str | None) -> str:
+    """The UI page of an experiment's training runs (the experiment list when `experiment_id` is None)."""
+    page = f"experiments/{experiment_id}" if experiment_id is not None else "experiments"
+    return f"{server.rstrip('/')}/#/{page}?{WORKFLOW}"
 
 
 def ensure_experiment(store: Store, name: str) -> str:

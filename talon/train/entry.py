@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  epoch {row['epoch']:.0f}: train/loss {row.get('train/loss', float('nan')):.4f}  "
               f"val/E_P {row.get('val/E_P', float('nan')):.4f}  val/E_R_deg {row.get('val/E_R_deg', float('nan')):.2f}")
     print(f"best checkpoint: {outcome.best_checkpoint}")
-    print(f"MLflow store: {store.tracking_uri}\n  open it with: {store.ui_command()}")
+    print(f"MLflow store: {store.tracking_uri}\n  open it with: {store.ui_command(job.experiment)}")
     return 0
 
 

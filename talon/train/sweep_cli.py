@@ -50,7 +50,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     print(f"report: {args.workdir / 'reports' / space.name}")
     from talon.tracking import Store
 
-    print(f"open MLflow with: {Store.for_workdir(args.workdir).ui_command()}")
+    print(f"open MLflow with: {Store.for_workdir(args.workdir).ui_command(args.experiment)}")
     return 1 if out["errors"] else 0
 
 

@@ -349,11 +349,12 @@ def test_talon_serve_stops_cleanly_on_sigterm(trained, tmp_path):
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
             try:
-                if httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=5).status_code == 200:
+                if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).status_code == 200:
                     break
             except httpx.HTTPError:
                 time.sleep(2)
         assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "talon serve never answered /healthz"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=15)
     finally:

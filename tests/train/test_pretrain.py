@@ -7,11 +7,10 @@ import json
 from pathlib import Path
 
 import torch
-import yaml
 from mlflow.tracking import MlflowClient
 
 from talon.cli import main
-from talon.config import dump_yaml, load_config
+from talon.config import from_yaml_text, load_config
 from talon.model.backbone import build_backbone
 from talon.model.weights import BUILTIN_DIR, load_backbone_weights
 from talon.train.pretrain import SMOKE_OVERRIDES
@@ -45,7 +44,8 @@ def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:
     assert recipe["file"] == SHIPPED.name and recipe["sha256"] == _sha256(SHIPPED)
     assert SHIPPED.stat().st_size <= 10 * 2**20
     cfg = load_config(recipe["preset"], recipe["overrides"])
-    assert yaml.safe_load(recipe["config_yaml"]) == yaml.safe_load(dump_yaml(cfg))
+    # the recorded config reads back (settings added since take their defaults) as the preset and overrides give
+    assert from_yaml_text(recipe["config_yaml"], "standin.json") == cfg
     assert recipe["data"]["synth"]["craft"] == "random" and recipe["steps"] > 0
     # The CPU presets freeze exactly this architecture and name this file.
     tiny = load_config("tiny_cpu")

@@ -1,7 +1,10 @@
-"""Sweeps on the real Ray Tune and MLflow: the smoke sweep through `ray job submit`, ASHA, driver kill + resume."""
+"""Sweeps on the real Ray Tune and MLflow: the demo (smoke sweep through `ray job submit`, evaluation), ASHA,
+driver kill + resume."""
 
 import csv
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -33,13 +36,15 @@ def _space(tmp_path: Path, name: str, body: str) -> Path:
     return path
 
 
-def test_smoke_sweep_through_ray_job_submit(ray_head, tmp_path):
+def test_the_demo_smoke_test_end_to_end(tmp_path):
+    """`talon demo --smoke-test`: its own local Ray head, the smoke sweep through `ray job submit`, the ablation
+    table in MLflow, the champion alias, and the champion's evaluation on the test split."""
     work = tmp_path / "work"
-    cmd = [str(BIN / "ray"), "job", "submit", "--address", ray_head.dashboard, "--working-dir", str(REPO), "--",
-           "python", "ray_jobs/sweep.py", "--smoke-test", "--workdir", str(work)]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, cwd=REPO)
+    done = subprocess.run([str(BIN / "talon"), "demo", "--smoke-test", "--workdir", str(work)], capture_output=True,
+                          text=True, timeout=1200, cwd=REPO)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "| Trial | Injection | N_ad | Token | Crop |" in done.stdout
+    assert len(re.findall(r"epoch 0: train/loss=", done.stdout + done.stderr)) == 2  # once per trial, not twice
     store = Store.for_workdir(work)
     parent = _parent(store, "smoke")
     children = _children(store, parent)
@@ -52,9 +57,12 @@ def test_smoke_sweep_through_ray_job_submit(ray_head, tmp_path):
         assert float(rows[child.info.run_id]["E_P"]) == pytest.approx(best.value, abs=5e-5)
         assert int(rows[child.info.run_id]["best epoch"]) == best.step
     artifacts = {a.path for a in store.client().list_artifacts(parent, "report")}
-    assert {"report/ablation.md", "report/ablation.csv", "report/curves.png"} <= artifacts
+    assert {"report/ablation.md", "report/ablation.csv", "report/curves.png", "report/ablation.json"} <= artifacts
     version = store.client().get_model_version_by_alias("talon", "champion")
     assert version.run_id in rows
+    summary = json.loads((work / "evaluations" / "champion-test" / "summary.json").read_text())
+    assert summary["split"] == "test" and summary["model"] == "models:/talon@champion" and summary["frames"] > 0
+    assert summary["model_version"] == version.version
 
 
 def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch):
