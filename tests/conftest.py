@@ -8,11 +8,12 @@ MLflow tracking server.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,4 +106,20 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if "gpu" in item.keywords and not has_gpu:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def rendered() -> Callable[[str], str]:
+    """`rendered(url)`: the page's DOM after its scripts ran, from headless Chromium (Debian's `chromium`)."""
+    exe = shutil.which("chromium")
+    if exe is None:
+        pytest.fail("the browser tests need headless Chromium: apt-get install chromium (make test installs it)")
+
+    def render(url: str) -> str:
+        done = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=20000",
+                               "--dump-dom", url], capture_output=True, text=True, timeout=180)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return done.stdout
+
+    return render
 

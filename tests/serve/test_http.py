@@ -176,6 +176,12 @@ def test_multipart_like_curl_gives_the_json_result(service, clip):
         assert a["pnp_ok"] == b["pnp_ok"]
 
 
+def test_the_docs_page_renders_offline_in_a_browser(service, rendered):
+    """Swagger UI draws the routes from its own JS and CSS, served by the replica: no CDN is reachable here."""
+    dom = rendered(f"{service.url}/docs")
+    assert "/v1/pose" in dom and "/v1/model" in dom and "/healthz" in dom
+
+
 def test_model_metadata_health_and_docs(service, trained):
     info = httpx.get(f"{service.url}/v1/model", timeout=30).json()
     assert info["clip_len"] == T and info["input_size"] == 128 and info["backbone"] == "standin"
