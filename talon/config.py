@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
 from talon.errors import InputError
 
@@ -40,7 +41,17 @@ Number = Annotated[float, BeforeValidator(_yaml_number)]
 Positive = Annotated[float, BeforeValidator(_yaml_number), Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, allow_inf_nan=False)]
 Fraction = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, lt=1)]
+Share = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, le=1)]
 Count = Annotated[int, Field(ge=1)]
+
+
+def _odd(value: int) -> int:
+    if value % 2 == 0:
+        raise PydanticCustomError("odd", "must be odd so that frames stay aligned")
+    return value
+
+
+OddCount = Annotated[int, Field(ge=1), AfterValidator(_odd)]  # temporal kernels: centred on their frame
 
 
 def _tuples(value: Any) -> Any:
@@ -65,11 +76,6 @@ class Settings(BaseModel):
 
 
 S = TypeVar("S", bound=BaseModel)
-
-
-def _odd(name: str, value: int) -> None:
-    if value % 2 == 0:
-        raise ValueError(f"{name}: {value} must be odd so that frames stay aligned")
 
 
 class BackboneConfig(Settings):
@@ -108,12 +114,7 @@ class AdapterConfig(Settings):
     bottleneck: Count = 128
     dropout: Fraction = 0.1
     alpha_init: Number = 1e-3
-    temporal_kernel: Count = 3
-
-    @model_validator(mode="after")
-    def _kernel(self) -> AdapterConfig:
-        _odd("temporal_kernel", self.temporal_kernel)
-        return self
+    temporal_kernel: OddCount = 3
 
 
 class DecoderConfig(Settings):
@@ -121,15 +122,10 @@ class DecoderConfig(Settings):
     trainable-parameter counts (tab:spades) within 1 %."""
 
     channels: Count = 180
-    temporal_kernel: Count = 3
+    temporal_kernel: OddCount = 3
     # The refinement gate `sigmoid(gamma)`: the paper's "gamma initialised to zero" opens it half (0.5) at the
     # start; "mirroring alpha" reads as near identity, gamma = logit(alpha_init) = -6.9068 for alpha 1e-3.
     gamma_init: Number = 0.0
-
-    @model_validator(mode="after")
-    def _kernel(self) -> DecoderConfig:
-        _odd("temporal_kernel", self.temporal_kernel)
-        return self
 
 
 class ModelConfig(Settings):

@@ -76,7 +76,7 @@ def test_missing_preset_lists_the_known_ones():
         ({"data.train_strides": []}, r"data\.train_strides: tuple should have at least 1 item"),
         ({"model.adapter.depth": 13}, r"model\.adapter\.depth: 13 adapters do not fit in 12 backbone blocks"),
         ({"optim.warmup_epochs": 150}, r"optim\.warmup_epochs: 150 must be below epochs \(150\)"),
-        ({"model.decoder.temporal_kernel": 2}, r"model\.decoder\.temporal_kernel: 2 must be odd"),
+        ({"model.decoder.temporal_kernel": 2}, r"model\.decoder\.temporal_kernel: must be odd .*, got int 2"),
         ({"optim.lr": float("inf")}, r"optim\.lr: input should be a finite number"),
         ({"optim.grad_clip": 0}, r"optim\.grad_clip: input should be greater than 0"),
         ({"model.adapter": 3}, r"model\.adapter: expected a mapping, got int 3"),

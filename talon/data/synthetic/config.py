@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from talon.config import Count, Positive, Settings, validated
+from talon.config import Count, NonNegative, Positive, Settings, Share, validated
 from talon.errors import InputError
 from talon.geometry.camera import SPADES_K, Camera
 
@@ -16,9 +16,7 @@ PROFILES = ("approach", "retreat", "fly_around")
 CRAFTS = ("target", "random")  # the default spacecraft, or a new random craft per sequence (pretraining)
 SPADES_WIDTH = 1280
 
-Share = Annotated[float, Field(ge=0, le=1)]
-Amount = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Interval = tuple[Amount, Amount]  # (low, high) with low <= high, checked below
+Interval = tuple[NonNegative, NonNegative]  # (low, high) with low <= high, checked below
 
 
 class SynthConfig(Settings):
@@ -54,11 +52,11 @@ class SynthConfig(Settings):
     star_density: Positive = 500.0
     hard_rate: Share = 0.1
     eclipse_share: Share = 0.5
-    exposure_jitter: Amount = 0.35
-    read_noise: Amount = 2.0
-    shot_noise: Amount = 0.5
+    exposure_jitter: NonNegative = 0.35
+    read_noise: NonNegative = 2.0
+    shot_noise: NonNegative = 0.5
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 95
-    visibility_tolerance: Amount = 0.03
+    visibility_tolerance: NonNegative = 0.03
     split_fractions: tuple[Share, Share, Share] = (0.7, 0.15, 0.15)
 
     @model_validator(mode="after")
