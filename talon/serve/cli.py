@@ -46,11 +46,11 @@ def run(args: argparse.Namespace) -> int:
 
     options = options_from_args(args)
     connect()
-    serve.start(http_options={"host": args.host, "port": args.port})
-    serve.run(pose_app(options), name="talon", route_prefix="/")
-    print(f"TALON pose service on http://{args.host}:{args.port} (POST /v1/pose, docs at /docs); Ctrl-C or "
-          "SIGTERM stops it", flush=True)
-    try:
+    try:  # a signal while Serve starts (its replicas may already answer) stops it the same way
+        serve.start(http_options={"host": args.host, "port": args.port})
+        serve.run(pose_app(options), name="talon", route_prefix="/")
+        print(f"TALON pose service on http://{args.host}:{args.port} (POST /v1/pose, docs at /docs); Ctrl-C or "
+              "SIGTERM stops it", flush=True)
         while True:
             time.sleep(3600)
     except (KeyboardInterrupt, Stopped) as stop:

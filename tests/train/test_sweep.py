@@ -62,7 +62,7 @@ def test_the_demo_smoke_test_end_to_end(tmp_path):
     assert version.run_id in rows
     summary = json.loads((work / "evaluations" / "champion-test" / "summary.json").read_text())
     assert summary["split"] == "test" and summary["model"] == "models:/talon@champion" and summary["frames"] > 0
-    assert summary["model_version"] == version.version
+    assert summary["model_version"] == str(version.version)
 
 
 def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch):
