@@ -86,8 +86,27 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
         log.close()
 
 
-def submit(address: str, working_dir: Path, entrypoint: list[str]) -> int:
-    """`ray job submit` and wait, streaming the job's output; returns the job's exit status."""
+# A fresh head's dashboard answers before its node's job agent has registered; a submission in that window is
+# refused with this message before any job exists, so it is safe to submit again.
+NO_AGENT = "No available agent to submit job"
+
+
+def submit(address: str, working_dir: Path, entrypoint: list[str], attempts: int = 12, wait_s: float = 5.0) -> int:
+    """`ray job submit` and wait, streaming the job's output; returns the job's exit status. A submission the
+    head refuses for want of a job agent (`NO_AGENT`) is retried every `wait_s` seconds, `attempts` times."""
     cmd = [str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(working_dir), "--",
            *entrypoint]
-    return subprocess.run(cmd, env=ray_env(), cwd=working_dir).returncode
+    attempt = 1
+    while True:
+        proc = subprocess.Popen(cmd, env=ray_env(), cwd=working_dir, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        refused = False
+        for line in proc.stdout:
+            refused = refused or NO_AGENT in line
+            print(line, end="", flush=True)
+        status = proc.wait()
+        if status == 0 or not refused or attempt >= attempts:
+            return status
+        print(f"the head has no job agent yet; submitting again in {wait_s:.0f} s", flush=True)
+        time.sleep(wait_s)
+        attempt += 1

@@ -1,7 +1,5 @@
 """Training on the real Ray (2 DDP workers) and MLflow: metrics, checkpoints, exact resume, worker failure."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +10,7 @@ from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
 from talon.train.checkpoint import CheckpointError, load_model, read_state
 from talon.train.driver import TrainJob, fit, start_tracking
+from talon.train.head import submit
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
@@ -109,13 +108,12 @@ def test_a_killed_worker_is_replaced_and_every_epoch_is_reported_once(ray_head, 
     assert [row["epoch"] for row in outcome.history] == [0, 1]
 
 
-def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path):
-    cmd = [str(Path(sys.executable).parent / "ray"), "job", "submit", "--address", ray_head.dashboard,
-           "--working-dir", str(REPO), "--", "python", "ray_jobs/train.py", "--smoke-test",
-           "--workdir", str(tmp_path / "work")]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "epoch 1:" in done.stdout and "MLflow store: sqlite:///" in done.stdout
+def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path, capfd):
+    status = submit(ray_head.dashboard, REPO, ["python", "ray_jobs/train.py", "--smoke-test", "--workdir",
+                                               str(tmp_path / "work")])
+    out = capfd.readouterr().out
+    assert status == 0, out[-3000:]
+    assert "epoch 1:" in out and "MLflow store: sqlite:///" in out
     assert (tmp_path / "work" / "mlflow.db").is_file()
 
 
