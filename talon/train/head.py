@@ -64,6 +64,10 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
     # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
     port, dash = free_port(), free_port()
+    # The node's agents default to fixed ports (52365, ...); a second head on the machine (a test session's, a
+    # user's own) would leave this one without a job agent ("No available agent to submit job"). Free ports.
+    agents = [f"--{flag}={free_port()}" for flag in ("dashboard-agent-listen-port", "dashboard-agent-grpc-port",
+                                                      "metrics-export-port", "runtime-env-agent-port")]
     address = f"http://127.0.0.1:{dash}"
     # The head's own output (and its shutdown noise on SIGTERM) goes to a log, named if it fails to start.
     log = tempfile.NamedTemporaryFile(prefix="talon-ray-head-", suffix=".log", delete=False)
@@ -71,7 +75,7 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
     # would stop every Ray on the machine).
     head = subprocess.Popen([str(BIN / "ray"), "start", "--head", "--block", "--node-ip-address=127.0.0.1",
                              f"--port={port}", f"--num-cpus={num_cpus}", "--num-gpus=0", "--include-dashboard=true",
-                             "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--disable-usage-stats",
+                             "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--disable-usage-stats", *agents,
                              *([f"--temp-dir={temp_dir}"] if temp_dir else [])],
                             env=env, start_new_session=True, stdout=log, stderr=subprocess.STDOUT)
     try:
