@@ -16,6 +16,7 @@ applications:
     import_path: talon.serve:build_app
     args:
       model: models:/talon@champion   # or a checkpoint folder, models:/talon/<version>, runs:/<id>/checkpoint
+      backend: torch                # or onnx / onnx-int8: the version's `talon export` (onnxruntime, CPU)
       tracking_uri: http://127.0.0.1:5000   # the MLflow server (default: MLFLOW_TRACKING_URI of the replicas)
       # backbone_weights: /weights/dinov3_vits16_pretrain_lvd1689m.pth   # override the checkpoint's path
       max_frames: 64

@@ -77,6 +77,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from talon.export.cli import run
+
+    return run(args)
+
+
 def _serve(args: argparse.Namespace) -> int:
     from talon.serve.cli import run
 
@@ -146,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="a model on a dataset split: per-frame CSV, summary, plots, MLflow run")
     add_evaluate_arguments(p, actors=0)
     p.set_defaults(func=_evaluate)
+
+    from talon.export.cli import add_arguments as add_export_arguments
+
+    p = sub.add_parser("export", help="a trained model to ONNX (and INT8), with a parity report against torch")
+    add_export_arguments(p)
+    p.set_defaults(func=_export)
 
     from talon.serve.cli import add_arguments as add_serve_arguments
 

@@ -8,10 +8,12 @@ Clip length: `n` frames are cut into windows of the model's `T` that cover every
 windows, the last shifted back to end on the last frame. Each frame's pose comes from the window that owns it.
 A model trained on full frames (`data.crop: full`) gets the letterboxed full frames in one pass, boxes or not.
 
-The model runs wherever the caller says: `estimate` awaits a `predict` coroutine for every model call (Serve
-passes its cross-request batcher), and `estimate_sync` calls `predict` directly. The model runs in the config's
-`optim.precision` resolved for this host (`auto`: bf16 autocast only where bf16 is native), DSNT and PnP in
-float32 / float64.
+The network is a backend behind one call, `Network(x)` on float32 clips `(N, T, 3, S, S)` in [0, 1]: `TorchNetwork`
+(the checkpoint's model in the config's `optim.precision` resolved for this host: `auto` is bf16 autocast only
+where bf16 is native) or `talon.export.runtime.OnnxNetwork` (an exported file in onnxruntime). Everything else
+here (crops, windows, PnP in float64) is the same code for every backend. The model runs wherever the caller
+says: `estimate` awaits a `predict` coroutine for every model call (Serve passes its cross-request batcher), and
+`estimate_sync` calls `predict` directly.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -29,13 +31,14 @@ import torch
 from talon.config import TalonConfig
 from talon.data.clips import clip_windows
 from talon.data.formats.base import KeypointModel
+from talon.errors import InputError
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, crops_around, full_frame_crop
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
 from talon.precision import autocast, resolve_precision
 from talon.train.checkpoint import load_model
 
-CHECK_SIZE = 32  # side of the tiny input `self_check` runs (2 x 2 patches)
+CHECK_SIZE = 32  # side of the tiny input `self_check` runs in torch (2 x 2 patches); an export's side is fixed
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,33 @@ class PoseEstimate:
 Predict = Callable[[np.ndarray], Awaitable[ModelOutput]]
 
 
+class Network(Protocol):
+    """A backend: `backend` (one of `talon.export.BACKENDS`), the `precision` it computes in, and the call itself."""
+
+    backend: str
+    precision: str
+
+    def __call__(self, x: np.ndarray) -> ModelOutput:
+        """`x (N, T, 3, S, S)` float32 RGB in [0, 1] -> normalised keypoints and confidences."""
+
+
+class TorchNetwork:
+    """The trained `TalonModel` in eval mode, on the CPU, in `precision` (`optim.precision` resolved here)."""
+
+    backend = "torch"
+
+    def __init__(self, model: torch.nn.Module, precision: str) -> None:
+        self.model = model.eval()
+        self.device = torch.device("cpu")
+        self.precision = resolve_precision(precision, self.device)
+
+    @torch.no_grad()
+    def __call__(self, x: np.ndarray) -> ModelOutput:
+        with autocast(self.precision, self.device):
+            out = self.model(torch.from_numpy(x))
+        return ModelOutput(coords=out.coords.float().numpy(), confidence=out.confidence.float().numpy())
+
+
 def _add_time(timings: dict[str, float], key: str, since: float) -> float:
     now = time.perf_counter()
     timings[key] = timings.get(key, 0.0) + now - since
@@ -65,38 +95,51 @@ def _add_time(timings: dict[str, float], key: str, since: float) -> float:
 
 
 class PoseEstimator:
-    """A trained model with its config and keypoint model; turns frames + camera (+ boxes) into poses."""
+    """A trained network (any backend) with its config and keypoint model; turns frames + camera (+ boxes) into
+    poses."""
 
-    def __init__(self, model: torch.nn.Module, cfg: TalonConfig, keypoints: KeypointModel) -> None:
-        self.model = model.eval()
+    def __init__(self, network: Network, cfg: TalonConfig, keypoints: KeypointModel) -> None:
+        self.network = network
+        self.backend = network.backend
+        self.precision = network.precision
         self.cfg = cfg
         self.keypoints = keypoints
         self.size = cfg.data.image_size
         self.clip_len = cfg.data.clip_len
         self.margin = cfg.data.crop_margin
-        self.device = torch.device("cpu")
-        self.precision = resolve_precision(cfg.optim.precision, self.device)
 
     @classmethod
     def from_checkpoint(cls, folder: Path, overrides: dict[str, Any] | None = None) -> PoseEstimator:
         """Load a checkpoint folder (`talon.train.checkpoint` format); `overrides` as for `load_model`."""
         model, cfg, keypoints = load_model(Path(folder), overrides)
-        return cls(model, cfg, keypoints)
+        return cls(TorchNetwork(model, cfg.optim.precision), cfg, keypoints)
 
-    @torch.no_grad()
+    @classmethod
+    def load(cls, folder: Path, backend: str = "torch", overrides: dict[str, Any] | None = None,
+             threads: int | None = None) -> PoseEstimator:
+        """A checkpoint folder (`backend='torch'`) or an export folder (`onnx`, `onnx-int8`; `talon export`),
+        whose network runs on `threads` threads (torch's setting for torch)."""
+        if backend == "torch":
+            return cls.from_checkpoint(folder, overrides)
+        if overrides:
+            raise InputError(f"{folder}: an export holds its whole network; {sorted(overrides)} cannot change it")
+        from talon.export.runtime import load_export
+
+        network, cfg, keypoints = load_export(Path(folder), int8=backend == "onnx-int8", threads=threads)
+        return cls(network, cfg, keypoints)
+
     def predict(self, clips: np.ndarray) -> ModelOutput:
         """Model pass over `clips (N, T, S, S, 3)` uint8 RGB crops -> normalised keypoints and confidences."""
-        x = torch.from_numpy(np.ascontiguousarray(clips)).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (N,T,3,S,S)
-        with autocast(self.precision, self.device):
-            out = self.model(x)
-        return ModelOutput(coords=out.coords.float().numpy(), confidence=out.confidence.float().numpy())
+        x = np.ascontiguousarray(clips.transpose(0, 1, 4, 2, 3), dtype=np.float32) / np.float32(255.0)  # (N,T,3,S,S)
+        return self.network(x)
 
     async def _predict_here(self, clips: np.ndarray) -> ModelOutput:
         return self.predict(clips)
 
     def self_check(self) -> None:
         """Run the model on a tiny clip; raise `RuntimeError` if it fails or gives non-finite keypoints."""
-        clip = np.full((1, self.clip_len, CHECK_SIZE, CHECK_SIZE, 3), 127, np.uint8)
+        side = CHECK_SIZE if self.backend == "torch" else self.size
+        clip = np.full((1, self.clip_len, side, side, 3), 127, np.uint8)
         out = self.predict(clip)
         if not (np.all(np.isfinite(out.coords)) and np.all(np.isfinite(out.confidence))):
             raise RuntimeError("model self-check: non-finite keypoints from a constant grey clip")

@@ -5,6 +5,9 @@ artifacts (the `checkpoint` folder a training run registered) are downloaded onc
 name and version, written under a temporary name and renamed, so replicas on one node share a complete copy.
 Any other MLflow artifact URI (`runs:/...`, `mlflow-artifacts:/...`, `s3://...`) is downloaded the same way; a
 path to an existing folder is used as it is.
+
+The ONNX backends (`onnx`, `onnx-int8`) resolve the same URIs to an export folder (`export.json`, `talon export`)
+instead: for a registry version, the export that `talon export` logged under its training run (`runs:/<run>/onnx`).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -22,7 +26,14 @@ from talon.config import TalonConfig
 from talon.data.formats.base import KeypointModel
 from talon.errors import InputError
 from talon.model.talon import build_model
-from talon.train.checkpoint import CheckpointError, TrainState, read_tracking, save_checkpoint
+from talon.train.checkpoint import (
+    CheckpointError,
+    TrainState,
+    read_config,
+    read_keypoints,
+    read_tracking,
+    save_checkpoint,
+)
 
 DEFAULT_CACHE = Path.home() / ".cache" / "talon" / "models"
 
@@ -38,6 +49,16 @@ class ModelSource:
     name: str
     version: str | None
     run_id: str | None = None
+    backend: str = "torch"
+
+    def card(self, overrides: dict[str, Any] | None = None) -> tuple[TalonConfig, KeypointModel]:
+        """The training config and keypoint model, from the checkpoint or from the export's manifest."""
+        if self.backend == "torch":
+            return read_config(self.folder, overrides), read_keypoints(self.folder)
+        from talon.export.manifest import read_manifest
+
+        manifest = read_manifest(self.folder)
+        return manifest.config(), manifest.keypoint_model()
 
 
 def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str, str | None]:
@@ -62,16 +83,23 @@ def _registry_version(uri: str, tracking_uri: str | None) -> tuple[str, str, str
         raise InputError(f"model {uri!r} in the registry of {tracking_uri}: {err.message}") from err
 
 
-def _checkpoint_in(folder: Path) -> Path:
-    """The folder holding `config.yaml` and `model.pt`: `folder` itself or one level down."""
+MARKERS = {"torch": ("config.yaml", "model.pt"), "onnx": ("export.json",)}  # the files that identify a folder
+EXPORT_ARTIFACT = "onnx"  # `talon export` logs the export under this artifact path of the training run
+
+
+def _model_in(folder: Path, backend: str) -> Path:
+    """The folder holding the backend's files (a checkpoint, or an export): `folder` itself or one level down."""
+    markers = MARKERS["torch" if backend == "torch" else "onnx"]
     for candidate in (folder, *sorted(p for p in folder.iterdir() if p.is_dir())):
-        if (candidate / "config.yaml").is_file() and (candidate / "model.pt").is_file():
+        if all((candidate / m).is_file() for m in markers):
             return candidate
-    raise CheckpointError(f"{folder}: the downloaded artifacts hold no TALON checkpoint (config.yaml, model.pt)")
+    what = "TALON checkpoint" if backend == "torch" else "TALON export (run `talon export` first)"
+    raise CheckpointError(f"{folder}: holds no {what}: no {', '.join(markers)}")
 
 
-def _download(artifact_uri: str, target: Path, tracking_uri: str | None) -> Path:
+def _download(artifact_uri: str, target: Path, tracking_uri: str | None, backend: str) -> Path:
     import mlflow.artifacts
+    from mlflow.exceptions import MlflowException
 
     if not target.is_dir():
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -83,9 +111,21 @@ def _download(artifact_uri: str, target: Path, tracking_uri: str | None) -> Path
         except OSError:
             if not target.is_dir():  # another replica renamed its complete copy first: use that one
                 raise
+        except MlflowException as err:
+            raise InputError(f"{artifact_uri}: cannot download: {err.message}") from err
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-    return _checkpoint_in(target)
+    try:
+        return _model_in(target, backend)
+    except CheckpointError:  # nothing usable came down (an export not made yet): cache nothing
+        shutil.rmtree(target, ignore_errors=True)
+        raise
+
+
+def _export_run(folder: Path) -> str | None:
+    from talon.export.manifest import read_manifest
+
+    return read_manifest(folder).source.run_id
 
 
 def _folder_run(folder: Path) -> str | None:
@@ -93,24 +133,35 @@ def _folder_run(folder: Path) -> str | None:
     return tracking["run_id"] if tracking else None
 
 
-def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | None = None) -> ModelSource:
-    """A local checkpoint folder for `uri`; `tracking_uri` defaults to `MLFLOW_TRACKING_URI`."""
+def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | None = None,
+                  backend: str = "torch") -> ModelSource:
+    """A local checkpoint folder (or export folder, for the ONNX backends) for `uri`; `tracking_uri` defaults to
+    `MLFLOW_TRACKING_URI`."""
     tracking_uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
     cache = Path(cache_dir) if cache_dir else DEFAULT_CACHE
+    kind = "" if backend == "torch" else f"-{EXPORT_ARTIFACT}"
     if uri.startswith("models:/"):
         name, version, source, run_id = _registry_version(uri, tracking_uri)
+        if backend != "torch":
+            if run_id is None:
+                raise InputError(f"model {uri!r}: version {version} names no training run to hold its export")
+            source = f"runs:/{run_id}/{EXPORT_ARTIFACT}"
         key = hashlib.sha256(f"{tracking_uri}|{name}|{version}".encode()).hexdigest()[:12]
-        folder = _download(source, cache / f"{name}-v{version}-{key}", tracking_uri)
-        return ModelSource(uri=uri, folder=folder, name=name, version=version, run_id=run_id)
+        folder = _download(source, cache / f"{name}-v{version}-{key}{kind}", tracking_uri, backend)
+        return ModelSource(uri=uri, folder=folder, name=name, version=version, run_id=run_id, backend=backend)
     if Path(uri).is_dir():
-        folder = _checkpoint_in(Path(uri).resolve())
-        return ModelSource(uri=uri, folder=folder, name=folder.name, version=None, run_id=_folder_run(folder))
+        folder = _model_in(Path(uri).resolve(), backend)
+        run_id = _folder_run(folder) if backend == "torch" else _export_run(folder)
+        return ModelSource(uri=uri, folder=folder, name=folder.name, version=None, run_id=run_id, backend=backend)
     if "://" in uri or uri.startswith("runs:/"):
         key = hashlib.sha256(f"{tracking_uri}|{uri}".encode()).hexdigest()[:12]
-        folder = _download(uri, cache / f"artifacts-{key}", tracking_uri)
-        run_id = uri.removeprefix("runs:/").split("/", 1)[0] if uri.startswith("runs:/") else _folder_run(folder)
+        folder = _download(uri, cache / f"artifacts-{key}{kind}", tracking_uri, backend)
+        if uri.startswith("runs:/"):
+            run_id = uri.removeprefix("runs:/").split("/", 1)[0]
+        else:
+            run_id = _folder_run(folder) if backend == "torch" else _export_run(folder)
         return ModelSource(uri=uri, folder=folder, name=uri.rstrip("/").rsplit("/", 1)[-1], version=None,
-                           run_id=run_id)
+                           run_id=run_id, backend=backend)
     raise InputError(f"model {uri!r}: neither an MLflow model URI (models:/name@alias) nor a checkpoint folder")
 
 

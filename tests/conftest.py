@@ -83,6 +83,28 @@ def tiny_dataset(tmp_path_factory) -> Path:
     return root
 
 
+SHARPEN = 100.0  # scales a random heatmap head so its keypoints depend on the image and PnP succeeds
+
+
+@pytest.fixture(scope="session")
+def sharp_checkpoint(tiny_dataset, tmp_path_factory) -> Path:
+    """An untrained tiny model (the CPU preset) whose random keypoints are image-dependent, so comparisons of
+    two paths over it are not trivial."""
+    import torch
+
+    from talon.config import load_config
+    from talon.data.formats.base import KeypointModel
+    from talon.model_source import random_init_checkpoint
+
+    keypoints = KeypointModel.from_json(tiny_dataset / "keypoints.json")
+    folder = random_init_checkpoint(tmp_path_factory.mktemp("sharp") / "checkpoint", load_config("tiny_cpu"),
+                                    keypoints)
+    state = torch.load(folder / "model.pt", weights_only=True)
+    state["decoder.head.weight"] = state["decoder.head.weight"] * SHARPEN
+    torch.save(state, folder / "model.pt")
+    return folder
+
+
 def wait_http(url: str, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

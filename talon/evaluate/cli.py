@@ -12,6 +12,7 @@ from talon.config import parse_overrides
 from talon.data.formats import FORMATS
 from talon.errors import InputError, reporting_input_errors
 from talon.evaluate import CROP_MODES
+from talon.export import BACKENDS
 
 if TYPE_CHECKING:
     from talon.data.formats.base import Dataset
@@ -33,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
     p.add_argument("--workdir", type=Path, default=Path("work"), help="holds mlflow.db and mlartifacts/")
     p.add_argument("--backbone-weights", help="where the backbone file is now, if it moved since training")
     p.add_argument("--no-mlflow", action="store_true", help="write the folder only, log no MLflow run")
+    p.add_argument("--backend", default="torch", choices=BACKENDS,
+                   help="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), same crops and PnP")
     p.add_argument("--actors", type=int, default=actors, help="model actors on Ray (0: evaluate in this process)")
     p.add_argument("--cpus-per-actor", type=float, default=1.0)
 
@@ -46,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--actors: expected 0 or more, got {args.actors}")
     overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] if args.backbone_weights else [])
     job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
-                  out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow)
+                  out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow,
+                  backend=args.backend)
     if args.actors:
         from talon.evaluate.distributed import predict_on_ray
         from talon.train.session import connect
@@ -58,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             return predict_on_ray(job, source, dataset, tracking_uri, args.actors, args.cpus_per_actor)
     else:
         def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
-            return predict_local(PoseEstimator.from_checkpoint(source.folder, overrides), dataset, job.crop)
+            return predict_local(PoseEstimator.load(source.folder, job.backend, overrides), dataset, job.crop)
 
     result = run_evaluation(job, predict)
     print((result.out / "summary.md").read_text())

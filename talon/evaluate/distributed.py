@@ -29,10 +29,10 @@ class SequenceEvaluator:
     """Ray Data actor: `{"index": (B,)}` sequence indices -> one row per frame of those sequences."""
 
     def __init__(self, model: str, tracking_uri: str | None, data: str, fmt: str, split: str, crop: str,
-                 overrides: dict[str, Any], threads: int) -> None:
+                 overrides: dict[str, Any], threads: int, backend: str) -> None:
         torch.set_num_threads(threads)
-        source = resolve_model(model, tracking_uri)
-        self.estimator = PoseEstimator.from_checkpoint(source.folder, overrides)
+        source = resolve_model(model, tracking_uri, backend=backend)
+        self.estimator = PoseEstimator.load(source.folder, backend, overrides, threads)
         self.dataset = read_dataset(Path(data), fmt, split)
         self.crop = crop
 
@@ -65,7 +65,8 @@ def predict_on_ray(job: EvalJob, source: ModelSource, dataset: Dataset, tracking
         fn_constructor_kwargs={"model": actor_model(job, source),
                                "tracking_uri": tracking_uri, "data": str(Path(job.data).resolve()),
                                "fmt": job.format, "split": job.split, "crop": job.crop,
-                               "overrides": dict(job.overrides), "threads": max(1, int(cpus_per_actor))})
+                               "overrides": dict(job.overrides), "threads": max(1, int(cpus_per_actor)),
+                               "backend": job.backend})
     rows: dict[int, list[dict[str, Any]]] = {}
     for row in ds.iter_rows():
         rows.setdefault(int(row["index"]), []).append(row)

@@ -44,7 +44,6 @@ from talon.tracking import (
     new_run,
     run_experiment,
 )
-from talon.train.checkpoint import read_config, read_keypoints
 
 KEYPOINT_TOLERANCE_M = 1e-6
 EVAL_EXPERIMENT = "talon-eval"
@@ -67,6 +66,7 @@ class EvalJob:
     workdir: Path = Path("work")
     overrides: dict[str, Any] = field(default_factory=dict)
     mlflow: bool = True
+    backend: str = "torch"
 
     def __post_init__(self) -> None:
         if self.crop not in CROP_MODES:
@@ -139,17 +139,19 @@ def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Itera
                    ) -> EvalResult:
     """Resolve the model, check the data, get predictions from `predict(source, dataset)`, write and log."""
     store = Store.for_workdir(job.workdir)
-    source = resolve_model(job.model, store.tracking_uri)
+    source = resolve_model(job.model, store.tracking_uri, backend=job.backend)
     dataset = read_dataset(job.data, job.format, job.split)
-    check_keypoints(read_keypoints(source.folder), dataset, job.model)
-    spec = CropSpec.of(read_config(source.folder, job.overrides).data)
+    cfg, keypoints = source.card(job.overrides)
+    check_keypoints(keypoints, dataset, job.model)
+    spec = CropSpec.of(cfg.data)
     out = Path(job.out) if job.out else _default_out(job, source, dataset)
     _check_out(out)
     predictions = {p.sequence: p for p in predict(source, dataset)}
     table = frame_table(dataset, predictions)
     info = {"model": job.model, "model_version": source.version, "training_run_id": source.run_id,
             "data": str(Path(job.data).resolve()), "format": job.format, "split": job.split, "crop": job.crop,
-            "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop}
+            "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop,
+            "backend": job.backend}
     result = finite(summary(table, dataset.keypoints.diameter, info))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.partial"
@@ -187,7 +189,7 @@ def log_evaluation(store: Store, job: EvalJob, source: ModelSource, dataset: Dat
     run_id = new_run(store, experiment_id, f"eval/{Path(dataset.root).name}/{job.split}/{job.crop}", tags)
     log_params(store, run_id, {"model": job.model, "model_version": source.version, "data": result["data"],
                                "format": job.format, "split": job.split, "crop": job.crop,
-                               "frames": result["frames"], "sequences": result["sequences"]})
+                               "backend": job.backend, "frames": result["frames"], "sequences": result["sequences"]})
     try:
         log_metrics(store, run_id, eval_metrics(result, job.split), step=0)
         log_artifact(store, run_id, out, "evaluation")

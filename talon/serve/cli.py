@@ -12,12 +12,14 @@ from talon.serve.options import ServeOptions
 from talon.signals import Stopped
 
 FIELDS = ServeOptions.model_fields
-FLAGS = ("replicas", "cpus_per_replica", "tracking_uri", "backbone_weights", "max_frames", "max_payload_mb",
+FLAGS = ("backend", "replicas", "cpus_per_replica", "tracking_uri", "backbone_weights", "max_frames", "max_payload_mb",
          "max_batch_clips")  # the `ServeOptions` a command line sets; defaults and help come from the model
 
 
 def _flag_type(name: str) -> type:
     annotation = FIELDS[name].annotation
+    if typing.get_origin(annotation) is typing.Literal:
+        return type(typing.get_args(annotation)[0])
     return next(t for t in (int, float, str) if annotation is t or t in typing.get_args(annotation))
 
 
@@ -27,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=8000)
     for name in FLAGS:
         field = FIELDS[name]
-        p.add_argument("--" + name.replace("_", "-"), type=_flag_type(name), default=field.default,
+        choices = typing.get_args(field.annotation) if typing.get_origin(field.annotation) is typing.Literal else None
+        p.add_argument("--" + name.replace("_", "-"), type=_flag_type(name), default=field.default, choices=choices,
                        help=f"{field.description or name.replace('_', ' ')} (default: %(default)s)")
 
 

@@ -96,9 +96,10 @@ class PoseService:
     def __init__(self, options: dict) -> None:
         self.options = ServeOptions.model_validate(options)
         torch.set_num_threads(self.options.threads)
-        self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir)
+        self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir,
+                                    self.options.backend)
         overrides = {"model.backbone.weights": self.options.backbone_weights} if self.options.backbone_weights else {}
-        self.estimator = PoseEstimator.from_checkpoint(self.source.folder, overrides)
+        self.estimator = PoseEstimator.load(self.source.folder, self.options.backend, overrides, self.options.threads)
         windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
         if windows > self.options.max_batch_clips:
             raise InputError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
@@ -110,8 +111,9 @@ class PoseService:
         self.model_ref = {"name": self.source.name, "version": self.source.version, "uri": self.source.uri}
         warm = self.estimator.warm_up()
         self.estimator.self_check()
-        logger.info("TALON model %s (version %s) from %s ready; warm-up %.2f s, auth %s", self.source.name,
-                    self.source.version, self.source.folder, warm, "on" if self.token else "off")
+        logger.info("TALON model %s (version %s) from %s ready on %s (%s); warm-up %.2f s, auth %s", self.source.name,
+                    self.source.version, self.source.folder, self.estimator.backend, self.estimator.precision, warm,
+                    "on" if self.token else "off")
 
     def check_health(self) -> None:
         """Serve's periodic probe: raises (and the replica is replaced) when the model cannot run."""
@@ -153,7 +155,8 @@ class PoseService:
                 "input_size": self.estimator.size, "clip_len": self.estimator.clip_len,
                 "backbone": cfg.model.backbone.name,
                 "adapter": {"placement": cfg.model.adapter.placement, "depth": cfg.model.adapter.depth},
-                "precision": self.estimator.precision, "max_frames": self.limits.max_frames,
+                "backend": self.estimator.backend, "precision": self.estimator.precision,
+                "max_frames": self.limits.max_frames,
                 "max_payload_bytes": self.limits.max_payload_bytes,
                 "crop_without_boxes": "full" if cfg.data.crop == "full" else "two-pass"}
 

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from talon.export import BACKENDS
 
 
 class ServeOptions(BaseModel):
@@ -12,6 +16,9 @@ class ServeOptions(BaseModel):
 
     model: str = Field(description="models:/<name>@<alias>, models:/<name>/<version>, an artifact URI or a "
                        "checkpoint folder")
+    backend: Literal[BACKENDS] = Field(
+        default="torch", description="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), found "
+        "as the training run's `onnx` artifact for a registry URI")
     tracking_uri: str | None = Field(default=None, description="MLflow tracking URI (default MLFLOW_TRACKING_URI)")
     backbone_weights: str | None = Field(default=None, description="override the checkpoint's "
                                          "model.backbone.weights (the checksum must still match)")

@@ -92,6 +92,7 @@ class ModelInfo(BaseModel):
     clip_len: int = Field(description="frames T per model window")
     backbone: str
     adapter: dict[str, str | int]
+    backend: str = Field(description="torch (the checkpoint) or onnx / onnx-int8 (its export in onnxruntime)")
     precision: str
     max_frames: int
     max_payload_bytes: int

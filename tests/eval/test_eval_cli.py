@@ -9,30 +9,18 @@ import subprocess
 from pathlib import Path
 
 import pytest
-import torch
 
 from talon.cli import main as talon_main
-from talon.config import load_config
 from talon.data.formats import read_dataset
-from talon.data.formats.base import KeypointModel
 from talon.data.synthetic import SynthConfig, generate
-from talon.model_source import random_init_checkpoint
 from talon.train.head import BIN, ray_env
 
 REPO = Path(__file__).resolve().parents[2]
-SHARPEN = 100.0  # scales the random heatmap head so keypoints depend on the image and PnP succeeds
 
 
 @pytest.fixture(scope="module")
-def model(tiny_dataset, tmp_path_factory) -> Path:
-    """An untrained tiny model whose random keypoints are image-dependent (so the comparison is not trivial)."""
-    keypoints = KeypointModel.from_json(tiny_dataset / "keypoints.json")
-    folder = random_init_checkpoint(tmp_path_factory.mktemp("sharp") / "checkpoint", load_config("tiny_cpu"),
-                                    keypoints)
-    state = torch.load(folder / "model.pt", weights_only=True)
-    state["decoder.head.weight"] = state["decoder.head.weight"] * SHARPEN
-    torch.save(state, folder / "model.pt")
-    return folder
+def model(sharp_checkpoint) -> Path:
+    return sharp_checkpoint
 
 
 def _frames(out: Path) -> list[dict[str, str]]:

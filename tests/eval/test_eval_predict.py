@@ -20,7 +20,7 @@ from talon.evaluate.results import frame_table, summary
 from talon.geometry.camera import Camera, project
 from talon.geometry.crop import CropTransform, bbox_from_points, crop_from_bbox, full_frame_crop
 from talon.geometry.rotations import matrix_to_quat, quat_to_matrix
-from talon.inference import ModelOutput, PoseEstimator
+from talon.inference import ModelOutput, PoseEstimator, TorchNetwork
 
 SPEC = CropSpec(size=128, margin=0.15, full_frames=False)
 T = 4
@@ -91,7 +91,7 @@ class Counting:
 
 def test_tracking_crops_follow_a_moving_target_from_the_images(tmp_path):
     cfg = load_config("tiny_cpu")
-    estimator = PoseEstimator(BlobKeypoints(len(POINTS)), cfg, KEYPOINTS)
+    estimator = PoseEstimator(TorchNetwork(BlobKeypoints(len(POINTS)), "fp32"), cfg, KEYPOINTS)
     sequence = _moving_target(tmp_path / "frames", 14)
     spec = CropSpec.of(cfg.data)
     source = Counting(ModelKeypoints(estimator, sequence))
@@ -182,6 +182,7 @@ def test_an_unknown_crop_mode_is_rejected(dataset):
 def test_an_image_of_another_size_than_the_camera_is_named(dataset):
     sequence = dataset.sequences[0]
     wide = dataclasses.replace(sequence, camera=Camera(K=sequence.camera.K, width=640, height=180))
-    estimator = PoseEstimator(BlobKeypoints(len(dataset.keypoints.points)), load_config("tiny_cpu"), KEYPOINTS)
+    network = TorchNetwork(BlobKeypoints(len(dataset.keypoints.points)), "fp32")
+    estimator = PoseEstimator(network, load_config("tiny_cpu"), KEYPOINTS)
     with pytest.raises(DatasetError, match=r"000000\.jpg: image is 320x180, camera says 640x180"):
         ModelKeypoints(estimator, wide)([0, 1, 2, 3], [full_frame_crop(640, 180, 128)] * 4)

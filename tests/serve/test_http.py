@@ -123,6 +123,26 @@ def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
 
 
 @pytest.fixture(scope="module")
+def onnx_url(service, trained, tiny_dataset, tmp_path_factory) -> str:
+    """`talon export` of `models:/talon@champion` (logged under its training run on the MLflow server), served
+    with `backend='onnx'` from that registry URI at `/onnx`."""
+    from ray import serve
+
+    from talon.cli import main as talon_main
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", trained.tracking_uri)
+        assert talon_main(["export", "--model", "models:/talon@champion", "--data", str(tiny_dataset), "--split",
+                           "train", "--sequences", "1", "--out", str(tmp_path_factory.mktemp("onnx") / "export"),
+                           "--workdir", str(tmp_path_factory.mktemp("export-work"))]) == 0
+    options = ServeOptions(model="models:/talon@champion", backend="onnx", tracking_uri=trained.tracking_uri,
+                           cache_dir=str(tmp_path_factory.mktemp("onnx-cache")), max_frames=MAX_FRAMES,
+                           max_batch_clips=8, cpus_per_replica=1)
+    serve.run(pose_app(options, runtime_env={"env_vars": {"TALON_API_TOKEN": ""}}), name="onnx", route_prefix="/onnx")
+    return f"{service.url}/onnx"
+
+
+@pytest.fixture(scope="module")
 def local(trained) -> PoseEstimator:
     return PoseEstimator.from_checkpoint(trained.checkpoint)
 
@@ -156,6 +176,14 @@ def test_poses_over_http_equal_the_in_process_path(service, clip, local, trained
     _assert_same_poses(body["frames"], _in_process(local, clip, slice(0, T), boxes))
 
 
+def test_the_onnx_backend_answers_with_the_torch_poses(onnx_url, clip, local):
+    info = httpx.get(f"{onnx_url}/v1/model", timeout=30).json()
+    assert info["backend"] == "onnx" and info["precision"] == "fp32" and info["clip_len"] == T
+    r = httpx.post(f"{onnx_url}/v1/pose", json=clip.payload(boxes=False, frames=slice(0, T + 3)), timeout=60)
+    assert r.status_code == 200, r.text
+    _assert_same_poses(r.json()["frames"], _in_process(local, clip, slice(0, T + 3), boxes=False))
+
+
 @pytest.mark.parametrize("n", [1, T - 1, T + 3, MAX_FRAMES])
 def test_fewer_and_more_frames_than_the_clip_length(service, clip, local, n):
     r = httpx.post(f"{service.url}/v1/pose", json=clip.payload(frames=slice(0, n)), timeout=60)
@@ -187,7 +215,7 @@ def test_model_metadata_health_and_docs(service, trained):
     assert info["clip_len"] == T and info["input_size"] == 128 and info["backbone"] == "standin"
     assert info["model"]["version"] == trained.version and info["max_frames"] == MAX_FRAMES
     assert len(info["keypoints"]["names"]) == len(info["keypoints"]["points_3d"]) >= 4
-    assert info["crop_without_boxes"] == "two-pass"
+    assert info["crop_without_boxes"] == "two-pass" and info["backend"] == "torch"
     health = httpx.get(f"{service.url}/healthz", timeout=30)
     assert health.status_code == 200 and health.json()["status"] == "ok"
     for base, prefix in ((service.url, ""), (service.secure, "/secure")):  # /docs works offline: no CDN

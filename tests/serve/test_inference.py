@@ -12,7 +12,7 @@ from talon.data.clips import clip_windows
 from talon.geometry.camera import project
 from talon.geometry.crop import bbox_from_points, crop_from_bbox
 from talon.geometry.rotations import quat_to_matrix
-from talon.inference import PoseEstimator
+from talon.inference import PoseEstimator, TorchNetwork
 from talon.model_source import random_init_checkpoint
 
 
@@ -55,7 +55,7 @@ def _rotation_errors_deg(q_pred: np.ndarray, q_true: np.ndarray) -> np.ndarray:
 
 def test_without_boxes_the_two_pass_crop_recovers_the_pose_about_as_well_as_true_boxes():
     cfg = load_config("tiny_cpu")
-    estimator = PoseEstimator(BlobKeypoints(len(POINTS)), cfg, KEYPOINTS)
+    estimator = PoseEstimator(TorchNetwork(BlobKeypoints(len(POINTS)), "fp32"), cfg, KEYPOINTS)
     images, q, t, uv = _synthetic_clip(6)  # more frames than T = 4: two windows
     true_boxes = np.array([bbox_from_points(p, CAMERA.width, CAMERA.height) for p in uv])
     boxed = estimator.estimate_sync(images, CAMERA, true_boxes)
@@ -105,7 +105,7 @@ def test_each_frame_gets_the_window_that_owns_it(random_estimator):
 
 def test_self_check_fails_when_the_model_cannot_run(random_estimator):
     random_estimator.self_check()
-    weight = next(p for n, p in random_estimator.model.named_parameters() if n.startswith("decoder."))
+    weight = next(p for n, p in random_estimator.network.model.named_parameters() if n.startswith("decoder."))
     saved = weight.detach().clone()
     try:
         with torch.no_grad():
