@@ -47,12 +47,12 @@ def _write_report(folder: Path, name: str, report: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from talon.evaluate.job import check_keypoints
-    from talon.export.manifest import ARTIFACT_PATH, INT8_FILE, FileEntry, read_manifest, write_manifest
+    from talon.export.manifest import ARTIFACT_PATH
     from talon.export.onnx import export_onnx
     from talon.export.parity import parity_report, recorded_run
-    from talon.export.quantize import quantize_int8
+    from talon.export.quantize import add_int8
     from talon.inference import PoseEstimator
-    from talon.io import file_sha256, replace_dir
+    from talon.io import replace_dir
     from talon.model_source import resolve_model
     from talon.tracking import Store, log_artifact
 
@@ -80,12 +80,8 @@ def run(args: argparse.Namespace) -> int:
             _, clips = recorded_run(reference, calibration, args.calibration_sequences)
             print(f"INT8: calibrating on {len(clips.inputs)} clips of {calibration.root} "
                   f"({args.calibration_split})", flush=True)
-            quantize_int8(tmp / "model.onnx", tmp / INT8_FILE, clips.inputs)
-            manifest = read_manifest(tmp)
-            entry = FileEntry(file=INT8_FILE, sha256=file_sha256(tmp / INT8_FILE),
-                              calibration=f"{Path(calibration.root).resolve()}:{args.calibration_split}:"
-                                          f"{args.calibration_sequences} sequences")
-            write_manifest(tmp, manifest.model_copy(update={"files": {**manifest.files, "int8": entry}}))
+            add_int8(tmp, clips.inputs, f"{Path(calibration.root).resolve()}:{args.calibration_split}:"
+                                        f"{args.calibration_sequences} sequences")
             reports["parity-int8"] = parity_report(predictions, recorder, PoseEstimator.load(tmp, "onnx-int8"),
                                                    dataset)
         for name, report in reports.items():

@@ -1,0 +1,140 @@
+"""Seconds per clip of the exported network against torch: torch eager bf16 and fp32, onnxruntime fp32 and INT8.
+
+Every cell runs the network object the service itself uses (`talon.inference.TorchNetwork`,
+`talon.export.runtime.OnnxNetwork`) on one float32 clip `(B, T, 3, S, S)`. The backbones have RANDOM weights (the
+architecture sets the cost); the INT8 file is calibrated on random clips, which changes its activation ranges,
+not its speed. The same run measures the CPU's GEMM peaks (fp32 2048^2, bf16 1024^2), and each cell is reported
+against the peak of the precision it computes in (INT8 against fp32's: there is no INT8 peak measured here).
+
+    python benchmarks/export_speed.py                     # CPU preset (128 px, T = 4) and ViT-S/16 (512 px, T = 8)
+    python benchmarks/export_speed.py --presets tiny --repeats 9
+    python benchmarks/export_speed.py --presets vits16 --backends "torch fp32" "onnxruntime fp32" "onnxruntime int8"
+    python benchmarks/export_speed.py --smoke-test        # tiny config at 32 px, seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from talon.config import TalonConfig, load_config
+from talon.data.formats.base import KeypointModel
+from talon.export.onnx import export_onnx
+from talon.export.quantize import add_int8
+from talon.export.runtime import load_export
+from talon.inference import Network, TorchNetwork
+from talon.model.talon import build_model
+from talon.model_source import ModelSource, random_init_checkpoint
+from talon.precision import describe
+
+PRESETS = {"tiny": "tiny_cpu", "vits16": "vits16_paper", "vitb16": "vitb16_paper"}
+BACKENDS = ("torch bf16", "torch fp32", "onnxruntime fp32", "onnxruntime int8")
+NUM_KEYPOINTS = 11
+CALIBRATION_CLIPS = 4
+
+
+def _median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def gemm_peak(dtype: torch.dtype, n: int, repeats: int = 3) -> float:
+    """TFLOP/s of an `n x n` matrix product in `dtype` on the CPU (median of `repeats`). For bf16 the better of
+    torch's two paths: a product of bf16 tensors, and one of fp32 tensors under bf16 autocast (where bf16 is
+    emulated the second is about 10x faster, and it is the one the model's `Linear` layers take)."""
+    a, b = torch.rand(n, n, dtype=dtype), torch.rand(n, n, dtype=dtype)
+    seconds = _median_seconds(lambda: a @ b, repeats, 1)
+    if dtype == torch.bfloat16:
+        x, y = a.float(), b.float()
+
+        def autocast_product() -> torch.Tensor:
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return torch.nn.functional.linear(x, y)
+
+        seconds = min(seconds, _median_seconds(autocast_product, repeats, 1))
+    return 2 * n**3 / seconds / 1e12
+
+
+def forward_flops(cfg: TalonConfig, clip: torch.Tensor) -> int:
+    """FLOPs of one forward pass (torch's counter: matrix products and convolutions)."""
+    model = build_model(cfg.model, NUM_KEYPOINTS, load_weights=False).eval()
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        model(clip)
+    return counter.get_total_flops()
+
+
+def networks(cfg: TalonConfig, folder: Path, clip: np.ndarray, threads: int) -> dict[str, Network]:
+    """The four backends of one random-weight model: a checkpoint, its export and the export's INT8 file."""
+    keypoints = KeypointModel(points=np.random.default_rng(0).normal(size=(NUM_KEYPOINTS, 3)),
+                              names=tuple(f"kp{i}" for i in range(NUM_KEYPOINTS)), diameter=1.0)
+    checkpoint = random_init_checkpoint(folder / "checkpoint", cfg, keypoints)
+    export = folder / "export"
+    export.mkdir()
+    export_onnx(ModelSource(uri=str(checkpoint), folder=checkpoint, name="bench", version=None), export)
+    rng = np.random.default_rng(1)
+    calibration = [rng.random(clip.shape, dtype=np.float32) for _ in range(CALIBRATION_CLIPS)]
+    add_int8(export, calibration, "random clips (speed only)")
+    model = build_model(cfg.model, NUM_KEYPOINTS, load_weights=False)
+    return {"torch bf16": TorchNetwork(model, "bf16"), "torch fp32": TorchNetwork(model, "fp32"),
+            "onnxruntime fp32": load_export(export, threads=threads)[0],
+            "onnxruntime int8": load_export(export, int8=True, threads=threads)[0]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=["tiny", "vits16"], choices=sorted(PRESETS))
+    parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS,
+                        help="cells to time (torch fp32 is always timed: the others are compared with it)")
+    parser.add_argument("--batch", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (median reported)")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell")
+    parser.add_argument("--smoke-test", action="store_true", help="tiny config at 32 x 32, T = 2, one repeat")
+    args = parser.parse_args(argv)
+    threads = torch.get_num_threads()
+    overrides: dict = {"model.backbone.weights": None}
+    if args.smoke_test:
+        args.presets, args.repeats, args.warmup = ["tiny"], 1, 0
+        overrides |= {"data.image_size": 32, "data.clip_len": 2}
+    print(describe("auto", torch.device("cpu")))
+    peaks = {"fp32": gemm_peak(torch.float32, 2048), "bf16": gemm_peak(torch.bfloat16, 1024)}
+    print(f"GEMM peak, this run: fp32 {peaks['fp32']:.3f} TFLOP/s (2048^2), bf16 {peaks['bf16']:.3f} TFLOP/s "
+          f"(1024^2); torch {torch.__version__}, {threads} threads (onnxruntime too); median of {args.repeats}, "
+          f"{args.warmup} warm-up; RANDOM weights")
+    header = (f"{'preset':<8}{'S':>5}{'T':>3}  {'backend':<18}{'s/clip':>9}{'TFLOP/s':>9}{'of peak':>9}"
+              f"{'vs torch fp32':>15}")
+    print(header)
+    print("-" * len(header))
+    for preset in args.presets:
+        cfg = load_config(PRESETS[preset], overrides)
+        size, frames = cfg.data.image_size, cfg.data.clip_len
+        torch.manual_seed(0)
+        clip = torch.rand(args.batch, frames, 3, size, size)
+        flops = forward_flops(cfg, clip) / args.batch
+        x = clip.numpy()
+        with tempfile.TemporaryDirectory() as tmp:
+            cells = {name: _median_seconds(lambda n=net, x=x: n(x), args.repeats, args.warmup) / args.batch
+                     for name, net in networks(cfg, Path(tmp), x, threads).items()
+                     if name in args.backends or name == "torch fp32"}
+        for name, seconds in cells.items():
+            peak = peaks["bf16" if "bf16" in name else "fp32"]
+            tflops = flops / seconds / 1e12
+            print(f"{preset:<8}{size:>5}{frames:>3}  {name:<18}{seconds:>9.4f}{tflops:>9.3f}{tflops / peak:>8.1%}"
+                  f"{cells['torch fp32'] / seconds:>14.2f}x", flush=True)
+
+
+if __name__ == "__main__":
+    main()
