@@ -15,14 +15,12 @@ against the peak of the precision it computes in (INT8 against fp32's: there is 
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
+from _timing import median_seconds
 from torch.utils.flop_counter import FlopCounterMode
 
 from talon.config import TalonConfig, load_config
@@ -41,23 +39,12 @@ NUM_KEYPOINTS = 11
 CALIBRATION_CLIPS = 4
 
 
-def _median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def gemm_peak(dtype: torch.dtype, n: int, repeats: int = 3) -> float:
     """TFLOP/s of an `n x n` matrix product in `dtype` on the CPU (median of `repeats`). For bf16 the better of
     torch's two paths: a product of bf16 tensors, and one of fp32 tensors under bf16 autocast (where bf16 is
     emulated the second is about 10x faster, and it is the one the model's `Linear` layers take)."""
     a, b = torch.rand(n, n, dtype=dtype), torch.rand(n, n, dtype=dtype)
-    seconds = _median_seconds(lambda: a @ b, repeats, 1)
+    seconds = median_seconds(lambda: a @ b, repeats, 1)
     if dtype == torch.bfloat16:
         x, y = a.float(), b.float()
 
@@ -65,7 +52,7 @@ def gemm_peak(dtype: torch.dtype, n: int, repeats: int = 3) -> float:
             with torch.autocast("cpu", dtype=torch.bfloat16):
                 return torch.nn.functional.linear(x, y)
 
-        seconds = min(seconds, _median_seconds(autocast_product, repeats, 1))
+        seconds = min(seconds, median_seconds(autocast_product, repeats, 1))
     return 2 * n**3 / seconds / 1e12
 
 
@@ -126,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
         flops = forward_flops(cfg, clip) / args.batch
         x = clip.numpy()
         with tempfile.TemporaryDirectory() as tmp:
-            cells = {name: _median_seconds(lambda n=net, x=x: n(x), args.repeats, args.warmup) / args.batch
+            cells = {name: median_seconds(lambda n=net, x=x: n(x), args.repeats, args.warmup) / args.batch
                      for name, net in networks(cfg, Path(tmp), x, threads).items()
                      if name in args.backends or name == "torch fp32"}
         for name, seconds in cells.items():

@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import statistics
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import torch
+from _timing import median_seconds
 
 from talon.config import LossConfig, ModelConfig, load_config
 from talon.model import TalonModel, build_model
@@ -33,17 +32,6 @@ PRESETS = {"vits16": "vits16_paper", "vitb16": "vitb16_paper", "tiny": "tiny_cpu
 
 def _precision(name: str) -> contextlib.AbstractContextManager:
     return autocast(name, CPU)
-
-
-def _seconds(fn: Callable[[], None], repeats: int, warmup: int) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _cases(args: argparse.Namespace) -> Iterator[tuple[str, int, ModelConfig]]:
@@ -77,7 +65,7 @@ def measure(model: TalonModel, clip: torch.Tensor, precision: str, mode: str, re
             loss = talon_loss(run(), keypoints, visibility, LossConfig(), tok_weight=0.3)
         loss.total.backward()
 
-    return (_seconds(forward, repeats, warmup) / batch, _seconds(step, repeats, warmup) / batch)
+    return (median_seconds(forward, repeats, warmup) / batch, median_seconds(step, repeats, warmup) / batch)
 
 
 def main(argv: list[str] | None = None) -> None:

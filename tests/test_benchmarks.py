@@ -11,7 +11,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 # model_step.py and synth_speed.py have tests of their own output next to their subjects' tests.
 DEDICATED = {"model_step.py", "synth_speed.py"}
-SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py") if p.name not in DEDICATED)
+# `_*.py` are helpers the scripts import (`_timing.py`), not scripts.
+SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py")
+                 if p.name not in DEDICATED and not p.name.startswith("_"))
 RAY_SCRIPTS = {"data_pipeline.py", "serve_load.py", "train_throughput.py"}
 
 

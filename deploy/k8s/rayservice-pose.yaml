@@ -29,6 +29,7 @@ spec:
         import_path: talon.serve:build_app
         args:
           model: models:/talon@champion
+          backend: torch
           tracking_uri: http://mlflow.talon.svc:5000
           max_frames: 64
           max_payload_mb: 50
