@@ -7,10 +7,11 @@ from pathlib import Path
 from talon.data.formats.base import CARD
 from talon.data.synthetic import SynthConfig, generate
 
-# Many short sequences rather than a few long ones: each sequence holds one slowly tumbling attitude, so 300
-# sequences spread the training split over 210 attitudes of SO(3) (48 x 40 gave 34, which a ViT memorises:
-# validation error stayed at the crop-centre predictor's). 8 frames still give T = 4 clips at strides 1 and 2.
-DEMO = {"sequences": 300, "frames": 8, "width": 1280, "height": 720}
+# Many short sequences rather than a few long ones: each sequence holds one slowly tumbling attitude, so 240
+# sequences spread the training split over 168 attitudes of SO(3) (48 x 40 gave 34, which a ViT memorises:
+# validation error stayed at the crop-centre predictor's), in about as many frames (1,920). 8 frames still give
+# T = 4 clips at strides 1 and 2.
+DEMO = {"sequences": 240, "frames": 8, "width": 1280, "height": 720}
 SMOKE = {"sequences": 5, "frames": 24, "width": 320, "height": 180}
 
 
