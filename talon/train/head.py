@@ -3,6 +3,7 @@ loopback, so work reaches it through `ray job submit` exactly as it would reach 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -24,10 +25,19 @@ BIN = Path(sys.executable).parent
 LOCAL_CPUS = 6
 
 
+def free_ports(n: int) -> list[int]:
+    """`n` distinct free loopback ports: every socket stays bound until all are chosen, so the OS cannot hand
+    the same port out twice (it did: a head's GCS and dashboard once got one port and the head refused to
+    start)."""
+    with contextlib.ExitStack() as stack:
+        sockets = [stack.enter_context(socket.socket()) for _ in range(n)]
+        for s in sockets:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in sockets]
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_ports(1)[0]
 
 
 def ray_env() -> dict[str, str]:
@@ -63,11 +73,12 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
     env = ray_env()
     # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
-    port, dash = free_port(), free_port()
     # The node's agents default to fixed ports (52365, ...); a second head on the machine (a test session's, a
     # user's own) would leave this one without a job agent ("No available agent to submit job"). Free ports.
-    agents = [f"--{flag}={free_port()}" for flag in ("dashboard-agent-listen-port", "dashboard-agent-grpc-port",
-                                                      "metrics-export-port", "runtime-env-agent-port")]
+    flags = ("dashboard-agent-listen-port", "dashboard-agent-grpc-port", "metrics-export-port",
+             "runtime-env-agent-port")
+    port, dash, *agent_ports = free_ports(2 + len(flags))
+    agents = [f"--{flag}={p}" for flag, p in zip(flags, agent_ports, strict=True)]
     address = f"http://127.0.0.1:{dash}"
     # The head's own output (and its shutdown noise on SIGTERM) goes to a log, named if it fails to start.
     log = tempfile.NamedTemporaryFile(prefix="talon-ray-head-", suffix=".log", delete=False)
@@ -82,11 +93,12 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
         wait_for_jobs_api(address, head, log.name)
         yield Head(address=f"127.0.0.1:{port}", dashboard=address)
     finally:
-        os.killpg(head.pid, signal.SIGTERM)
-        try:
-            head.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
+        with contextlib.suppress(ProcessLookupError):  # a head that failed to start may be gone already
+            os.killpg(head.pid, signal.SIGTERM)
+            try:
+                head.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(head.pid, signal.SIGKILL)
         log.close()
 
 
