@@ -39,7 +39,7 @@ class Recorder:
 
     def __call__(self, x: np.ndarray) -> ModelOutput:
         out = self.inner(x)
-        self.inputs.append(x.copy())
+        self.inputs.append(x)
         self.outputs.append(out)
         return out
 
@@ -68,7 +68,7 @@ def parity_report(reference: list[SequencePrediction], recorder: Recorder, other
         conf.append(np.abs(out.confidence - ref.confidence).ravel())
     d_coords, d_conf = np.concatenate(coords), np.concatenate(conf)
     mine = [predict_with(other, dataset, i, "gt") for i in range(len(reference))]
-    both = [(a, b) for a, b in zip(reference, mine, strict=True)]
+    both = list(zip(reference, mine, strict=True))
     ok = np.concatenate([a.ok & b.ok for a, b in both])
     rot = np.degrees(np.concatenate([quat_angle(a.q, b.q) for a, b in both]))[ok]
     t_rel = np.concatenate([np.linalg.norm(a.t - b.t, axis=1) / np.linalg.norm(a.t, axis=1) for a, b in both])[ok]

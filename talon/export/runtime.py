@@ -20,9 +20,8 @@ from talon.io import file_sha256
 
 
 class OnnxNetwork:
-    """An exported file in an onnxruntime session; `precision` is `fp32` or `int8`."""
-
-    backend = "onnx"
+    """An exported file in an onnxruntime session; `backend` is `onnx` or `onnx-int8`, `precision` `fp32` or
+    `int8`."""
 
     def __init__(self, path: Path, manifest: ExportManifest, int8: bool, threads: int | None = None) -> None:
         import onnxruntime as ort
