@@ -166,6 +166,9 @@ class LossConfig(Settings):
     # the prediction's error (`error`: predicted minus ground-truth), which leaves true motion unpenalised:
     # clip strides of up to 16 frames and per-frame crops give real acceleration in crop coordinates.
     smooth_on: Literal["prediction", "error"] = "error"
+    # The minimum over the keypoint model's rotational symmetries (`talon.geometry.symmetry`): for the
+    # pretraining's canonical box, whose corners cannot be named from the box alone. Off for a real target.
+    symmetric: bool = False
     token: TokenLossConfig = TokenLossConfig()
 
 

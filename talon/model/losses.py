@@ -159,10 +159,32 @@ def adapter_token_loss(output: TalonOutput, keypoints: Tensor, visibility: Tenso
     return torch.stack(terms).mean()
 
 
+@torch.no_grad()
+def nearest_symmetric_labels(logits: Tensor, keypoints: Tensor, visibility: Tensor, symmetries: Tensor,
+                             sigma_px: float, sharpen: float) -> tuple[Tensor, Tensor]:
+    """Relabel each clip's targets by the keypoint permutation `symmetries (G, K)` (see
+    `talon.geometry.symmetry`) whose heatmap loss over the clip is least, so the loss is the minimum over the
+    model's symmetric poses. One permutation per clip: a clip shows one craft. Returns the relabelled
+    `keypoints (B, T, K, 2)` and `visibility (B, T, K)`."""
+    height, width = logits.shape[-2:]
+    log_p = torch.log_softmax(logits.float().flatten(-2), dim=-1).unsqueeze(2)  # (B, T, 1, K, HW)
+    candidates = keypoints[:, :, symmetries]  # (B, T, G, K, 2)
+    seen = visibility[:, :, symmetries].float()  # (B, T, G, K)
+    log_t = gaussian_log_heatmaps(candidates, height, width, sigma_px, sharpen).flatten(-2)
+    kl = ((log_t.exp() * (log_t - log_p)).sum(-1) * seen).sum((1, 3))  # (B, G)
+    best = kl.argmin(dim=1)  # (B,)
+    batch = torch.arange(len(best), device=best.device)
+    return candidates[batch, :, best], visibility[:, :, symmetries][batch, :, best]
+
+
 def talon_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: LossConfig,
-               tok_weight: float) -> LossTerms:
+               tok_weight: float, symmetries: Tensor | None = None) -> LossTerms:
     """Eq. (10), the total loss of the implementation details:
-    `L = w_kp L_kp + w_hm L_hm + tok_weight L_tok + w_smooth L_smooth` (`tok_weight` from `token_weight`)."""
+    `L = w_kp L_kp + w_hm L_hm + tok_weight L_tok + w_smooth L_smooth` (`tok_weight` from `token_weight`).
+    With `symmetries (G, K)` (`cfg.symmetric`), the targets are first relabelled to the nearest symmetric pose."""
+    if symmetries is not None:
+        keypoints, visibility = nearest_symmetric_labels(output.logits, keypoints, visibility, symmetries,
+                                                         cfg.hm_sigma, cfg.hm_sharpen)
     kp = keypoint_loss(output.coords, keypoints, visibility, cfg.kp_beta)
     hm = heatmap_loss(output.logits, keypoints, visibility, cfg.hm_sigma, cfg.hm_sharpen)
     zero = kp.new_zeros(())

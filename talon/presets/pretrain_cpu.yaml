@@ -1,6 +1,8 @@
 # Pretraining the stand-in foundation backbone (`talon pretrain`) on random spacecraft, on 2 CPU cores.
 # The backbone is a 6-block, 128-wide ViT of the DINOv3 architecture (patch 16, 4 heads, 1.29 M parameters),
-# trained whole (no adapters) to find the 8 corners of each random craft's box. Size chosen by measurement
+# trained whole (no adapters) to find the 8 corners of each random craft's box, up to the box's symmetries
+# (`loss.symmetric`: a box's corners cannot be named from the box alone; named, the loss's minimiser is their
+# mean, the crop centre, and a 1,200-step probe learned exactly that). Size chosen by measurement
 # (fp32, 2 threads, AMD EPYC AVX2, batch of 16 frames at 128 px): 128x6/p16 0.169 s per step, 128x6/p8 0.780 s,
 # 96x6/p8 0.528 s, 192x6/p16 0.256 s; patch 8 costs 4.6x for 4x the tokens, more than this machine can give.
 model:
@@ -9,6 +11,9 @@ model:
     embed_dim: 128
     depth: 6
     num_heads: 4
+    # LayerScale starts at 1, not DINOv3's 1e-5: trained from scratch, 6 blocks need no damping, and at 1e-5
+    # every block starts as the identity.
+    layerscale_init: 1.0
     trainable: true
   adapter:
     placement: none
@@ -17,6 +22,7 @@ model:
     # says so), all of it in a decoder that is thrown away after pretraining.
     channels: 32
 loss:
+  symmetric: true
   smooth_weight: 0.0
   token:
     enabled: false
@@ -27,7 +33,7 @@ data:
 optim:
   lr: 1.0e-3
   warmup_epochs: 1
-  epochs: 8
+  epochs: 6
   grad_clip: 1.0
 train:
   batch_size: 8

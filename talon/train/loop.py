@@ -29,6 +29,7 @@ from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform
 from talon.geometry.metrics import frame_metrics, summarize
+from talon.geometry.symmetry import keypoint_symmetries
 from talon.model.losses import talon_loss, token_weight
 from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
@@ -101,6 +102,8 @@ class Worker:
         if self.rank == 0:
             say(describe(self.cfg.optim.precision, self.device))
         self.keypoints = keypoint_model(read_manifest(self.train_dir))
+        self.symmetries = (torch.from_numpy(keypoint_symmetries(self.keypoints.points)).to(self.device)
+                           if self.cfg.loss.symmetric else None)
         self.size = read_manifest(self.train_dir)["size"]
         torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
         model = build_model(self.cfg.model, len(self.keypoints.names), seed=self.cfg.train.seed)
@@ -163,7 +166,7 @@ class Worker:
             clip, keypoints, visibility = _to_tensors(batch, self.device)
             with autocast(self.precision, self.device):
                 out = self.ddp(clip)
-            terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok)
+            terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok, self.symmetries)
             self.optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             if self.cfg.optim.grad_clip:
@@ -199,7 +202,8 @@ class Worker:
                 out = self.model(clip)
             # Padding clips and the overlap of a sequence's last window are not counted, in losses either.
             owned = visibility & torch.from_numpy(batch["counted"].copy()).to(self.device)[..., None]
-            for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok).as_dict().items():
+            for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok,
+                                                self.symmetries).as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
             poses = batch_poses(out.coords.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)

@@ -15,6 +15,7 @@ from talon.model.losses import (
     gaussian_heatmaps,
     heatmap_loss,
     keypoint_loss,
+    nearest_symmetric_labels,
     smoothness_loss,
     token_loss,
     token_weight,
@@ -147,3 +148,22 @@ def test_token_weight_schedule() -> None:
     assert token_weight(200, 5, 150, CFG) == pytest.approx(0.1)
     assert token_weight(3, 3, 4, CFG) == pytest.approx(0.3)
     assert token_weight(10, 5, 150, TokenLossConfig(enabled=False)) == 0.0
+
+
+def test_symmetric_loss_takes_the_nearest_symmetric_labelling() -> None:
+    # Two keypoints swapped by a symmetry: a prediction of the swapped pose costs nothing with the symmetry
+    # and as much as the swap itself without it.
+    target = torch.tensor([[[[-0.5, 0.0], [0.5, 0.0]]]])
+    vis = torch.ones(1, 1, 2, dtype=torch.bool)
+    swapped = target[:, :, [1, 0]]
+    logits = torch.log(gaussian_heatmaps(swapped, 16, 16, 2.0, 1.5))
+    perms = torch.tensor([[0, 1], [1, 0]])
+    labels, seen = nearest_symmetric_labels(logits, target, vis, perms, 2.0, 1.5)
+    torch.testing.assert_close(labels, swapped)
+    assert bool(seen.all())
+    assert float(heatmap_loss(logits, labels, seen, 2.0, 1.5)) == pytest.approx(0.0, abs=1e-6)
+    assert float(heatmap_loss(logits, target, vis, 2.0, 1.5)) > 1.0
+    # The identity wins when the prediction is the labelled pose.
+    same, _ = nearest_symmetric_labels(torch.log(gaussian_heatmaps(target, 16, 16, 2.0, 1.5)), target, vis, perms,
+                                       2.0, 1.5)
+    torch.testing.assert_close(same, target)
