@@ -7,7 +7,9 @@ import os
 import ray
 
 from talon.signals import keep_handlers
-from talon.train.head import LOCAL_CPUS
+from talon.train.head import LOCAL_CPUS, free_port
+
+API_SERVER_ENV = "RAY_API_SERVER_ADDRESS"  # read by Ray's state API client before any address file
 
 
 def connect(num_cpus: int = LOCAL_CPUS) -> None:
@@ -20,6 +22,12 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
         else:
             # The dashboard serves the state API that Ray Train's controller polls; bind it to loopback.
             # `address="local"`: always a new instance, never a `ray start` cluster that /tmp/ray names (possibly
-            # one that died and left the file behind).
+            # one that died and left the file behind). Ray Train's placement-group cleaner finds the state API
+            # through that same file unless `RAY_API_SERVER_ADDRESS` names it: with a stale file (any stopped
+            # `ray start`, the demo's head included) its thread died on "Timed out while waiting for GCS",
+            # printing a traceback into every run. So the dashboard's port is chosen here and named to the job.
+            port = free_port()
+            os.environ[API_SERVER_ENV] = f"http://127.0.0.1:{port}"
             ray.init(address="local", num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1",
-                     log_to_driver=True, _node_ip_address="127.0.0.1")
+                     dashboard_port=port, log_to_driver=True, _node_ip_address="127.0.0.1",
+                     runtime_env={"env_vars": {API_SERVER_ENV: os.environ[API_SERVER_ENV]}})
