@@ -23,7 +23,7 @@ import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import torch
@@ -35,6 +35,7 @@ from talon.errors import InputError
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, crops_around, full_frame_crop
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
+from talon.model.talon import TalonModel, TalonOutput
 from talon.precision import autocast, resolve_precision
 from talon.train.checkpoint import load_model
 
@@ -62,13 +63,26 @@ Predict = Callable[[np.ndarray], Awaitable[ModelOutput]]
 
 
 class Network(Protocol):
-    """A backend: `backend` (one of `talon.export.BACKENDS`), the `precision` it computes in, and the call itself."""
+    """A backend: `backend` (one of `talon.export.BACKENDS`), the `precision` it computes in, whether it `splits`
+    (is a `SplitNetwork`), and the call itself."""
 
     backend: str
     precision: str
+    splits: bool
 
     def __call__(self, x: np.ndarray) -> ModelOutput:
         """`x (N, T, 3, S, S)` float32 RGB in [0, 1] -> normalised keypoints and confidences."""
+
+
+class SplitNetwork(Network, Protocol):
+    """A backend whose `splits` is true: it also runs the model in its two parts (`TalonModel.prefix` /
+    `suffix`, split at the first adapted block), so a stream computes each frame's prefix once (`talon.online`)."""
+
+    def prefix(self, x: np.ndarray) -> torch.Tensor:
+        """`x (N, T, 3, S, S)` float32 in [0, 1] -> tokens `(N, T, L, D)` entering the first adapted block."""
+
+    def suffix(self, tokens: torch.Tensor) -> ModelOutput:
+        """Tokens `(N, T, L, D)` -> normalised keypoints and confidences."""
 
 
 class TorchNetwork:
@@ -80,15 +94,29 @@ class TorchNetwork:
         self.model = model.eval()
         self.device = torch.device("cpu")
         self.precision = resolve_precision(precision, self.device)
+        self.splits = isinstance(model, TalonModel)  # tests stand other modules in for the network
+
+    @staticmethod
+    def _output(out: TalonOutput) -> ModelOutput:
+        return ModelOutput(coords=out.coords.float().numpy(), confidence=out.confidence.float().numpy())
 
     @torch.no_grad()
     def __call__(self, x: np.ndarray) -> ModelOutput:
         with autocast(self.precision, self.device):
-            out = self.model(torch.from_numpy(x))
-        return ModelOutput(coords=out.coords.float().numpy(), confidence=out.confidence.float().numpy())
+            return self._output(self.model(torch.from_numpy(x)))
+
+    @torch.no_grad()
+    def prefix(self, x: np.ndarray) -> torch.Tensor:
+        with autocast(self.precision, self.device):
+            return cast(TalonModel, self.model).prefix(torch.from_numpy(x))
+
+    @torch.no_grad()
+    def suffix(self, tokens: torch.Tensor) -> ModelOutput:
+        with autocast(self.precision, self.device):
+            return self._output(cast(TalonModel, self.model).suffix(tokens))
 
 
-def _add_time(timings: dict[str, float], key: str, since: float) -> float:
+def add_time(timings: dict[str, float], key: str, since: float) -> float:
     now = time.perf_counter()
     timings[key] = timings.get(key, 0.0) + now - since
     return now
@@ -128,10 +156,14 @@ class PoseEstimator:
         network, cfg, keypoints = load_export(Path(folder), int8=backend == "onnx-int8", threads=threads)
         return cls(network, cfg, keypoints)
 
+    @staticmethod
+    def model_input(clips: np.ndarray) -> np.ndarray:
+        """`clips (N, T, S, S, 3)` uint8 RGB crops -> the network's float32 `(N, T, 3, S, S)` in [0, 1]."""
+        return np.ascontiguousarray(clips.transpose(0, 1, 4, 2, 3), dtype=np.float32) / np.float32(255.0)
+
     def predict(self, clips: np.ndarray) -> ModelOutput:
         """Model pass over `clips (N, T, S, S, 3)` uint8 RGB crops -> normalised keypoints and confidences."""
-        x = np.ascontiguousarray(clips.transpose(0, 1, 4, 2, 3), dtype=np.float32) / np.float32(255.0)  # (N,T,3,S,S)
-        return self.network(x)
+        return self.network(self.model_input(clips))
 
     async def _predict_here(self, clips: np.ndarray) -> ModelOutput:
         return self.predict(clips)
@@ -173,9 +205,9 @@ class PoseEstimator:
         """Per-frame model outputs `(n, K, 2)`, `(n, K)` for `n` frames seen through `crops`, in windows of T."""
         start = time.perf_counter()
         clips, windows = self._clips(images, crops)
-        start = _add_time(timings, "crop", start)
+        start = add_time(timings, "crop", start)
         out = await predict(clips)
-        _add_time(timings, "model", start)
+        add_time(timings, "model", start)
         return self._per_frame(out, windows, len(images))
 
     def predict_keypoints(self, images: Sequence[np.ndarray], crops: Sequence[CropTransform]) -> ModelOutput:
@@ -205,11 +237,11 @@ class PoseEstimator:
         else:
             start = time.perf_counter()
             crops = [crop_from_bbox(box, self.size, self.margin) for box in np.asarray(boxes, np.float64)]
-        _add_time(timings, "crop", start)
+        add_time(timings, "crop", start)
         out = await self._keypoints(images, crops, predict, timings)
         start = time.perf_counter()
         poses = recover_poses(out.coords, crops, camera, self.keypoints.points, out.confidence)
-        _add_time(timings, "pnp", start)
+        add_time(timings, "pnp", start)
         return PoseEstimate(poses=poses, crops=crops, timings=timings)
 
     def estimate_sync(self, images: Sequence[np.ndarray], camera: Camera, boxes: np.ndarray | None = None

@@ -29,9 +29,15 @@ from talon.data.clips import clip_windows
 from talon.data.formats.base import Sequence, UnreadableImage, read_image_rgb
 from talon.errors import InputError
 from talon.evaluate import CROP_MODES
-from talon.geometry.camera import Camera, project
-from talon.geometry.crop import CropTransform, bbox_from_points, crop_from_bbox, crops_around, full_frame_crop
-from talon.geometry.rotations import quat_to_matrix
+from talon.geometry.camera import Camera
+from talon.geometry.crop import (
+    CropTransform,
+    crop_from_bbox,
+    crops_around,
+    extrapolate_boxes,
+    full_frame_crop,
+    reprojected_box,
+)
 from talon.inference import ModelOutput, PoseEstimator
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
 
@@ -133,23 +139,8 @@ def _track(frames: list[int], poses: list[FramePose], camera: Camera, keypoints_
     ok = [i for i, pose in enumerate(poses) if pose.ok]
     if len(ok) < REDETECT_BELOW * len(poses):
         return None
-    boxes = np.stack([bbox_from_points(project(keypoints_3d, quat_to_matrix(poses[i].q), poses[i].t, camera),
-                                       camera.width, camera.height) for i in ok])
+    boxes = np.stack([reprojected_box(keypoints_3d, poses[i].q, poses[i].t, camera) for i in ok])
     return [frames[i] for i in ok], boxes
-
-
-def _extrapolate(frames: list[int], boxes: np.ndarray, targets: list[int]) -> np.ndarray:
-    """Boxes at frames `targets`: centre and log-size of `boxes (n, 4)` at `frames` fitted linearly in time."""
-    centre = (boxes[:, :2] + boxes[:, 2:]) / 2.0  # (n, 2)
-    log_size = np.log(np.maximum(boxes[:, 2:] - boxes[:, :2], 1.0))  # (n, 2)
-    values = np.concatenate([centre, log_size], axis=1)  # (n, 4)
-    if len(set(frames)) > 1:
-        slope, intercept = np.polyfit(np.asarray(frames, np.float64), values, 1)  # (4,), (4,)
-    else:
-        slope, intercept = np.zeros(4), values[0]
-    at = np.asarray(targets, np.float64)[:, None] * slope + intercept  # (m, 4)
-    half = np.exp(at[:, 2:]) / 2.0
-    return np.concatenate([at[:, :2] - half, at[:, :2] + half], axis=1)
 
 
 def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec, clip_len: int,
@@ -169,7 +160,7 @@ def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec,
         elif mode == "gt":
             crops = [crop_from_bbox(sequence.frames[f].bbox, spec.size, spec.margin) for f in frames]
         elif mode == "tracking" and track is not None:
-            crops = [crop_from_bbox(b, spec.size, spec.margin) for b in _extrapolate(*track, frames)]
+            crops = [crop_from_bbox(b, spec.size, spec.margin) for b in extrapolate_boxes(*track, frames)]
         else:
             crops = _detect(source, frames, camera, spec)
         poses = _run(source, frames, crops, camera, keypoints_3d)

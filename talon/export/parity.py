@@ -37,6 +37,8 @@ class Recorder:
     def precision(self) -> str:
         return self.inner.precision
 
+    splits = False  # records whole-network calls only
+
     def __call__(self, x: np.ndarray) -> ModelOutput:
         out = self.inner(x)
         self.inputs.append(x)

@@ -21,7 +21,9 @@ from talon.io import file_sha256
 
 class OnnxNetwork:
     """An exported file in an onnxruntime session; `backend` is `onnx` or `onnx-int8`, `precision` `fp32` or
-    `int8`."""
+    `int8`. One graph: it does not split into prefix and suffix, so a stream runs it whole on every window."""
+
+    splits = False
 
     def __init__(self, path: Path, manifest: ExportManifest, int8: bool, threads: int | None = None) -> None:
         import onnxruntime as ort

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from talon.geometry.camera import Camera, project
+from talon.geometry.rotations import quat_to_matrix
+
 MIN_SIDE_PX = 8.0
 
 
@@ -97,6 +100,27 @@ def bbox_from_points(uv: np.ndarray, width: int, height: int, mask: np.ndarray |
     x0, y0 = np.clip(pts.min(axis=0), [0, 0], [width - 1, height - 1])
     x1, y1 = np.clip(pts.max(axis=0), [0, 0], [width - 1, height - 1])
     return np.array([x0, y0, x1, y1])
+
+
+def reprojected_box(keypoints_3d: np.ndarray, q: np.ndarray, t: np.ndarray, camera: Camera) -> np.ndarray:
+    """The box `(x0, y0, x1, y1)` of the keypoint model `(K, 3)` seen with pose `q` (xyzw), `t`: the tracking
+    box of the next frames (`bbox_from_points`, clipped to the image)."""
+    uv = project(keypoints_3d, quat_to_matrix(np.asarray(q)), np.asarray(t), camera)
+    return bbox_from_points(uv, camera.width, camera.height)
+
+
+def extrapolate_boxes(frames: list[int], boxes: np.ndarray, targets: list[int]) -> np.ndarray:
+    """Boxes at frames `targets`: centre and log-size of `boxes (n, 4)` at `frames` fitted linearly in time."""
+    centre = (boxes[:, :2] + boxes[:, 2:]) / 2.0  # (n, 2)
+    log_size = np.log(np.maximum(boxes[:, 2:] - boxes[:, :2], 1.0))  # (n, 2)
+    values = np.concatenate([centre, log_size], axis=1)  # (n, 4)
+    if len(set(frames)) > 1:
+        slope, intercept = np.polyfit(np.asarray(frames, np.float64), values, 1)  # (4,), (4,)
+    else:
+        slope, intercept = np.zeros(4), values[0]
+    at = np.asarray(targets, np.float64)[:, None] * slope + intercept  # (m, 4)
+    half = np.exp(at[:, 2:]) / 2.0
+    return np.concatenate([at[:, :2] - half, at[:, :2] + half], axis=1)
 
 
 def crops_around(uv: np.ndarray, width: int, height: int, size: int, margin: float) -> list[CropTransform]:
