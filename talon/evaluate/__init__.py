@@ -4,3 +4,6 @@
 This package's own namespace stays light (no torch, no Ray), so `talon --help` does not load them."""
 
 CROP_MODES = ("gt", "full", "tracking")
+# offline: windows covering every frame once; online: each frame from the causal window ending at it (the
+# stream's answers, `talon.online`); both: the two, and their difference in the summary.
+MODES = ("offline", "online", "both")

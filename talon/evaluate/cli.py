@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from talon.config import parse_overrides
 from talon.data.formats import FORMATS
 from talon.errors import InputError, reporting_input_errors
-from talon.evaluate import CROP_MODES
+from talon.evaluate import CROP_MODES, MODES
 from talon.export import BACKENDS
 
 if TYPE_CHECKING:
@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
     p.add_argument("--no-mlflow", action="store_true", help="write the folder only, log no MLflow run")
     p.add_argument("--backend", default="torch", choices=BACKENDS,
                    help="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), same crops and PnP")
+    p.add_argument("--mode", default="offline", choices=MODES,
+                   help="offline: windows covering every frame once; online: each frame from the causal window "
+                   "ending at it, as the stream answers; both: the two and their difference")
     p.add_argument("--actors", type=int, default=actors, help="model actors on Ray (0: evaluate in this process)")
     p.add_argument("--cpus-per-actor", type=float, default=1.0)
 
@@ -50,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] if args.backbone_weights else [])
     job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
                   out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow,
-                  backend=args.backend)
+                  backend=args.backend, mode=args.mode)
     if args.actors:
         from talon.evaluate.distributed import predict_on_ray
         from talon.train.session import connect
@@ -58,11 +61,15 @@ def run(args: argparse.Namespace) -> int:
         connect()
         tracking_uri = Store.for_workdir(args.workdir).tracking_uri
 
-        def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
-            return predict_on_ray(job, source, dataset, tracking_uri, args.actors, args.cpus_per_actor)
+        def predict(source: ModelSource, dataset: Dataset, online: bool) -> Iterable[SequencePrediction]:
+            return predict_on_ray(job, source, dataset, tracking_uri, args.actors, args.cpus_per_actor, online)
     else:
-        def predict(source: ModelSource, dataset: Dataset) -> Iterable[SequencePrediction]:
-            return predict_local(PoseEstimator.load(source.folder, job.backend, overrides), dataset, job.crop)
+        estimators: list[PoseEstimator] = []  # loaded once, for both modes
+
+        def predict(source: ModelSource, dataset: Dataset, online: bool) -> Iterable[SequencePrediction]:
+            if not estimators:
+                estimators.append(PoseEstimator.load(source.folder, job.backend, overrides))
+            return predict_local(estimators[0], dataset, job.crop, online)
 
     result = run_evaluation(job, predict)
     print((result.out / "summary.md").read_text())

@@ -29,15 +29,15 @@ class SequenceEvaluator:
     """Ray Data actor: `{"index": (B,)}` sequence indices -> one row per frame of those sequences."""
 
     def __init__(self, model: str, tracking_uri: str | None, data: str, fmt: str, split: str, crop: str,
-                 overrides: dict[str, Any], threads: int, backend: str) -> None:
+                 overrides: dict[str, Any], threads: int, backend: str, online: bool) -> None:
         torch.set_num_threads(threads)
         source = resolve_model(model, tracking_uri, backend=backend)
         self.estimator = PoseEstimator.load(source.folder, backend, overrides, threads)
         self.dataset = read_dataset(Path(data), fmt, split)
-        self.crop = crop
+        self.crop, self.online = crop, online
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        preds = [predict_with(self.estimator, self.dataset, int(i), self.crop) for i in batch["index"]]
+        preds = [predict_with(self.estimator, self.dataset, int(i), self.crop, self.online) for i in batch["index"]]
         out = {"index": np.concatenate([np.full(len(p.ok), int(i)) for i, p in zip(batch["index"], preds,
                                                                                    strict=True)]),
                "position": np.concatenate([np.arange(len(p.ok)) for p in preds])}
@@ -55,7 +55,7 @@ def actor_model(job: EvalJob, source: ModelSource) -> str:
 
 
 def predict_on_ray(job: EvalJob, source: ModelSource, dataset: Dataset, tracking_uri: str, actors: int,
-                   cpus_per_actor: float) -> Iterable[SequencePrediction]:
+                   cpus_per_actor: float, online: bool = False) -> Iterable[SequencePrediction]:
     """Every sequence of `dataset` through `actors` model actors; predictions in dataset order. The actors
     reach the tracking store at `tracking_uri` (on a cluster: an `http://` server, not a node's SQLite file)."""
     n = len(dataset.sequences)
@@ -66,7 +66,7 @@ def predict_on_ray(job: EvalJob, source: ModelSource, dataset: Dataset, tracking
                                "tracking_uri": tracking_uri, "data": str(Path(job.data).resolve()),
                                "fmt": job.format, "split": job.split, "crop": job.crop,
                                "overrides": dict(job.overrides), "threads": max(1, int(cpus_per_actor)),
-                               "backend": job.backend})
+                               "backend": job.backend, "online": online})
     rows: dict[int, list[dict[str, Any]]] = {}
     for row in ds.iter_rows():
         rows.setdefault(int(row["index"]), []).append(row)

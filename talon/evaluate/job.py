@@ -25,9 +25,17 @@ from tqdm import tqdm
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, KeypointModel
 from talon.errors import InputError
-from talon.evaluate import CROP_MODES
+from talon.evaluate import CROP_MODES, MODES
 from talon.evaluate.plots import all_plots
-from talon.evaluate.predict import CropSpec, ModelKeypoints, SequencePrediction, mark_unreadable, predict_sequence
+from talon.evaluate.predict import (
+    CropSpec,
+    FrameReader,
+    ModelKeypoints,
+    SequencePrediction,
+    mark_unreadable,
+    predict_sequence,
+    predict_sequence_online,
+)
 from talon.evaluate.results import HEADLINE, finite, frame_table, summary, write_csv, write_predictions, write_summary
 from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
@@ -53,6 +61,11 @@ class EvaluationError(InputError):
     """An evaluation that cannot run as asked (mismatched keypoint model, an output folder not ours, ...)."""
 
 
+METRICS = (*HEADLINE, *(f"{k}_median" for k in HEADLINE), "E_t", "ADD", "ADD_0.1d",
+           *(f"ADD_0.1d_{b}" for b in DEPTH_BINS), "failures", "frames")
+ONLINE_KEY, DELTA_KEY = "online", "online_minus_offline"  # the summary's sections in mode `both`
+
+
 @dataclass(frozen=True)
 class EvalJob:
     """What to evaluate and where results go; `tracking_uri` None means the work folder's store."""
@@ -67,10 +80,13 @@ class EvalJob:
     overrides: dict[str, Any] = field(default_factory=dict)
     mlflow: bool = True
     backend: str = "torch"
+    mode: str = "offline"
 
     def __post_init__(self) -> None:
         if self.crop not in CROP_MODES:
             raise EvaluationError(f"--crop {self.crop!r}: expected one of {', '.join(CROP_MODES)}")
+        if self.mode not in MODES:
+            raise EvaluationError(f"--mode {self.mode!r}: expected one of {', '.join(MODES)}")
 
 
 @dataclass(frozen=True)
@@ -95,20 +111,26 @@ def check_keypoints(trained: KeypointModel, dataset: Dataset, model: str) -> Non
                               f"{model} was trained with by up to {gap:.4g} m; its heads predict the trained points")
 
 
-def predict_with(estimator: PoseEstimator, dataset: Dataset, index: int, crop: str) -> SequencePrediction:
-    """One sequence through the model (the unit both the local loop and the Ray actors run)."""
+def predict_with(estimator: PoseEstimator, dataset: Dataset, index: int, crop: str, online: bool = False
+                 ) -> SequencePrediction:
+    """One sequence through the model (the unit both the local loop and the Ray actors run): offline windows
+    (`predict_sequence`) or, `online`, the causal window of each frame (`predict_sequence_online`)."""
     sequence = dataset.sequences[index]
-    source = ModelKeypoints(estimator, sequence)
-    prediction = predict_sequence(sequence, source, CropSpec.of(estimator.cfg.data), estimator.cfg.data.clip_len,
-                                  estimator.keypoints.points, crop)
-    return mark_unreadable(prediction, source.unreadable)
+    reader = FrameReader(sequence)
+    if online:
+        prediction = predict_sequence_online(sequence, estimator, reader, crop)
+    else:
+        prediction = predict_sequence(sequence, ModelKeypoints(estimator, reader), CropSpec.of(estimator.cfg.data),
+                                      estimator.cfg.data.clip_len, estimator.keypoints.points, crop)
+    return mark_unreadable(prediction, reader.unreadable)
 
 
-def predict_local(estimator: PoseEstimator, dataset: Dataset, crop: str) -> Iterable[SequencePrediction]:
+def predict_local(estimator: PoseEstimator, dataset: Dataset, crop: str, online: bool = False
+                  ) -> Iterable[SequencePrediction]:
     """Every sequence in this process, with a progress bar."""
-    bar = tqdm(range(len(dataset.sequences)), desc="evaluate", unit="seq")
+    bar = tqdm(range(len(dataset.sequences)), desc="evaluate online" if online else "evaluate", unit="seq")
     for i in bar:
-        pred = predict_with(estimator, dataset, i, crop)
+        pred = predict_with(estimator, dataset, i, crop, online)
         bar.set_postfix_str(f"{pred.sequence}: {int(pred.ok.sum())}/{len(pred.ok)} poses")
         yield pred
 
@@ -118,7 +140,8 @@ def _default_out(job: EvalJob, source: ModelSource, dataset: Dataset) -> Path:
     share a name (every `runs:/<id>/checkpoint` is called `checkpoint`)."""
     key = hashlib.sha256(f"{source.uri}|{source.version}|{source.run_id}|{source.folder}".encode()).hexdigest()[:8]
     model = source.name + (f"-v{source.version}" if source.version else "") + f"-{key}"
-    return Path(job.workdir) / "evaluations" / f"{model}_{Path(dataset.root).name}_{job.split}_{job.crop}"
+    mode = "" if job.mode == "offline" else f"_{job.mode}"
+    return Path(job.workdir) / "evaluations" / f"{model}_{Path(dataset.root).name}_{job.split}_{job.crop}{mode}"
 
 
 def _is_evaluation(folder: Path) -> bool:
@@ -135,9 +158,14 @@ def _check_out(out: Path) -> None:
                               "refusing to replace it")
 
 
-def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Iterable[SequencePrediction]]
-                   ) -> EvalResult:
-    """Resolve the model, check the data, get predictions from `predict(source, dataset)`, write and log."""
+Predict = Callable[[ModelSource, Dataset, bool], Iterable[SequencePrediction]]
+"""`(source, dataset, online) -> predictions` of every sequence, offline windows or (`online`) causal ones."""
+
+
+def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
+    """Resolve the model, check the data, get predictions from `predict`, write and log. Mode `both` writes
+    the offline evaluation in `out` and the online one in `out/online`, and the summary holds the online
+    figures and their difference from the offline ones (`ONLINE_KEY`, `DELTA_KEY`)."""
     store = Store.for_workdir(job.workdir)
     source = resolve_model(job.model, store.tracking_uri, backend=job.backend)
     dataset = read_dataset(job.data, job.format, job.split)
@@ -146,21 +174,30 @@ def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Itera
     spec = CropSpec.of(cfg.data)
     out = Path(job.out) if job.out else _default_out(job, source, dataset)
     _check_out(out)
-    predictions = {p.sequence: p for p in predict(source, dataset)}
-    table = frame_table(dataset, predictions)
     info = {"model": job.model, "model_version": source.version, "training_run_id": source.run_id,
             "data": str(Path(job.data).resolve()), "format": job.format, "split": job.split, "crop": job.crop,
             "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop,
             "backend": job.backend}
-    result = finite(summary(table, dataset.keypoints.diameter, info))
+    runs = {"offline": [False], "online": [True], "both": [False, True]}[job.mode]
+    tables = {online: frame_table(dataset, {p.sequence: p for p in predict(source, dataset, online)})
+              for online in runs}
+    results = {online: finite(summary(table, dataset.keypoints.diameter,
+                                      {**info, "mode": "online" if online else "offline"}))
+               for online, table in tables.items()}
+    result = results[runs[0]]
+    if len(runs) == 2:
+        result = {**result, ONLINE_KEY: results[True], DELTA_KEY: online_delta(results[False], results[True])}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.partial"
     tmp.mkdir()  # mode from the umask, like any new folder (mkdtemp's would be private)
     try:
-        write_csv(table, tmp / "per_frame.csv")
-        write_predictions(table, tmp / "predictions.npz")
-        write_summary(result, tmp)
-        all_plots(table, dataset, tmp / "plots")
+        for online, table in tables.items():
+            folder = tmp / "online" if online and len(runs) == 2 else tmp
+            folder.mkdir(exist_ok=True)
+            write_csv(table, folder / "per_frame.csv")
+            write_predictions(table, folder / "predictions.npz")
+            write_summary(result if folder == tmp else results[online], folder)
+            all_plots(table, dataset, folder / "plots")
         replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -169,11 +206,20 @@ def run_evaluation(job: EvalJob, predict: Callable[[ModelSource, Dataset], Itera
     return EvalResult(out=out, summary=result, run_id=run_id)
 
 
+def online_delta(offline: Mapping[str, Any], online: Mapping[str, Any]) -> dict[str, float]:
+    """Online minus offline for each metric `eval_metrics` logs that both have."""
+    return {k: float(online[k]) - float(offline[k]) for k in METRICS
+            if offline.get(k) is not None and online.get(k) is not None}
+
+
 def eval_metrics(result: Mapping[str, Any], split: str) -> dict[str, float]:
-    """The MLflow metrics of an evaluation: `<split>/<metric>` (means, medians, ADD-0.1d by range, failures)."""
-    keys = [*HEADLINE, *(f"{k}_median" for k in HEADLINE), "E_t", "ADD", "ADD_0.1d",
-            *(f"ADD_0.1d_{b}" for b in DEPTH_BINS), "failures", "frames"]
-    return {f"{split}/{k}": float(result[k]) for k in keys if result.get(k) is not None}
+    """The MLflow metrics of an evaluation: `<split>/<metric>` (means, medians, ADD-0.1d by range, failures),
+    and for mode `both` also `<split>/online/<metric>` and `<split>/online_minus_offline/<metric>`."""
+    metrics = {f"{split}/{k}": float(result[k]) for k in METRICS if result.get(k) is not None}
+    if ONLINE_KEY in result:
+        metrics.update(eval_metrics(result[ONLINE_KEY], f"{split}/online"))
+        metrics.update({f"{split}/{DELTA_KEY}/{k}": v for k, v in result[DELTA_KEY].items()})
+    return metrics
 
 
 def log_evaluation(store: Store, job: EvalJob, source: ModelSource, dataset: Dataset, result: Mapping[str, Any],
@@ -186,9 +232,10 @@ def log_evaluation(store: Store, job: EvalJob, source: ModelSource, dataset: Dat
             "git_commit": git_commit()}
     if parent_experiment:
         tags["mlflow.parentRunId"] = str(source.run_id)
-    run_id = new_run(store, experiment_id, f"eval/{Path(dataset.root).name}/{job.split}/{job.crop}", tags)
+    mode = "" if job.mode == "offline" else f"/{job.mode}"
+    run_id = new_run(store, experiment_id, f"eval/{Path(dataset.root).name}/{job.split}/{job.crop}{mode}", tags)
     log_params(store, run_id, {"model": job.model, "model_version": source.version, "data": result["data"],
-                               "format": job.format, "split": job.split, "crop": job.crop,
+                               "format": job.format, "split": job.split, "crop": job.crop, "mode": job.mode,
                                "backend": job.backend, "frames": result["frames"], "sequences": result["sequences"]})
     try:
         log_metrics(store, run_id, eval_metrics(result, job.split), step=0)

@@ -40,6 +40,7 @@ from talon.geometry.crop import (
 )
 from talon.inference import ModelOutput, PoseEstimator
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
+from talon.online import OnlineSession
 
 REDETECT_BELOW = 0.5  # tracking re-detects when fewer than this share of the previous window's poses succeeded
 
@@ -82,20 +83,16 @@ class SequencePrediction:
 PER_FRAME = tuple(f.name for f in dataclasses.fields(SequencePrediction) if f.name != "sequence")
 
 
-class ModelKeypoints:
-    """The model's keypoints for frames of `sequence`, reading each window's images from disk (only the frames
-    of the window at hand are kept: the last, shifted window reuses those it shares with the one before).
+class FrameReader:
+    """The frames of `sequence` as RGB images, by index. A frame that cannot be decoded (truncated, corrupt) is
+    recorded in `unreadable` with the reason, warned about once, and read as a black image, so the sequence
+    goes on; `predict_with` then counts it as an unreadable, failed frame rather than scoring a pose from it."""
 
-    A frame that cannot be decoded (truncated, corrupt) is recorded in `unreadable` with the reason, warned
-    about once, and enters its windows as a black image, so the sequence goes on; `predict_with` then counts
-    it as an unreadable, failed frame rather than scoring a pose from it."""
-
-    def __init__(self, estimator: PoseEstimator, sequence: Sequence) -> None:
-        self.estimator, self.sequence = estimator, sequence
-        self._cache: dict[int, np.ndarray] = {}
+    def __init__(self, sequence: Sequence) -> None:
+        self.sequence = sequence
         self.unreadable: dict[int, str] = {}
 
-    def _read(self, f: int) -> np.ndarray:
+    def __call__(self, f: int) -> np.ndarray:
         camera = self.sequence.camera
         try:
             return read_image_rgb(self.sequence.frames[f].image, camera)
@@ -105,8 +102,18 @@ class ModelKeypoints:
             self.unreadable[f] = str(err)
             return np.zeros((camera.height, camera.width, 3), np.uint8)
 
+
+class ModelKeypoints:
+    """The model's keypoints for frames of one sequence, reading each window's images through `reader` (only
+    the frames of the window at hand are kept: the last, shifted window reuses those it shares with the one
+    before)."""
+
+    def __init__(self, estimator: PoseEstimator, reader: FrameReader) -> None:
+        self.estimator, self.reader = estimator, reader
+        self._cache: dict[int, np.ndarray] = {}
+
     def __call__(self, frames: list[int], crops: list[CropTransform]) -> ModelOutput:
-        self._cache = {f: self._cache[f] if f in self._cache else self._read(f) for f in frames}
+        self._cache = {f: self._cache[f] if f in self._cache else self.reader(f) for f in frames}
         return self.estimator.predict_keypoints([self._cache[f] for f in frames], crops)
 
 
@@ -149,12 +156,10 @@ def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec,
     PnP failed gets NaN `q`, `t` and `reprojection_px` (its metrics are the worst pose's)."""
     if mode not in CROP_MODES:
         raise InputError(f"crop mode {mode!r}: expected one of {', '.join(CROP_MODES)}")
-    camera, n, k = sequence.camera, len(sequence.frames), len(keypoints_3d)
-    out = SequencePrediction(sequence=sequence.id, q=np.full((n, 4), np.nan), t=np.full((n, 3), np.nan),
-                             ok=np.zeros(n, bool), keypoints_px=np.zeros((n, k, 2)), confidence=np.zeros((n, k)),
-                             reprojection_px=np.full(n, np.nan), crops=np.zeros((n, 3)), readable=np.ones(n, bool))
+    camera = sequence.camera
+    out = _no_poses(sequence, len(keypoints_3d))
     track: tuple[list[int], np.ndarray] | None = None
-    for frames, counted in clip_windows(n, clip_len):
+    for frames, counted in clip_windows(len(sequence.frames), clip_len):
         if spec.full_frames:
             crops = [full_frame_crop(camera.width, camera.height, spec.size)] * len(frames)
         elif mode == "gt":
@@ -173,8 +178,37 @@ def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec,
             track = found
         for f, owns, pose, crop in zip(frames, counted, poses, crops, strict=True):
             if owns:
-                out.ok[f], out.keypoints_px[f], out.confidence[f] = pose.ok, pose.keypoints_px, pose.confidence
-                out.crops[f] = crop.to_array()
-                if pose.ok:
-                    out.q[f], out.t[f], out.reprojection_px[f] = pose.q, pose.t, pose.reprojection_error_px
+                _record(out, f, pose, crop)
     return out
+
+
+def predict_sequence_online(sequence: Sequence, estimator: PoseEstimator, reader: FrameReader, mode: str
+                            ) -> SequencePrediction:
+    """Each frame's pose from the causal window ending at it, as the stream computes it (`talon.online`):
+    frames pushed in order. Crop `mode`: `gt` gives every frame its true box; `tracking` none (the first frame
+    is detected, the rest tracked, a lost frame detected again); `full` none and no track (every frame
+    detected)."""
+    if mode not in CROP_MODES:
+        raise InputError(f"crop mode {mode!r}: expected one of {', '.join(CROP_MODES)}")
+    session = OnlineSession(estimator, sequence.camera, track=mode == "tracking")
+    out = _no_poses(sequence, len(estimator.keypoints.points))
+    for f, frame in enumerate(sequence.frames):
+        answered = session.push(reader(f), frame.bbox if mode == "gt" else None)
+        _record(out, f, answered.pose, answered.crop)
+    return out
+
+
+def _no_poses(sequence: Sequence, k: int) -> SequencePrediction:
+    """A prediction of `sequence` with every frame failed, to be filled by `_record`."""
+    n = len(sequence.frames)
+    return SequencePrediction(sequence=sequence.id, q=np.full((n, 4), np.nan), t=np.full((n, 3), np.nan),
+                              ok=np.zeros(n, bool), keypoints_px=np.zeros((n, k, 2)), confidence=np.zeros((n, k)),
+                              reprojection_px=np.full(n, np.nan), crops=np.zeros((n, 3)), readable=np.ones(n, bool))
+
+
+def _record(out: SequencePrediction, f: int, pose: FramePose, crop: CropTransform) -> None:
+    """Frame `f`'s keypoints, crop and (if PnP succeeded) pose into `out`."""
+    out.ok[f], out.keypoints_px[f], out.confidence[f] = pose.ok, pose.keypoints_px, pose.confidence
+    out.crops[f] = crop.to_array()
+    if pose.ok:
+        out.q[f], out.t[f], out.reprojection_px[f] = pose.q, pose.t, pose.reprojection_error_px

@@ -140,6 +140,14 @@ def summary_markdown(s: Mapping) -> str:
     for seq, row in s["per_sequence"].items():
         lines.append(f"| {seq} | {row['frames']} | {row['failures']} | {_fmt(row['E_t_norm'])} | "
                      f"{_fmt(row['E_R_deg'], 2)} | {_fmt(row['E_P'])} | {_fmt(row['ADD_0.1d'])} |")
+    if "online" in s:  # mode `both`: the stream's causal windows against the offline ones
+        lines += ["", "## Online (causal windows, as the stream answers) against offline", "",
+                  "| metric | offline | online | online - offline |", "|---|---|---|---|"]
+        keys = [*HEADLINE, *(f"{k}_median" for k in HEADLINE), "ADD_0.1d"]
+        lines += [f"| {k} | {_fmt(s[k])} | {_fmt(s['online'][k])} | {_fmt(s['online_minus_offline'].get(k))} |"
+                  for k in keys]
+        lines.append(f"| failures | {s['failures']} | {s['online']['failures']} | "
+                     f"{s['online']['failures'] - s['failures']} |")
     return "\n".join(lines) + "\n"
 
 

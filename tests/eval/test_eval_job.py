@@ -26,7 +26,7 @@ from talon.train.checkpoint import read_keypoints, write_tracking
 CFG = load_config("tiny_cpu")
 
 
-def oracle_predict(source, dataset):
+def oracle_predict(source, dataset, online=False):
     points = dataset.keypoints.points
     return [predict_sequence(s, Oracle(s, points), CropSpec.of(CFG.data), CFG.data.clip_len, points, "gt")
             for s in dataset.sequences]
@@ -129,7 +129,7 @@ def test_an_unknown_crop_mode_names_the_flag(trained, tiny_dataset):
         EvalJob(model=str(trained[1]), data=tiny_dataset, format="spades", split="val", crop="bbox")
 
 
-def first_frame_fails(source, dataset):
+def first_frame_fails(source, dataset, online=False):
     """Ground truth, except that every sequence's frame 0 gets all keypoints on one point (PnP fails)."""
     points = dataset.keypoints.points
 
@@ -199,10 +199,48 @@ def test_an_unreadable_frame_is_counted_and_reported_not_scored(trained, tiny_da
     job = EvalJob(model=str(folder), data=data, format="spades", split="val", out=tmp_path / "eval", workdir=work,
                   mlflow=False)
     with pytest.warns(UserWarning, match=rf"unreadable frame, counted as a failure: {bad}: cannot decode image"):
-        result = run_evaluation(job, lambda source, ds: predict_local(PoseEstimator.from_checkpoint(source.folder),
-                                                                      ds, "gt"))
+        result = run_evaluation(job, lambda source, ds, online: predict_local(
+            PoseEstimator.from_checkpoint(source.folder), ds, "gt", online))
     assert result.summary["unreadable"] == 1 and result.summary["unreadable_frames"] == [str(bad)]
     rows = list(csv.DictReader((result.out / "per_frame.csv").open()))
     row = next(r for r in rows if r["image"] == str(bad))
     assert row["pnp_ok"] == "0" and row["qx"] == "" and float(row["E_R_deg"]) == 180.0
     assert "1 of them unreadable" in (result.out / "summary.md").read_text()
+
+
+def test_mode_both_writes_each_mode_and_reports_online_minus_offline(trained, tiny_dataset):
+    # Offline predictions from the ground truth, online ones with every sequence's first frame failed: the
+    # difference is known without running a model (one failure per sequence; ADD-0.1d falls by 1/n per failure).
+    work, folder, _ = trained
+    job = EvalJob(model=str(folder), data=tiny_dataset, format="spades", split="train", out=work / "both",
+                  workdir=work, mode="both")
+    result = run_evaluation(job, lambda source, ds, online: (first_frame_fails if online else oracle_predict)(
+        source, ds))
+    s = result.summary
+    assert s["mode"] == "offline" and s["online"]["mode"] == "online"
+    assert s["failures"] == 0 and s["online"]["failures"] == s["sequences"]
+    assert s["online_minus_offline"]["failures"] == s["sequences"]
+    n = s["frames"]
+    assert s["online_minus_offline"]["ADD_0.1d"] == pytest.approx(-s["sequences"] / n)
+    online = json.loads((result.out / "online" / "summary.json").read_text())
+    assert online["failures"] == s["sequences"] and (result.out / "online" / "per_frame.csv").is_file()
+    assert "| failures | 0 | " in (result.out / "summary.md").read_text()
+    metrics = Store.for_workdir(work).client().get_run(result.run_id).data.metrics
+    assert metrics["train/online/failures"] == s["sequences"]
+    assert metrics["train/online_minus_offline/failures"] == s["sequences"]
+    assert metrics["train/failures"] == 0
+
+
+def test_online_evaluation_crops_each_frame_at_its_true_box(trained, tiny_dataset):
+    from talon.evaluate.job import predict_local
+    from talon.geometry.crop import crop_from_bbox
+    from talon.inference import PoseEstimator
+
+    _, folder, _ = trained
+    estimator = PoseEstimator.from_checkpoint(folder)
+    dataset = read_dataset(tiny_dataset, "spades", "val")
+    predictions = list(predict_local(estimator, dataset, "gt", online=True))
+    for sequence, prediction in zip(dataset.sequences, predictions, strict=True):
+        assert len(prediction.ok) == len(sequence.frames)
+        for frame, crop in zip(sequence.frames, prediction.crops, strict=True):
+            np.testing.assert_allclose(crop, crop_from_bbox(frame.bbox, 128, 0.15).to_array())

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, DatasetError, Frame, Sequence
-from talon.evaluate.predict import CropSpec, ModelKeypoints, predict_sequence
+from talon.evaluate.predict import CropSpec, FrameReader, ModelKeypoints, predict_sequence
 from talon.evaluate.results import frame_table, summary
 from talon.geometry.camera import Camera, project
 from talon.geometry.crop import CropTransform, bbox_from_points, crop_from_bbox, full_frame_crop
@@ -94,7 +94,7 @@ def test_tracking_crops_follow_a_moving_target_from_the_images(tmp_path):
     estimator = PoseEstimator(TorchNetwork(BlobKeypoints(len(POINTS)), "fp32"), cfg, KEYPOINTS)
     sequence = _moving_target(tmp_path / "frames", 14)
     spec = CropSpec.of(cfg.data)
-    source = Counting(ModelKeypoints(estimator, sequence))
+    source = Counting(ModelKeypoints(estimator, FrameReader(sequence)))
     pred = predict_sequence(sequence, source, spec, cfg.data.clip_len, POINTS, "tracking")
     windows = -(-14 // cfg.data.clip_len)
     assert source.calls == windows + 1  # a full-frame pass for the first window only
@@ -108,7 +108,8 @@ def test_tracking_crops_follow_a_moving_target_from_the_images(tmp_path):
         box_centre = (frame.bbox[:2] + frame.bbox[2:]) / 2
         assert np.linalg.norm(centres[-1] - box_centre) < 0.1 * spec.size / crop.scale
     assert np.all(np.diff(np.array(centres)[:, 0]) > 0)  # the crop moves right with the target
-    boxed = predict_sequence(sequence, ModelKeypoints(estimator, sequence), spec, cfg.data.clip_len, POINTS, "gt")
+    boxed = predict_sequence(sequence, ModelKeypoints(estimator, FrameReader(sequence)), spec, cfg.data.clip_len,
+                             POINTS, "gt")
     q_true = np.array([f.q for f in sequence.frames])
     rot = {name: np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(p.q * q_true, 1)), 0, 1)))
            for name, p in (("tracking", pred), ("gt", boxed))}
@@ -185,4 +186,4 @@ def test_an_image_of_another_size_than_the_camera_is_named(dataset):
     network = TorchNetwork(BlobKeypoints(len(dataset.keypoints.points)), "fp32")
     estimator = PoseEstimator(network, load_config("tiny_cpu"), KEYPOINTS)
     with pytest.raises(DatasetError, match=r"000000\.jpg: image is 320x180, camera says 640x180"):
-        ModelKeypoints(estimator, wide)([0, 1, 2, 3], [full_frame_crop(640, 180, 128)] * 4)
+        ModelKeypoints(estimator, FrameReader(wide))([0, 1, 2, 3], [full_frame_crop(640, 180, 128)] * 4)
