@@ -89,6 +89,12 @@ def _serve(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _stream(args: argparse.Namespace) -> int:
+    from talon.client import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from talon.data.synthetic import add_cli_arguments
 
@@ -164,6 +170,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("serve", help="the pose HTTP service (Ray Serve, FastAPI) for a registered model or checkpoint")
     add_serve_arguments(p)
     p.set_defaults(func=_serve)
+
+    from talon.client import add_arguments as add_stream_arguments
+
+    p = sub.add_parser("stream", help="stream a folder of frames to the service's WS /v1/stream, print each pose")
+    add_stream_arguments(p)
+    p.set_defaults(func=_stream)
 
     p = sub.add_parser("demo", help="the main job on the embedded default (synthetic data, local work folder)")
     p.add_argument("--workdir", default="work", help="folder for data, runs and MLflow store")

@@ -63,7 +63,7 @@ def mlflow_server(tmp_path_factory) -> Iterator[MlflowServer]:
          "--allowed-hosts", f"127.0.0.1:{port},localhost:{port}"],
         stdout=open(root / "server.log", "wb"), stderr=subprocess.STDOUT)
     try:
-        wait_http(f"http://127.0.0.1:{port}/health")
+        wait_http(f"http://127.0.0.1:{port}/health", timeout=300.0)  # its imports took 100 s on a busy 2-core CPU
         yield MlflowServer(uri=f"http://127.0.0.1:{port}", root=root)
     finally:
         proc.terminate()

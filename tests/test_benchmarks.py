@@ -14,7 +14,7 @@ DEDICATED = {"model_step.py", "synth_speed.py"}
 # `_*.py` are helpers the scripts import (`_timing.py`), not scripts.
 SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py")
                  if p.name not in DEDICATED and not p.name.startswith("_"))
-RAY_SCRIPTS = {"data_pipeline.py", "serve_load.py", "train_throughput.py"}
+RAY_SCRIPTS = {"data_pipeline.py", "serve_load.py", "stream_load.py", "train_throughput.py"}
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)

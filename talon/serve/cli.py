@@ -12,8 +12,9 @@ from talon.serve.options import ServeOptions
 from talon.signals import Stopped
 
 FIELDS = ServeOptions.model_fields
+# The `ServeOptions` a command line sets; defaults and help come from the model.
 FLAGS = ("backend", "replicas", "cpus_per_replica", "tracking_uri", "backbone_weights", "max_frames", "max_payload_mb",
-         "max_batch_clips")  # the `ServeOptions` a command line sets; defaults and help come from the model
+         "max_batch_clips", "stream_max_frame_mb", "stream_max_frames", "stream_idle_s", "stream_max_sessions")
 
 
 def _flag_type(name: str) -> type:
@@ -52,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
     try:  # a signal while Serve starts (its replicas may already answer) stops it the same way
         serve.start(http_options={"host": args.host, "port": args.port})
         serve.run(pose_app(options), name="talon", route_prefix="/")
-        print(f"TALON pose service on http://{args.host}:{args.port} (POST /v1/pose, docs at /docs); Ctrl-C or "
-              "SIGTERM stops it", flush=True)
+        print(f"TALON pose service on http://{args.host}:{args.port} (POST /v1/pose, WS /v1/stream, viewer at /ui, "
+              "docs at /docs); Ctrl-C or SIGTERM stops it", flush=True)
         while True:
             time.sleep(3600)
     except (KeyboardInterrupt, Stopped) as stop:

@@ -4,8 +4,10 @@ and its application builders (`build_app` is the Serve config's `import_path: ta
 Each request is read and checked (`talon.serve.requests`), cropped and cut into windows of `T` frames by the
 shared `PoseEstimator`; its model calls go through one `@serve.batch` queue, so windows of concurrent requests
 share a forward pass (up to `max_batch_clips` windows; `max_ongoing_requests` must be at least that, or the
-replica could never fill a batch). Auth: with `TALON_API_TOKEN` set in the replica's environment, `/v1/*` needs
-`Authorization: Bearer <token>`; `/healthz`, `/docs` and `/openapi.json` stay open (they reveal no model data).
+replica could never fill a batch). `WS /v1/stream` holds streaming sessions (`talon.serve.stream`) and `/ui` is
+a live viewer of them. Auth: with `TALON_API_TOKEN` set in the replica's environment, `/v1/*` needs
+`Authorization: Bearer <token>` (a stream may carry it in its opening message); `/healthz`, `/ui`, `/docs` and
+`/openapi.json` stay open (they reveal no model data).
 """
 
 import asyncio
@@ -13,13 +15,14 @@ import hmac
 import logging
 import math
 import os
+from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
 import torch
-from fastapi import Depends, Request
+from fastapi import Depends, Request, WebSocket
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import JSONResponse
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi_offline import FastAPIOffline
 from ray import serve
@@ -30,9 +33,11 @@ from talon.inference import ModelOutput, PoseEstimate, PoseEstimator
 from talon.model_source import resolve_model
 from talon.serve.options import ServeOptions
 from talon.serve.requests import Limits, RequestError, parse_pose_request
-from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseResponse
+from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseResponse, frame_pose_body
+from talon.serve.stream import StreamHub, StreamLimits
 
 logger = logging.getLogger("ray.serve")
+UI = Path(__file__).parent / "ui"  # the live viewer: static HTML and JS, no build step
 TOKEN_ENV = "TALON_API_TOKEN"
 # The scheme OpenAPI documents; without a token (or with another scheme) the route sees None and answers 401.
 Bearer = Annotated[HTTPAuthorizationCredentials | None,
@@ -80,10 +85,7 @@ def _clip_count(items: list[np.ndarray]) -> int:
 
 def response_body(estimate: PoseEstimate, model: dict, decode_s: float) -> dict:
     """The JSON body of a pose response (`PoseResponse`)."""
-    frames = [{"q": p.q.tolist(), "t": p.t.tolist(),
-               "keypoints": np.column_stack([p.keypoints_px, p.confidence]).tolist(),
-               "reprojection_error_px": p.reprojection_error_px if math.isfinite(p.reprojection_error_px) else None,
-               "pnp_ok": bool(p.ok)} for p in estimate.poses]
+    frames = [frame_pose_body(p) for p in estimate.poses]
     timings = {"decode": decode_s, **estimate.timings}
     return {"model": model, "frames": frames, "timings_ms": {k: 1000.0 * v for k, v in timings.items()}}
 
@@ -109,6 +111,10 @@ class PoseService:
         self.limits = Limits(self.options.max_frames, int(self.options.max_payload_mb * 1e6))
         self.token = os.environ.get(TOKEN_ENV) or None
         self.model_ref = {"name": self.source.name, "version": self.source.version, "uri": self.source.uri}
+        o = self.options
+        self.streams = StreamHub(self.estimator, StreamLimits(int(o.stream_max_frame_mb * 1e6), o.stream_max_frames,
+                                                              o.stream_idle_s, o.stream_max_sessions),
+                                 self.token, self.model_ref)
         warm = self.estimator.warm_up()
         self.estimator.self_check()
         logger.info("TALON model %s (version %s) from %s ready on %s (%s); warm-up %.2f s, auth %s", self.source.name,
@@ -160,10 +166,27 @@ class PoseService:
                 "max_payload_bytes": self.limits.max_payload_bytes,
                 "crop_without_boxes": "full" if cfg.data.crop == "full" else "two-pass"}
 
+    @app.websocket("/v1/stream")
+    async def stream(self, websocket: WebSocket) -> None:
+        """A streaming pose session (`talon.serve.stream`): an opening JSON message, then frames, each answered
+        with its pose from the causal window of the last T frames."""
+        await self.streams.serve(websocket)
+
+    @app.get("/ui", include_in_schema=False)
+    async def viewer(self) -> FileResponse:
+        """The live viewer page (open: static files; the API calls it makes carry the user's token)."""
+        return FileResponse(UI / "index.html", media_type="text/html")
+
+    @app.get("/ui/viewer.js", include_in_schema=False)
+    async def viewer_script(self) -> FileResponse:
+        return FileResponse(UI / "viewer.js", media_type="text/javascript")
+
     @app.get("/healthz")
     async def healthz(self) -> dict:
-        """Liveness and readiness (open without a token): the replica is up and its model ran at start-up."""
-        return {"status": "ok", "model": self.model_ref, "replica": serve.get_replica_context().replica_id.unique_id}
+        """Liveness and readiness (open without a token): the replica is up and its model ran at start-up;
+        `streams` counts the stream sessions it holds now."""
+        return {"status": "ok", "model": self.model_ref, "replica": serve.get_replica_context().replica_id.unique_id,
+                "streams": len(self.streams.sessions)}
 
 
 def pose_app(options: ServeOptions, runtime_env: dict[str, Any] | None = None) -> Application:

@@ -32,6 +32,11 @@ class ServeOptions(BaseModel):
     cpus_per_replica: float = Field(default=1.0, gt=0)
     torch_threads: int | None = Field(default=None, ge=1, description="default: cpus_per_replica, at least 1")
     health_check_period_s: float = Field(default=10.0, gt=0)
+    stream_max_frame_mb: float = Field(default=5.0, gt=0, description="bytes per stream frame, in MB (10^6)")
+    stream_max_frames: int = Field(default=100_000, ge=1, description="frames per stream session")
+    stream_idle_s: float = Field(default=30.0, gt=0, description="a stream with no message for this long is "
+                                 "closed")
+    stream_max_sessions: int = Field(default=8, ge=1, description="stream sessions per replica")
 
     @model_validator(mode="after")
     def _capacity(self) -> ServeOptions:

@@ -103,7 +103,8 @@ def decode_image(data: bytes, field: str, camera: Camera) -> np.ndarray:
         raise RequestError.one(400, field, f"cannot decode the image: {err}") from err
 
 
-def _b64(text: str, field: str) -> bytes:
+def b64_bytes(text: str, field: str) -> bytes:
+    """Base64 text (a `data:` URL prefix allowed) -> bytes, or a 400 naming `field`."""
     if text.startswith("data:"):
         text = text.partition(",")[2]
     try:
@@ -145,7 +146,7 @@ def parse_json(body: bytes, limits: Limits) -> PoseInput:
         raise RequestError.from_validation(err) from err
     if len(req.frames) > limits.max_frames:  # before decoding any base64
         raise RequestError.one(422, "frames", f"{len(req.frames)} frames, at most {limits.max_frames} per request")
-    frames = [_b64(text, f"frames[{i}]") for i, text in enumerate(req.frames)]
+    frames = [b64_bytes(text, f"frames[{i}]") for i, text in enumerate(req.frames)]
     return _pose_input(frames, req.camera.camera, req.boxes, limits)
 
 

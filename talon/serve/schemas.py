@@ -6,11 +6,15 @@ quaternion scalar-last `(x, y, z, w)`, `w >= 0`, and the translation in metres.
 
 from __future__ import annotations
 
-from typing import Annotated
+import math
+from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 from talon.geometry.camera import Camera, CameraError
+from talon.model.pose import FramePose
+from talon.online import MIN_CONFIDENCE
 
 MAX_IMAGE_SIDE = 16384  # pixels; larger cameras are refused before any image is decoded
 
@@ -66,6 +70,14 @@ class FramePoseOut(BaseModel):
     pnp_ok: bool
 
 
+def frame_pose_body(pose: FramePose) -> dict:
+    """The `FramePoseOut` fields of one recovered pose, as JSON values."""
+    error = pose.reprojection_error_px
+    return {"q": pose.q.tolist(), "t": pose.t.tolist(),
+            "keypoints": np.column_stack([pose.keypoints_px, pose.confidence]).tolist(),
+            "reprojection_error_px": error if math.isfinite(error) else None, "pnp_ok": bool(pose.ok)}
+
+
 class ModelRef(BaseModel):
     name: str
     version: str | None
@@ -106,3 +118,58 @@ class Problem(BaseModel):
 
 class ErrorResponse(BaseModel):
     detail: list[Problem]
+
+
+class StreamOptions(BaseModel):
+    """Options of one streaming session."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    cache: bool = Field(default=True, description="reuse each frame's prefix tokens in the next T - 1 windows "
+                        "(same poses to float rounding; off runs the whole network on every window)")
+    track: bool = Field(default=True, description="crop each frame around the previous poses' reprojected box; "
+                        "off detects every frame on the full frame")
+    min_confidence: float = Field(default=MIN_CONFIDENCE, ge=0.0, le=1.0, description="mean keypoint confidence "
+                                  "below which a tracked frame is detected again on the full frame")
+
+
+class StreamOpen(BaseModel):
+    """The opening message of `WS /v1/stream` (JSON text)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    camera: CameraIn
+    box: Box | None = Field(default=None, description="box around the spacecraft in the first frame; without it "
+                            "the first frame is detected on the full frame")
+    token: str | None = Field(default=None, description="the bearer token, for clients (browsers) that cannot "
+                              "send an Authorization header on a WebSocket")
+    options: StreamOptions = StreamOptions()
+
+
+class StreamFrame(BaseModel):
+    """A frame sent as JSON text (a binary message holds the image file itself)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    frame: str = Field(description="base64 PNG or JPEG of the camera's size (a `data:` URL prefix is allowed)")
+    box: Box | None = Field(default=None, description="box around the spacecraft in this frame, if known")
+
+
+class StreamPose(FramePoseOut):
+    """The answer to one frame."""
+
+    type: Literal["pose"]
+    index: int = Field(description="0-based index of the frame in the session")
+    crop: list[float] = Field(description="the crop the frame was seen through: scale, offset x, offset y "
+                              "(original -> crop pixels)")
+    crop_source: str = Field(description="box (given), track (previous poses), detect (full-frame pass) or full "
+                             "(a model trained on full frames)")
+    timings_ms: dict[str, float]
+
+
+class StreamError(BaseModel):
+    """A frame that could not be answered; the session goes on."""
+
+    type: Literal["error"]
+    index: int = Field(description="the index the frame would have had")
+    error: str = Field(description="the field and the problem")

@@ -15,111 +15,22 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
+from serving import MAX_FRAMES, MAX_PAYLOAD_MB, TOKEN, Clip, T, png
 
-from talon.config import load_config
-from talon.data.formats import read_dataset
-from talon.geometry.camera import Camera
 from talon.inference import PoseEstimator
 from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.serve.requests import decode_image
-from talon.train.driver import TrainJob, fit, start_tracking
 from talon.train.head import free_port
 
 pytestmark = pytest.mark.integration
-T = 4  # the tiny preset's clip length
-TOKEN = "serve-test-token"
-MAX_FRAMES = 12
-MAX_PAYLOAD_MB = 2.0
-
-
-@dataclass(frozen=True)
-class Trained:
-    checkpoint: Path
-    tracking_uri: str
-    version: str
-
-
-@dataclass(frozen=True)
-class Clip:
-    """Encoded frames (the dataset's JPEG files), their camera and true boxes."""
-
-    frames: list[bytes]
-    camera: Camera
-    boxes: np.ndarray
-
-    def camera_json(self) -> dict:
-        c = self.camera
-        return {"K": c.K.tolist(), "dist": c.dist.tolist(), "width": c.width, "height": c.height}
-
-    def payload(self, boxes: bool = True, frames: slice = slice(None)) -> dict:
-        body = {"frames": [base64.b64encode(f).decode() for f in self.frames[frames]], "camera": self.camera_json()}
-        if boxes:
-            body["boxes"] = self.boxes[frames].tolist()
-        return body
-
-
-def png(jpeg: bytes) -> bytes:
-    out = io.BytesIO()
-    Image.open(io.BytesIO(jpeg)).save(out, format="PNG")
-    return out.getvalue()
-
-
-@pytest.fixture(scope="module")
-def trained(mlflow_server, tiny_dataset, tmp_path_factory) -> Trained:
-    """One epoch of the tiny preset on 1 worker, registered as `models:/talon@champion` on the MLflow server."""
-    cfg = load_config("tiny_cpu", ["optim.epochs=1", "optim.warmup_epochs=0", "train.num_workers=1"])
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
-        job = TrainJob(cfg=cfg, workdir=tmp_path_factory.mktemp("serve-train"), data=tiny_dataset, format="spades",
-                       run_name="serve-model", register_alias="champion")
-        store, run_id = start_tracking(job)
-        outcome = fit(job, store, run_id)
-        version = store.client().get_model_version_by_alias("talon", "champion").version
-    return Trained(checkpoint=outcome.best_checkpoint, tracking_uri=mlflow_server.uri, version=str(version))
-
-
-@pytest.fixture(scope="module")
-def clip(tiny_dataset) -> Clip:
-    seq = read_dataset(tiny_dataset, "spades", "train").sequences[0]
-    frames = seq.frames[:MAX_FRAMES]
-    return Clip(frames=[f.image.read_bytes() for f in frames], camera=seq.camera,
-                boxes=np.array([f.bbox for f in frames]))
-
-
-@dataclass(frozen=True)
-class Service:
-    url: str  # the open application (no token), models:/talon@champion
-    secure: str  # the same model from its checkpoint folder, TALON_API_TOKEN set
-
-
-@pytest.fixture(scope="module")
-def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
-    from ray import serve
-
-    port = free_port()
-    serve.start(http_options={"host": "127.0.0.1", "port": port})
-    cache = str(tmp_path_factory.mktemp("model-cache"))
-    common = {"max_frames": MAX_FRAMES, "max_payload_mb": MAX_PAYLOAD_MB, "max_batch_clips": 8,
-              "max_ongoing_requests": 16, "cpus_per_replica": 1, "cache_dir": cache}
-    try:
-        serve.run(pose_app(ServeOptions(model="models:/talon@champion", tracking_uri=trained.tracking_uri, **common),
-                           runtime_env={"env_vars": {"TALON_API_TOKEN": ""}}), name="talon", route_prefix="/")
-        serve.run(pose_app(ServeOptions(model=str(trained.checkpoint), **common),
-                           runtime_env={"env_vars": {"TALON_API_TOKEN": TOKEN}}), name="secure",
-                  route_prefix="/secure")
-        yield Service(url=f"http://127.0.0.1:{port}", secure=f"http://127.0.0.1:{port}/secure")
-    finally:
-        serve.shutdown()
 
 
 @pytest.fixture(scope="module")
@@ -140,11 +51,6 @@ def onnx_url(service, trained, tiny_dataset, tmp_path_factory) -> str:
                            max_batch_clips=8, cpus_per_replica=1)
     serve.run(pose_app(options, runtime_env={"env_vars": {"TALON_API_TOKEN": ""}}), name="onnx", route_prefix="/onnx")
     return f"{service.url}/onnx"
-
-
-@pytest.fixture(scope="module")
-def local(trained) -> PoseEstimator:
-    return PoseEstimator.from_checkpoint(trained.checkpoint)
 
 
 def _in_process(local: PoseEstimator, clip: Clip, frames: slice, boxes: bool) -> list:

@@ -1,0 +1,204 @@
+"""Streaming figures (`WS /v1/stream`): the token cache's speed-up against its ideal, one frame's cost in process
+(prefix + suffix + PnP), and N concurrent streams at a frame rate from loopback on Ray Serve (per-frame latency
+p50 / p99, frames late, errors, and the replica's own per-frame time against the in-process cost).
+
+Cache speed-up: per frame, the uncached session runs all `n` blocks on `T` frames and the cached one the first
+`n - L` blocks on one frame plus the last `L` on `T`, so the ideal ratio in block-frames is
+`T n / ((n - L) + T L)`; the decoder, DSNT and PnP are outside it. Measured on `talon.online.OnlineSession`, the
+code the stream runs, as the median seconds per frame in steady state (the window full).
+
+Models have RANDOM weights (the architecture sets the cost); frames are synthetic JPEGs (procedural spacecraft)
+with the first frame's true box, then tracked.
+
+    python benchmarks/stream_load.py                    # cache: tiny, ViT-S/16 L=2 and 8 at 512; load: tiny, 4 x 10 fps
+    python benchmarks/stream_load.py --streams 8 --fps 5 --seconds 60
+    python benchmarks/stream_load.py --cache-presets tiny --vits-size 224
+    python benchmarks/stream_load.py --smoke-test       # small frames, a few seconds of load
+
+Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds 127.0.0.1 on a free port.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+from _timing import median_seconds
+
+from talon.client import StreamClient
+from talon.config import load_config
+from talon.data.formats import read_dataset
+from talon.data.synthetic import SynthConfig, generate
+from talon.inference import PoseEstimator
+from talon.model.pose import recover_poses
+from talon.model_source import random_init_checkpoint
+from talon.online import OnlineSession
+from talon.precision import describe
+from talon.serve.requests import decode_image
+from talon.train.head import free_port
+
+CACHE_CELLS = {"tiny": ("tiny_cpu", {}), "vits16-L2": ("vits16_paper", {"model.adapter.depth": 2}),
+               "vits16-L8": ("vits16_paper", {"model.adapter.depth": 8})}
+
+
+def _camera_json(camera) -> dict:
+    return {"K": camera.K.tolist(), "dist": camera.dist.tolist(), "width": camera.width, "height": camera.height}
+
+
+def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: np.ndarray, repeats: int
+               ) -> dict[str, float]:
+    """Median seconds of one steady-state frame, in process: the session with and without the cache, and the
+    cached frame's parts (one frame's prefix, the window's suffix, PnP)."""
+    out = {}
+    for cache in (True, False):
+        session = OnlineSession(estimator, camera, cache=cache, track=False)
+        for image in images[: estimator.clip_len]:  # fill the window
+            session.push(image, box)
+        frames = iter(range(10**9))
+        out["cached" if cache else "uncached"] = median_seconds(
+            lambda s=session, f=frames: s.push(images[next(f) % len(images)], box), repeats, 1)
+    session = OnlineSession(estimator, camera, track=False)
+    for image in images[: estimator.clip_len]:
+        session.push(image, box)
+    seen = list(session.window)
+    x = estimator.model_input(seen[-1].crop.warp(images[0])[None, None])
+    split = session.split
+    assert split is not None
+    tokens = torch.cat([s.tokens for s in seen], dim=1)  # (1, T, L, D)
+    window = split.suffix(tokens)
+    out["prefix"] = median_seconds(lambda: split.prefix(x), repeats, 1)
+    out["suffix"] = median_seconds(lambda: split.suffix(tokens), repeats, 1)
+    out["pnp"] = median_seconds(lambda: recover_poses(window.coords[0, -1:], [seen[-1].crop], camera,
+                                                      estimator.keypoints.points, window.confidence[0, -1:]),
+                                repeats, 1)
+    return out
+
+
+def cache_table(names: list[str], root: Path, work: Path, vits_size: int, repeats: int) -> None:
+    ds = read_dataset(root, "spades", "train")
+    seq = ds.sequences[0]
+    images = [decode_image(f.image.read_bytes(), "frame", seq.camera) for f in seq.frames]
+    box = np.asarray(seq.frames[0].bbox)
+    print(f"{'cell':<11}{'S':>5}{'T':>3}{'n':>4}{'L':>3}  {'uncached':>9}{'cached':>9}{'speed-up':>9}{'ideal':>7}"
+          f"{'of ideal':>9}  {'prefix':>8}{'suffix':>8}{'pnp':>7}  (s per frame, median of {repeats})")
+    for name in names:
+        preset, overrides = CACHE_CELLS[name]
+        overrides = {**overrides, **({"data.image_size": vits_size} if preset == "vits16_paper" else {})}
+        cfg = load_config(preset, overrides)
+        folder = random_init_checkpoint(work / f"{name}-checkpoint", cfg, ds.keypoints)
+        estimator = PoseEstimator.from_checkpoint(folder)
+        cost = frame_cost(estimator, images, seq.camera, box, repeats)
+        t, n, depth = cfg.data.clip_len, cfg.model.backbone.depth, cfg.model.adapter.depth
+        ideal = t * n / ((n - depth) + t * depth)
+        speedup = cost["uncached"] / cost["cached"]
+        print(f"{name:<11}{cfg.data.image_size:>5}{t:>3}{n:>4}{depth:>3}  {cost['uncached']:>9.4f}"
+              f"{cost['cached']:>9.4f}{speedup:>8.2f}x{ideal:>6.2f}x{speedup / ideal:>8.0%}  {cost['prefix']:>8.4f}"
+              f"{cost['suffix']:>8.4f}{cost['pnp']:>7.4f}", flush=True)
+
+
+def one_stream(url: str, camera: dict, frames: list[bytes], box: list[float], fps: float, seconds: float
+               ) -> dict[str, list]:
+    """Send frames at `fps` for `seconds` (each after the previous answer): latencies (s), frames sent late
+    (their slot had passed), errors, and the replica's own milliseconds per frame."""
+    latencies, late, errors, server = [], 0, [], []
+    with StreamClient(url, camera, box=box) as stream:
+        start = time.perf_counter()
+        i = 0
+        while time.perf_counter() - start < seconds:
+            slot = start + i / fps
+            wait = slot - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            else:
+                late += 1
+            sent = time.perf_counter()
+            answer = stream.send(frames[i % len(frames)])
+            latencies.append(time.perf_counter() - sent)
+            if answer["type"] == "error":
+                errors.append(answer["error"])
+            else:
+                server.append(sum(answer["timings_ms"].values()))
+            i += 1
+    return {"latencies": latencies, "late": [late], "errors": errors, "server": server}
+
+
+def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
+    from ray import serve
+
+    from talon.serve import pose_app
+    from talon.serve.options import ServeOptions
+
+    cfg = load_config("tiny_cpu")
+    ds = read_dataset(root, "spades", "train")
+    seq = ds.sequences[0]
+    frames = [f.image.read_bytes() for f in seq.frames]
+    folder = random_init_checkpoint(work / "load-checkpoint", cfg, ds.keypoints)
+    torch.set_num_threads(int(args.cpus))
+    estimator = PoseEstimator.from_checkpoint(folder)
+    images = [decode_image(f, "frame", seq.camera) for f in frames]
+    cost = frame_cost(estimator, images, seq.camera, np.asarray(seq.frames[0].bbox), args.repeats)
+    reference = cost["prefix"] + cost["suffix"] + cost["pnp"]
+    options = ServeOptions(model=str(folder), cpus_per_replica=args.cpus, stream_max_sessions=max(8, args.streams))
+    serve.run(pose_app(options), name="stream", route_prefix="/")
+    url = f"http://127.0.0.1:{port}"
+    camera, box = _camera_json(seq.camera), list(map(float, seq.frames[0].bbox))
+    with ThreadPoolExecutor(args.streams) as pool:
+        parts = list(pool.map(lambda _: one_stream(url, camera, frames, box, args.fps, args.seconds),
+                              range(args.streams)))
+    serve.delete("stream")
+    latencies = np.array([x for p in parts for x in p["latencies"]]) * 1000
+    server = [x for p in parts for x in p["server"]]
+    errors = [e for p in parts for e in p["errors"]]
+    p50, p99 = np.percentile(latencies, [50, 99])
+    print(f"load: {args.streams} streams x {args.fps:g} fps for {args.seconds:g} s, tiny preset (RANDOM weights), "
+          f"{seq.camera.width}x{seq.camera.height} JPEGs, one replica of {args.cpus:g} CPUs", flush=True)
+    print(f"  {len(latencies)} frames answered, {len(errors)} errors, {sum(p['late'][0] for p in parts)} sent late "
+          f"(their slot had passed); per-frame latency p50 {p50:.1f} ms, p99 {p99:.1f} ms", flush=True)
+    replica = statistics.median(server)
+    print(f"  replica per frame (decode + crop + prefix + model + pnp, median) {replica:.1f} ms; in-process one "
+          f"frame's prefix + suffix + PnP {1000 * reference:.1f} ms; ratio {replica / 1000 / reference:.2f} "
+          "(target <= 1.2)", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cache-presets", nargs="*", default=list(CACHE_CELLS), choices=sorted(CACHE_CELLS))
+    parser.add_argument("--vits-size", type=int, default=512, help="crop side of the ViT-S/16 cells")
+    parser.add_argument("--streams", type=int, default=4)
+    parser.add_argument("--fps", type=float, default=10.0)
+    parser.add_argument("--seconds", type=float, default=30.0, help="how long each stream sends")
+    parser.add_argument("--cpus", type=float, default=2.0, help="CPUs (and torch threads) of the one replica")
+    parser.add_argument("--repeats", type=int, default=7, help="repeats of each in-process median")
+    parser.add_argument("--smoke-test", action="store_true", help="tiny only, small frames, 3 s of 2 streams")
+    args = parser.parse_args()
+    width, height = 1280, 720
+    if args.smoke_test:
+        args.cache_presets, args.streams, args.seconds, args.repeats, args.cpus = ["tiny"], 2, 3.0, 3, 1.0
+        width, height = 320, 180
+
+    from ray import serve
+
+    from talon.train.session import connect
+
+    print(describe("auto", torch.device("cpu")), f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    with tempfile.TemporaryDirectory() as tmp:
+        root = generate(Path(tmp) / "data", SynthConfig(format="spades", sequences=3, frames=12, width=width,
+                                                        height=height, seed=0), progress=False)
+        cache_table(args.cache_presets, root, Path(tmp), args.vits_size, args.repeats)
+        connect()
+        port = free_port()
+        serve.start(http_options={"host": "127.0.0.1", "port": port})
+        try:
+            load(root, Path(tmp), args, port)
+        finally:
+            serve.shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""The pose service the HTTP and stream tests share, started once for this folder on the session's Ray: `/`
+without auth from `models:/talon@champion` on the MLflow server, `/secure` with `TALON_API_TOKEN` set from the
+checkpoint folder. Both serve one tiny model trained for an epoch."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from serving import MAX_FRAMES, MAX_PAYLOAD_MB, STREAM_LIMITS, TOKEN, Clip, Service, Trained
+
+from talon.config import load_config
+from talon.data.formats import read_dataset
+from talon.inference import PoseEstimator
+from talon.serve import pose_app
+from talon.serve.options import ServeOptions
+from talon.train.driver import TrainJob, fit, start_tracking
+from talon.train.head import free_port
+
+
+@pytest.fixture(scope="package")
+def trained(mlflow_server, tiny_dataset, tmp_path_factory) -> Trained:
+    """One epoch of the tiny preset on 1 worker, registered as `models:/talon@champion` on the MLflow server."""
+    cfg = load_config("tiny_cpu", ["optim.epochs=1", "optim.warmup_epochs=0", "train.num_workers=1"])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
+        job = TrainJob(cfg=cfg, workdir=tmp_path_factory.mktemp("serve-train"), data=tiny_dataset, format="spades",
+                       run_name="serve-model", register_alias="champion")
+        store, run_id = start_tracking(job)
+        outcome = fit(job, store, run_id)
+        version = store.client().get_model_version_by_alias("talon", "champion").version
+    return Trained(checkpoint=outcome.best_checkpoint, tracking_uri=mlflow_server.uri, version=str(version))
+
+
+@pytest.fixture(scope="package")
+def clip(tiny_dataset) -> Clip:
+    seq = read_dataset(tiny_dataset, "spades", "train").sequences[0]
+    frames = seq.frames[:MAX_FRAMES]
+    return Clip(frames=[f.image.read_bytes() for f in frames], camera=seq.camera,
+                boxes=np.array([f.bbox for f in frames]))
+
+
+@pytest.fixture(scope="package")
+def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
+    from ray import serve
+
+    port = free_port()
+    serve.start(http_options={"host": "127.0.0.1", "port": port})
+    cache = str(tmp_path_factory.mktemp("model-cache"))
+    common = {"max_frames": MAX_FRAMES, "max_payload_mb": MAX_PAYLOAD_MB, "max_batch_clips": 8,
+              "max_ongoing_requests": 16, "cpus_per_replica": 1, "cache_dir": cache, **STREAM_LIMITS}
+    try:
+        serve.run(pose_app(ServeOptions(model="models:/talon@champion", tracking_uri=trained.tracking_uri, **common),
+                           runtime_env={"env_vars": {"TALON_API_TOKEN": ""}}), name="talon", route_prefix="/")
+        serve.run(pose_app(ServeOptions(model=str(trained.checkpoint), **common),
+                           runtime_env={"env_vars": {"TALON_API_TOKEN": TOKEN}}), name="secure",
+                  route_prefix="/secure")
+        yield Service(url=f"http://127.0.0.1:{port}", secure=f"http://127.0.0.1:{port}/secure")
+    finally:
+        serve.shutdown()
+
+
+
+
+@pytest.fixture(scope="package")
+def local(trained) -> PoseEstimator:
+    return PoseEstimator.from_checkpoint(trained.checkpoint)

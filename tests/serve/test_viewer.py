@@ -1,0 +1,70 @@
+"""The `/ui` viewer in headless Chromium: it streams a picked folder of frames through `WS /v1/stream` and draws
+what the server answered (keypoints, the projected 3D box, translation and rotation plots)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from cdp import Browser
+from serving import T
+
+from talon.client import StreamClient
+from talon.geometry.box import box_corners
+from talon.geometry.camera import project
+from talon.geometry.rotations import quat_to_matrix
+
+pytestmark = pytest.mark.integration
+KEYPOINT_RGB = [0, 255, 102]  # the viewer's keypoint colour, #00ff66
+
+
+@pytest.fixture
+def browser():
+    b = Browser()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def test_the_viewer_streams_a_folder_and_draws_the_servers_poses(service, clip, local, browser, tmp_path):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, data in enumerate(clip.frames[: T + 4]):
+        (frames / f"{i:03d}.jpg").write_bytes(data)
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(clip.camera_json()))
+    with StreamClient(service.url, clip.camera_json()) as stream:  # what the server answers these frames
+        expected = [stream.send(p.read_bytes()) for p in sorted(frames.iterdir())]
+
+    browser.open(f"{service.url}/ui")
+    browser.set_files("#files", sorted(frames.iterdir()))
+    browser.set_files("#camera", [camera])
+    browser.evaluate("document.getElementById('start').click()")
+    browser.wait_for("window.talonViewer.done", timeout=180)
+    state = browser.evaluate("JSON.stringify(window.talonViewer)")
+    state = json.loads(state)
+    assert state["error"] is None, state["error"]
+    assert [p["index"] for p in state["poses"]] == list(range(len(expected)))
+
+    lo, hi = local.keypoints.points.min(0), local.keypoints.points.max(0)
+    corners = box_corners(lo, hi)
+    for got, want, drawn, t, angle in zip(state["poses"], expected, state["drawn"], state["plot"]["t"],
+                                          state["plot"]["angle"], strict=True):
+        np.testing.assert_allclose(np.array(got["keypoints"]), np.array(want["keypoints"]), atol=1e-3)
+        np.testing.assert_allclose(np.array(drawn["keypoints"]), np.array(got["keypoints"])[:, :2], atol=1e-9)
+        if got["pnp_ok"]:
+            box = project(corners, quat_to_matrix(np.array(got["q"])), np.array(got["t"]), clip.camera)
+            np.testing.assert_allclose(np.array(drawn["box"]), box, atol=1e-6)
+            np.testing.assert_allclose(t, got["t"], atol=1e-12)
+            assert angle == pytest.approx(np.degrees(2 * np.arccos(min(1.0, abs(got["q"][3])))), abs=1e-9)
+    # The last frame is on the canvas with its keypoints drawn over it.
+    inside = [(u, v) for u, v, _ in state["poses"][-1]["keypoints"]
+              if 4 <= u < clip.camera.width - 4 and 4 <= v < clip.camera.height - 4]
+    assert inside
+    colours = browser.evaluate(
+        "JSON.stringify(" + json.dumps([[round(u), round(v)] for u, v in inside]) + ".map(([u, v]) => Array.from("
+        "document.getElementById('frame').getContext('2d').getImageData(u, v, 1, 1).data.slice(0, 3))))")
+    hits = [c == KEYPOINT_RGB for c in json.loads(colours)]
+    assert sum(hits) >= 0.8 * len(hits), json.loads(colours)
