@@ -15,7 +15,7 @@ from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
 from talon.evaluate import CROP_MODES
-from talon.evaluate.predict import CropSpec, KeypointSource, ModelKeypoints, predict_sequence
+from talon.evaluate.predict import CropSpec, FrameReader, KeypointSource, ModelKeypoints, predict_sequence
 from talon.geometry.crop import CropTransform
 from talon.inference import ModelOutput, PoseEstimator
 from talon.model_source import random_init_checkpoint
@@ -50,7 +50,7 @@ def run(preset: str, sequences: int, frames: int, size: tuple[int, int], threads
             passes = windows = 0
             start = time.perf_counter()
             for seq in dataset.sequences:
-                source = Counted(ModelKeypoints(estimator, seq))
+                source = Counted(ModelKeypoints(estimator, FrameReader(seq)))
                 predict_sequence(seq, source, CropSpec.of(cfg.data), cfg.data.clip_len, dataset.keypoints.points,
                                  mode)
                 passes += source.passes

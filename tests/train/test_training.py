@@ -22,8 +22,8 @@ def _job(workdir: Path, data: Path, name: str, epochs: int = 2, **kwargs) -> Tra
     return TrainJob(cfg=cfg, workdir=workdir, data=data, format="spades", run_name=name, **kwargs)
 
 
-def _predict_local(source, dataset):
-    return predict_local(PoseEstimator.from_checkpoint(source.folder), dataset, "gt")
+def _predict_local(source, dataset, online):
+    return predict_local(PoseEstimator.from_checkpoint(source.folder), dataset, "gt", online)
 
 
 def _weights(folder: Path) -> dict[str, torch.Tensor]:
