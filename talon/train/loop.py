@@ -38,7 +38,8 @@ from talon.train.checkpoint import TrainState, load_training_state, save_checkpo
 from talon.train.optim import build_optimizer, build_scheduler
 
 RESOLVED_PRECISION_KEY = "optim.precision_resolved"
-PROGRESS_LINES = 10  # progress lines per training epoch (rank 0), besides the epoch's own line
+PROGRESS_LINES = 10  # progress lines per training epoch (rank 0), besides the epoch's own line, ...
+PROGRESS_EPOCH_S = 120.0  # ... in epochs expected to take longer than this
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
 
@@ -178,8 +179,9 @@ class Worker:
             self.state.step += 1
             for k, v in terms.as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
-            if self.rank == 0 and step % max(1, steps // PROGRESS_LINES) == 0 and step < steps:
-                seconds = time.perf_counter() - started
+            seconds = time.perf_counter() - started
+            if (self.rank == 0 and step % max(1, steps // PROGRESS_LINES) == 0 and step < steps
+                    and seconds * steps / step > PROGRESS_EPOCH_S):
                 say(f"epoch {epoch}: step {step}/{steps}, train/loss={sums['loss'] / step:.4g}, "
                     f"{seconds / step:.3f} s/step, {seconds * (steps - step) / step / 60:.1f} min left in the epoch")
         elapsed = time.perf_counter() - started
