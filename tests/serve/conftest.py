@@ -4,6 +4,7 @@ checkpoint folder. Both serve one tiny model trained for an epoch."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -59,6 +60,19 @@ def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
         yield Service(url=f"http://127.0.0.1:{port}", secure=f"http://127.0.0.1:{port}/secure")
     finally:
         serve.shutdown()
+        _wait_for_the_controller_to_go()
+
+
+def _wait_for_the_controller_to_go(timeout: float = 120.0) -> None:
+    """`serve.shutdown` returns while the controller actor may still be dying; a later `serve.start` (the
+    serving benchmarks' smoke tests) that meets it fails, as it did once on a busy machine."""
+    import ray
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not any(a["name"] == "SERVE_CONTROLLER_ACTOR" for a in ray.util.list_named_actors(all_namespaces=True)):
+            return
+        time.sleep(0.5)
 
 
 
