@@ -59,8 +59,6 @@ def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
                   route_prefix="/secure")
         yield Service(url=f"http://127.0.0.1:{port}", secure=f"http://127.0.0.1:{port}/secure")
     finally:
-        for name in list(serve.status().applications):  # deleted one by one: a forced shutdown left the
-            serve.delete(name)  # controller's checkpoint behind, and the next Serve recovered dead apps
         serve.shutdown()
         _wait_for_the_controller_to_go()
 
