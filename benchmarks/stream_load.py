@@ -21,6 +21,7 @@ Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import tempfile
 import time
@@ -60,7 +61,7 @@ def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: 
         session = OnlineSession(estimator, camera, cache=cache, track=False)
         for image in images[: estimator.clip_len]:  # fill the window
             session.push(image, box)
-        frames = iter(range(10**9))
+        frames = itertools.count()
         out["cached" if cache else "uncached"] = median_seconds(
             lambda s=session, f=frames: s.push(images[next(f) % len(images)], box), repeats, 1)
     session = OnlineSession(estimator, camera, track=False)
