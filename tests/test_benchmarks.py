@@ -14,12 +14,15 @@ DEDICATED = {"model_step.py", "synth_speed.py"}
 # `_*.py` are helpers the scripts import (`_timing.py`), not scripts.
 SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py")
                  if p.name not in DEDICATED and not p.name.startswith("_"))
-RAY_SCRIPTS = {"data_pipeline.py", "serve_load.py", "stream_load.py", "train_throughput.py"}
+# These join the session's Ray. The Serve benchmarks start their own instead: a Serve controller is one per
+# cluster, and the serve tests' controller, still shutting down on a loaded machine, refused their deployment
+# ("Prefix / is being used by application 'talon'") once in CI.
+RAY_SCRIPTS = {"data_pipeline.py", "train_throughput.py"}
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
 def test_benchmark_smoke_test_prints_figures(script, request):
-    env = {**os.environ}
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     if script.name in RAY_SCRIPTS:
         env["RAY_ADDRESS"] = request.getfixturevalue("ray_head").address  # join the session's Ray
     done = subprocess.run([sys.executable, str(script), "--smoke-test"], capture_output=True, text=True,
