@@ -46,7 +46,7 @@ def _shard(args: argparse.Namespace) -> int:
     from talon.data.shards import ShardSpec, write_shards
 
     ds = read_dataset(args.data, args.format, args.split)
-    manifest = write_shards(ds, Path(args.out), ShardSpec(size=args.size, crop=args.crop, margin=args.margin),
+    manifest = write_shards(ds, args.out, ShardSpec(size=args.size, crop=args.crop, margin=args.margin),
                             workers=args.workers)
     print(f"{args.out}: {manifest['frames']} frames of {manifest['sequences']} sequences, "
           f"{manifest['crop']} crops at {manifest['size']}x{manifest['size']}")
@@ -117,7 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="dataset root folder")
     p.add_argument("--format", required=True, choices=FORMATS)
     p.add_argument("--split", default="train")
-    p.add_argument("--out", required=True, help="shard folder to create (reused when the inputs match)")
+    p.add_argument("--out", required=True, help="shard folder or object-store URI (s3://bucket/prefix) to create "
+                   "(reused when the inputs match)")
     p.add_argument("--size", type=int, default=512, help="crop side S in pixels")
     p.add_argument("--crop", choices=("bbox", "full"), default="bbox")
     p.add_argument("--margin", type=float, default=0.15, help="box margin on each side, fraction of its side")

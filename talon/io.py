@@ -8,6 +8,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +53,21 @@ def read_json(path: str | Path, error: type[Exception] = ValueError, what: str =
         raise error(f"{path}: {what} not found") from err
     except json.JSONDecodeError as err:
         raise error(f"{path}: {what} is not valid JSON: {err}") from err
+
+
+@contextmanager
+def staged_dir(dest: str | Path) -> Iterator[Path]:
+    """A new temporary folder beside `dest` to fill: once the block ends it replaces `dest` (`replace_dir`); on an
+    error it is removed. Either way `dest` is never half-written."""
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}."))
+    try:
+        yield tmp
+        replace_dir(tmp, dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def replace_dir(finished: Path, dest: Path) -> Path:

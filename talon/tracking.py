@@ -127,10 +127,58 @@ def log_params(store: Store, run_id: str, params: Mapping[str, Any]) -> None:
         client.log_batch(run_id, params=items[i:i + BATCH])
 
 
-def log_metrics(store: Store, run_id: str, metrics: Mapping[str, float], step: int) -> None:
-    now = int(time.time() * 1000)
+def log_metrics(store: Store, run_id: str, metrics: Mapping[str, float], step: int,
+                timestamp_ms: int | None = None) -> None:
+    """Log `metrics` at `step`. A retry with the same `timestamp_ms` counts nothing twice: MLflow's SQL store keys
+    a metric by (run, key, step, timestamp, value) and drops an exact repeat."""
+    now = int(time.time() * 1000) if timestamp_ms is None else timestamp_ms
     items = [Metric(k, float(v), now, step) for k, v in metrics.items()]
     store.client().log_batch(run_id, metrics=items)
+
+
+def log_missing_metrics(store: Store, run_id: str, history: list[dict[str, float]], step_key: str = "epoch") -> int:
+    """Log each value of `history` (one row per step, `step_key` naming the step) that the run does not hold
+    yet, such as those reported while the tracking server was down; returns how many were logged."""
+    client = store.client()
+    keys = {k for row in history for k in row if k != step_key}
+    have = {k: {m.step for m in client.get_metric_history(run_id, k)} for k in keys}
+    logged = 0
+    for row in history:
+        step = int(row[step_key])
+        missing = {k: v for k, v in row.items() if k != step_key and step not in have[k]}
+        if missing:
+            log_metrics(store, run_id, missing, step)
+            logged += len(missing)
+    return logged
+
+
+# What a call to an unreachable tracking server raises: the REST client wraps connection errors in
+# `MlflowException`; a local store's filesystem or database errors are `OSError`s.
+UNREACHABLE = (MlflowException, OSError)
+
+
+def wait_until_reachable(store: Store, run_id: str, timeout_s: float, poll_s: float = 5.0) -> None:
+    """Return once the tracking store answers for `run_id`, printing one line if it does not at first; after
+    `timeout_s` raise `TrackingUnavailable` naming the store."""
+    deadline = time.monotonic() + timeout_s
+    warned = False
+    while True:
+        try:
+            store.client().get_run(run_id)
+            return
+        except UNREACHABLE as err:
+            if time.monotonic() >= deadline:
+                raise TrackingUnavailable(f"MLflow tracking store {store.tracking_uri}: unreachable for "
+                                          f"{timeout_s:.0f} s ({err})") from err
+            if not warned:
+                print(f"MLflow tracking store {store.tracking_uri} unreachable; waiting up to {timeout_s:.0f} s "
+                      "for it to log the run's end", flush=True)
+                warned = True
+            time.sleep(poll_s)
+
+
+class TrackingUnavailable(RuntimeError):
+    """The tracking store stayed unreachable for longer than a run waits for it."""
 
 
 def set_tags(store: Store, run_id: str, tags: Mapping[str, str]) -> None:

@@ -1,8 +1,9 @@
 """Shared fixtures. Tests use tiny random models and generated data; nothing is downloaded.
 
 Integration fixtures start the real components on loopback, once per session: a Ray head (`ray start --head`,
-with its dashboard so `ray job submit` works) that in-process code joins with `ray.init(address=...)`, and an
-MLflow tracking server.
+with its dashboard so `ray job submit` works) that in-process code joins with `ray.init(address=...)`, an
+S3-compatible object store (moto in server mode) that the standard AWS variables name for the whole session, an
+MLflow tracking server, and for the cluster-storage tests PostgreSQL with an MLflow server on it.
 """
 
 from __future__ import annotations
@@ -11,14 +12,13 @@ import os
 import shutil
 import subprocess
 import sys
-import time
-import urllib.request
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
+from services import S3Server, start_mlflow, stop, wait_http
 
 from talon.train.head import Head, free_port, local_head
 
@@ -33,9 +33,32 @@ def rng() -> np.random.Generator:
 
 
 @pytest.fixture(scope="session")
-def ray_head(tmp_path_factory) -> Iterator[Head]:
+def s3(tmp_path_factory) -> Iterator[S3Server]:
+    """moto's S3 server on loopback with one bucket. `AWS_ENDPOINT_URL` and the keys are set in this process's
+    environment before the Ray head starts, so the head's workers inherit them as a cluster's nodes would."""
+    import boto3
+
+    port = free_port()
+    log = tmp_path_factory.mktemp("s3") / "moto.log"
+    proc = subprocess.Popen([str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
+                            stdout=open(log, "wb"), stderr=subprocess.STDOUT)
+    endpoint = f"http://127.0.0.1:{port}"
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in {"AWS_ENDPOINT_URL": endpoint, "AWS_ACCESS_KEY_ID": "talon-test",
+                           "AWS_SECRET_ACCESS_KEY": "talon-test", "AWS_DEFAULT_REGION": "us-east-1"}.items():
+            mp.setenv(key, value)
+        try:
+            wait_http(f"{endpoint}/moto-api/", timeout=120.0, proc=proc, log=log)
+            boto3.client("s3").create_bucket(Bucket="talon-test")
+            yield S3Server(endpoint=endpoint, bucket="talon-test")
+        finally:
+            stop(proc)
+
+
+@pytest.fixture(scope="session")
+def ray_head(s3, tmp_path_factory) -> Iterator[Head]:
     """A local Ray head for the whole session (`ray start --head`, dashboard for `ray job submit`); in-process
-    code is connected to it."""
+    code is connected to it. It starts after the S3 server so that its workers can reach the bucket."""
     import ray
 
     with local_head(temp_dir=tmp_path_factory.mktemp("ray")) as head:
@@ -57,20 +80,11 @@ def mlflow_server(tmp_path_factory) -> Iterator[MlflowServer]:
     """`mlflow server` on loopback with an SQLite store and served artifacts."""
     root = tmp_path_factory.mktemp("mlflow")
     port = free_port()
-    proc = subprocess.Popen(
-        [str(BIN / "mlflow"), "server", "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
-         "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}", "--artifacts-destination", str(root / "artifacts"),
-         "--allowed-hosts", f"127.0.0.1:{port},localhost:{port}"],
-        stdout=open(root / "server.log", "wb"), stderr=subprocess.STDOUT)
+    proc = start_mlflow(f"sqlite:///{root / 'mlflow.db'}", str(root / "artifacts"), port, root / "server.log")
     try:
-        wait_http(f"http://127.0.0.1:{port}/health", timeout=300.0)  # its imports took 100 s on a busy 2-core CPU
         yield MlflowServer(uri=f"http://127.0.0.1:{port}", root=root)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
 
 
 @pytest.fixture(scope="session")
@@ -103,17 +117,6 @@ def sharp_checkpoint(tiny_dataset, tmp_path_factory) -> Path:
     state["decoder.head.weight"] = state["decoder.head.weight"] * SHARPEN
     torch.save(state, folder / "model.pt")
     return folder
-
-
-def wait_http(url: str, timeout: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with urllib.request.urlopen(url, timeout=2):
-                return
-        except OSError:
-            time.sleep(0.5)
-    raise TimeoutError(f"{url} did not answer within {timeout} s")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

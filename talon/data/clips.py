@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 from talon.config import DataConfig
 from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
 from talon.geometry.crop import CropTransform, normalize, square_crop
+from talon.storage import join, open_location
 
 BLOCK_BYTES = 16 * 2**20  # pixels per Ray Data block of the clip stream (`clips_per_block`)
 
@@ -39,7 +40,7 @@ def _rng(*key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([abs(int(k)) for k in key]))
 
 
-def train_clips(folder: Path, clip_len: int, strides: tuple[int, ...], seed: int, epoch: int) -> list[dict]:
+def train_clips(folder: Path | str, clip_len: int, strides: tuple[int, ...], seed: int, epoch: int) -> list[dict]:
     """This epoch's training clips (shuffled); each `{clip_id, file, frames, counted}`."""
     manifest = read_manifest(folder)
     rng = _rng(seed, epoch, 1)
@@ -72,7 +73,7 @@ def clip_windows(n: int, clip_len: int) -> list[tuple[list[int], list[bool]]]:
     return windows
 
 
-def eval_clips(folder: Path, clip_len: int) -> list[dict]:
+def eval_clips(folder: Path | str, clip_len: int) -> list[dict]:
     """Consecutive windows covering every frame of every sequence exactly once (in `counted`)."""
     clips = []
     for entry in read_manifest(folder)["files"]:
@@ -111,7 +112,7 @@ class ClipLoader:
     """Ray Data `map_batches` callable: clip references -> pixels and labels, `(n, T, ...)` arrays."""
 
     def __init__(self, folder: str, augment: Augment | None = None, seed: int = 0) -> None:
-        self.folder = Path(folder)
+        self.folder = folder  # a path or an object-store URI
         manifest = read_manifest(self.folder)
         self.size = manifest["size"]
         # One string width for every batch: Ray Data cannot concatenate blocks whose sequence-id tensors differ
@@ -121,9 +122,10 @@ class ClipLoader:
         self.seed = seed
 
     def _rows(self, file: str, frames: list[int]) -> dict[str, np.ndarray]:
-        path = self.folder / file
+        path = join(self.folder, file)
         try:
-            pf = pq.ParquetFile(path)
+            fs, where = open_location(path)
+            pf = pq.ParquetFile(fs.open_input_file(where))
             groups = sorted({f // ROW_GROUP for f in frames})
             table = pf.read_row_groups(groups)
         except (OSError, ValueError) as err:
@@ -173,7 +175,7 @@ class ClipLoader:
         return {key: np.stack(values) for key, values in out.items()}
 
 
-def clips_per_block(folder: Path, clip_len: int) -> int:
+def clips_per_block(folder: Path | str, clip_len: int) -> int:
     """Clips per Ray Data block: about `BLOCK_BYTES` of pixels (2 clips of 8 frames at 512 px, 170 of 2 frames
     at 128 px). Ray Data pays a fixed cost per block on the consuming side (metadata, stats, object refs): with
     a few clips per block, a fast model at small crops spends nearly all its time waiting on that bookkeeping."""
@@ -181,7 +183,7 @@ def clips_per_block(folder: Path, clip_len: int) -> int:
     return max(1, BLOCK_BYTES // (clip_len * size * size * 3))
 
 
-def clip_dataset(folder: Path, clips: list[dict], augment: Augment | None = None, seed: int = 0,
+def clip_dataset(folder: Path | str, clips: list[dict], augment: Augment | None = None, seed: int = 0,
                  concurrency: int = 1, clips_per_task: int | None = None):
     """A Ray Data stream of loaded clips, in order (so a rank's batches are reproducible). `clips` may span
     several epochs (`epochs_of`): one stream for a whole run saves the pipeline start-up at every epoch.

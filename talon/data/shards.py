@@ -10,7 +10,9 @@ never samples outside the stored pixels; the margin keeps the spacecraft in view
 the full frame instead would need the 1280 x 720 image at training time, which is what shards exist to avoid.
 
 Atomicity: the shard folder is built under a temporary name and renamed into place; a finished folder holds a
-`manifest.json` whose `key` hashes the inputs, so a rerun with the same inputs reuses it.
+`manifest.json` whose `key` hashes the inputs, so a rerun with the same inputs reuses it. The shard folder may
+also be an object-store URI (`s3://bucket/shards/...`, `talon.storage`): the shards are built locally, then
+uploaded with the manifest last, so a reader who finds the manifest finds every file it lists.
 """
 
 from __future__ import annotations
@@ -26,13 +28,15 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
 from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
-from talon.io import atomic_write_json, file_sha256, read_json
+from talon.io import atomic_write_json, file_sha256
+from talon.storage import is_remote, join, open_location, read_bytes, upload_folder
 
 MANIFEST = "manifest.json"
 SHARD_VERSION = 2
@@ -119,10 +123,13 @@ def input_key(ds: Dataset, spec: ShardSpec) -> str:
     return h.hexdigest()
 
 
-def write_shards(ds: Dataset, out: Path, spec: ShardSpec, workers: int = 2) -> dict:
-    """Shard a dataset split into `out` (one Parquet file per sequence); returns the manifest."""
-    out = Path(out)
+def write_shards(ds: Dataset, out: Path | str, spec: ShardSpec, workers: int = 2) -> dict:
+    """Shard a dataset split into `out` (one Parquet file per sequence; a folder or an object-store URI);
+    returns the manifest."""
     key = input_key(ds, spec)
+    if is_remote(str(out)):
+        return _write_remote(ds, str(out), spec, key, workers)
+    out = Path(out)
     if (out / MANIFEST).is_file():
         manifest = read_manifest(out)
         if manifest["key"] == key:
@@ -142,9 +149,29 @@ def write_shards(ds: Dataset, out: Path, spec: ShardSpec, workers: int = 2) -> d
     return manifest
 
 
+def _write_remote(ds: Dataset, out: str, spec: ShardSpec, key: str, workers: int) -> dict:
+    """Reuse the shards at the URI `out` when its manifest matches; else build them locally and upload them."""
+    try:
+        manifest = read_manifest(out)
+    except ShardError:
+        manifest = None
+    if manifest is not None:
+        if manifest["key"] == key:
+            return manifest
+        raise ShardError(f"{out}: holds shards of other inputs (manifest key differs); choose another --out")
+    tmp = Path(tempfile.mkdtemp(prefix="talon-shards-"))
+    try:
+        manifest = _build(ds, spec, key, tmp / "shards", workers)
+        upload_folder(tmp / "shards", out, last=MANIFEST)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return manifest
+
+
 def _build(ds: Dataset, spec: ShardSpec, key: str, tmp: Path, workers: int) -> dict:
     """Write every sequence's shard and the manifest into the temporary folder `tmp`."""
     try:
+        tmp.mkdir(parents=True, exist_ok=True)
         k = len(ds.keypoints.names)
         jobs = [(seq, spec, k, tmp / f"{i:05d}-{seq.id}.parquet") for i, seq in enumerate(ds.sequences)]
         with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
@@ -171,9 +198,15 @@ def _build(ds: Dataset, spec: ShardSpec, key: str, tmp: Path, workers: int) -> d
     return manifest
 
 
-def read_manifest(folder: Path) -> dict:
-    path = Path(folder) / MANIFEST
-    manifest = read_json(path, ShardError, "shard manifest (run `talon shard` first)")
+def read_manifest(folder: Path | str) -> dict:
+    """The manifest of a shard folder or URI; a missing or malformed one raises `ShardError` naming it."""
+    path = join(folder, MANIFEST)
+    try:
+        manifest = json.loads(read_bytes(path))
+    except FileNotFoundError as err:
+        raise ShardError(f"{path}: shard manifest (run `talon shard` first) not found") from err
+    except json.JSONDecodeError as err:
+        raise ShardError(f"{path}: shard manifest is not valid JSON: {err}") from err
     if manifest.get("version") != SHARD_VERSION:
         raise ShardError(f"{path}: shard version {manifest.get('version')} is not {SHARD_VERSION}; reshard")
     return manifest
@@ -184,8 +217,18 @@ def keypoint_model(manifest: dict) -> KeypointModel:
     return KeypointModel(points=np.asarray(kp["keypoints_3d"]), names=tuple(kp["names"]), diameter=kp["diameter"])
 
 
-def shard_paths(folder: Path, verify: bool = False) -> list[Path]:
-    """The shard files of a folder in manifest order; `verify` checks each file's size and checksum."""
+def shard_paths(folder: Path | str, verify: bool = False) -> list[Path | str]:
+    """The shard files of a folder (as paths) or a URI (as URIs) in manifest order; `verify` checks each
+    file's checksum."""
+    if is_remote(str(folder)):
+        fs, root = open_location(folder)
+        for entry in read_manifest(folder)["files"]:
+            where = join(folder, entry["path"])
+            if fs.get_file_info(f"{root}/{entry['path']}").type != pafs.FileType.File:
+                raise ShardError(f"{where}: shard listed in the manifest is missing")
+            if verify and _stream_sha256(fs, f"{root}/{entry['path']}") != entry["sha256"]:
+                raise ShardError(f"{where}: checksum mismatch (corrupt or truncated shard)")
+        return [join(folder, entry["path"]) for entry in read_manifest(folder)["files"]]
     folder = Path(folder)
     paths = []
     for entry in read_manifest(folder)["files"]:
@@ -198,10 +241,20 @@ def shard_paths(folder: Path, verify: bool = False) -> list[Path]:
     return paths
 
 
-def read_shard(path: Path) -> pa.Table:
-    """One shard as an Arrow table; a corrupt or truncated file raises `ShardError` naming it."""
+def _stream_sha256(fs: pafs.FileSystem, path: str) -> str:
+    digest = hashlib.sha256()
+    with fs.open_input_stream(path) as stream:
+        while chunk := stream.read(1 << 20):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def read_shard(path: Path | str) -> pa.Table:
+    """One shard (a path or a URI) as an Arrow table; a corrupt or truncated file raises `ShardError` naming
+    it."""
     try:
-        return pq.read_table(path)
+        fs, where = open_location(path)
+        return pq.read_table(where, filesystem=fs)
     except (pa.ArrowInvalid, OSError) as err:
         raise ShardError(f"{path}: cannot read shard: {err}") from err
 

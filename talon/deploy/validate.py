@@ -4,7 +4,9 @@ Every `*.yaml` file must parse. Each document is checked against its schema, str
 wrong type or a missing required field is an error): `ray.io` kinds against KubeRay's CRDs (`crds`), built-in
 kinds against the Kubernetes OpenAPI schemas bundled in `kubernetes-validate` (its `-strict` variants, for
 `KUBERNETES_VERSION`; it reports the first error of a document), then against the project's rules (`checks`).
-`kustomization.yaml` must list exactly the other manifests of the folder. A problem reads
+`kustomization.yaml` must list exactly the other manifests of the folder, as `resources` or `patches`. A subfolder
+with its own `kustomization.yaml` is an overlay of its parent (`resources: [..]`): each of its patches is merged
+onto the parent's object of the same kind and name, and the merged object is what is checked. A problem reads
 `FILE: KIND/NAME: JSON_PATH: message`, e.g. `raycluster.yaml: RayCluster/talon: $.spec.headGroupSpec.rayStartParms:
 unknown field ...`. Exit status 1 when there is any, 2 when the CRDs are not found.
 """
@@ -111,17 +113,58 @@ def project_checks(doc: dict, repo: Path) -> list[checks.Finding]:
 
 
 def check_kustomization(path: Path, doc: Any) -> list[checks.Finding]:
-    """Its `resources` are exactly the other YAML files of its folder, and each exists."""
+    """Its `resources` and `patches` are exactly the other YAML files of its folder, and each exists (a resource
+    may also be a folder with a kustomization: the base of an overlay)."""
     if not isinstance(doc, dict) or doc.get("apiVersion") != KUSTOMIZE_API or doc.get("kind") != "Kustomization":
         return [("$", f"must be apiVersion {KUSTOMIZE_API}, kind Kustomization")]
     listed = doc.get("resources") or []
     found = [
         (f"$.resources[{i}]", f"{name} does not exist")
         for i, name in enumerate(listed)
-        if not (path.parent / name).is_file()
+        if not ((path.parent / name).is_file() or (path.parent / name / KUSTOMIZATION).is_file())
     ]
+    patches = patch_files(path.parent, doc)
+    found += [(f"$.patches[{i}]", f"{p.name} does not exist") for i, p in enumerate(patches) if not p.is_file()]
     others = sorted(p.name for p in manifest_files(path.parent) if p.name != KUSTOMIZATION)
-    return found + [("$.resources", f"does not list {name}") for name in others if name not in listed]
+    named = set(listed) | {p.name for p in patches}
+    return found + [("$.resources", f"does not list {name}") for name in others if name not in named]
+
+
+def patch_files(folder: Path, kustomization: Any) -> list[Path]:
+    """The strategic-merge patch files a kustomization names (`patches: [{path: FILE}]`)."""
+    entries = kustomization.get("patches") or [] if isinstance(kustomization, dict) else []
+    return [folder / e["path"] for e in entries if isinstance(e, dict) and "path" in e]
+
+
+def strategic_merge(base: Any, patch: Any) -> Any:
+    """kustomize's strategic merge of `patch` onto `base`, as far as these manifests use it: mappings merge key by
+    key, lists of named mappings (containers, env, volumes, ports) item by item on `name`, and anything else
+    (`args`, scalars) is replaced. Written here because the validation runs without kustomize."""
+    if isinstance(base, dict) and isinstance(patch, dict):
+        return {**base, **{k: strategic_merge(base[k], v) if k in base else v for k, v in patch.items()}}
+    named = [x for x in (base, patch) if isinstance(x, list) and x and all(isinstance(i, dict) and "name" in i
+                                                                            for i in x)]
+    if len(named) == 2:
+        merged = {item["name"]: item for item in base}
+        for item in patch:
+            merged[item["name"]] = strategic_merge(merged[item["name"]], item) if item["name"] in merged else item
+        return list(merged.values())
+    return patch
+
+
+def object_key(doc: dict) -> tuple[str, str]:
+    return doc.get("kind", ""), (doc.get("metadata") or {}).get("name", "")
+
+
+def patched_objects(folder: Path, kustomization: dict) -> list[tuple[Path, int, Any]]:
+    """`(patch file, document index, merged object or None)` for each patch document of an overlay: the patch
+    merged onto the object of the same kind and name among its base folders' manifests."""
+    base = {object_key(d): d for name in kustomization.get("resources") or [] if (folder / name).is_dir()
+            for path in manifest_files(folder / name) if path.name != KUSTOMIZATION
+            for d in yaml.safe_load_all(path.read_text()) if isinstance(d, dict)}
+    return [(path, i, strategic_merge(base[object_key(d)], d) if object_key(d) in base else None)
+            for path in patch_files(folder, kustomization) if path.is_file()
+            for i, d in enumerate(yaml.safe_load_all(path.read_text())) if isinstance(d, dict)]
 
 
 def manifest_files(folder: Path) -> list[Path]:
@@ -134,6 +177,13 @@ def label(doc: Any, index: int) -> str:
     return f"document {index}"
 
 
+def validate_doc(path: Path, i: int, doc: Any, crds: CrdSchemas, repo: Path, k8s_version: str) -> list[Problem]:
+    if not isinstance(doc, dict):
+        return [Problem(path, label(doc, i), "$", "must be a mapping")]
+    findings = schema_check(doc, crds, k8s_version) + project_checks(doc, repo)
+    return [Problem(path, label(doc, i), p, m) for p, m in findings]
+
+
 def validate_file(path: Path, crds: CrdSchemas, repo: Path, k8s_version: str = KUBERNETES_VERSION) -> list[Problem]:
     """Every document of one manifest file; `repo` is the repository the manifests refer to."""
     try:
@@ -142,24 +192,26 @@ def validate_file(path: Path, crds: CrdSchemas, repo: Path, k8s_version: str = K
         return [Problem(path, "document ?", "$", f"does not parse: {err}")]
     if path.name == KUSTOMIZATION:
         return [Problem(path, "Kustomization", p, m) for doc in docs for p, m in check_kustomization(path, doc)]
-    problems = []
-    for i, doc in enumerate(docs):
-        if not isinstance(doc, dict):
-            problems.append(Problem(path, label(doc, i), "$", "must be a mapping"))
-            continue
-        findings = schema_check(doc, crds, k8s_version) + project_checks(doc, repo)
-        problems += [Problem(path, label(doc, i), p, m) for p, m in findings]
-    return problems
+    return [p for i, doc in enumerate(docs) for p in validate_doc(path, i, doc, crds, repo, k8s_version)]
 
 
 def validate_folder(
     folder: Path, crds: CrdSchemas, repo: Path | None = None, k8s_version: str = KUBERNETES_VERSION
 ) -> list[Problem]:
-    """Every manifest of `folder` (`repo` defaults to two levels up: `deploy/k8s` -> the repository)."""
+    """Every manifest of `folder` and of its overlays (subfolders with a kustomization); `repo` defaults to two
+    levels up: `deploy/k8s` -> the repository."""
     repo = repo or folder.resolve().parents[1]
     if not (folder / KUSTOMIZATION).is_file():
         return [Problem(folder / KUSTOMIZATION, "Kustomization", "$", "missing")]
-    return [p for path in manifest_files(folder) for p in validate_file(path, crds, repo, k8s_version)]
+    kustomization = yaml.safe_load((folder / KUSTOMIZATION).read_text())
+    patches = set(patch_files(folder, kustomization))
+    problems = [p for path in manifest_files(folder) if path not in patches
+                for p in validate_file(path, crds, repo, k8s_version)]
+    for path, i, merged in patched_objects(folder, kustomization):
+        problems += (validate_doc(path, i, merged, crds, repo, k8s_version) if merged is not None else
+                     [Problem(path, f"document {i}", "$", "patches no object of its base")])
+    overlays = sorted(p.parent for p in folder.glob(f"*/{KUSTOMIZATION}"))
+    return problems + [p for overlay in overlays for p in validate_folder(overlay, crds, repo, k8s_version)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

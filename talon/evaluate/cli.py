@@ -29,8 +29,8 @@ def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
     p.add_argument("--crop", default="gt", choices=CROP_MODES,
                    help="gt: around the label box (the paper's protocol); full: found on the full frame; "
                         "tracking: following the previous window's prediction")
-    p.add_argument("--out", type=Path,
-                   help="output folder (default: <workdir>/evaluations/<model>_<data>_<split>_<crop>)")
+    p.add_argument("--out", help="output folder or object-store URI (s3://bucket/prefix: written under --workdir, "
+                   "then uploaded; default: <workdir>/evaluations/<model>_<data>_<split>_<crop>)")
     p.add_argument("--workdir", type=Path, default=Path("work"), help="holds mlflow.db and mlartifacts/")
     p.add_argument("--backbone-weights", help="where the backbone file is now, if it moved since training")
     p.add_argument("--no-mlflow", action="store_true", help="write the folder only, log no MLflow run")
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     result = run_evaluation(job, predict)
     print((result.out / "summary.md").read_text())
-    print(f"per-frame CSV, summary and plots: {result.out}")
+    print(f"per-frame CSV, summary and plots: {result.out}" + (f", uploaded to {result.uri}" if result.uri else ""))
     if result.run_id:
         print(f"MLflow evaluation run {result.run_id} in {Store.for_workdir(args.workdir).tracking_uri}")
     return 0

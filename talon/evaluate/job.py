@@ -41,6 +41,7 @@ from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
 from talon.io import replace_dir
 from talon.model_source import ModelSource, resolve_model
+from talon.storage import is_remote, list_files, upload_folder
 from talon.tracking import (
     Store,
     end_run,
@@ -75,7 +76,7 @@ class EvalJob:
     format: str
     split: str
     crop: str = "gt"
-    out: Path | None = None
+    out: Path | str | None = None  # a folder, or an object-store URI (written locally first, then uploaded)
     workdir: Path = Path("work")
     overrides: dict[str, Any] = field(default_factory=dict)
     mlflow: bool = True
@@ -91,11 +92,14 @@ class EvalJob:
 
 @dataclass(frozen=True)
 class EvalResult:
-    """Where the files went, the summary written to `summary.json`, and the MLflow run (None with no run)."""
+    """Where the files went (`out`, a local folder, and `uri` when `--out` named an object store: `out` is then
+    the local copy that was uploaded), the summary written to `summary.json`, and the MLflow run (None with no
+    run)."""
 
     out: Path
     summary: dict
     run_id: str | None
+    uri: str | None = None
 
 
 def check_keypoints(trained: KeypointModel, dataset: Dataset, model: str) -> None:
@@ -158,6 +162,13 @@ def _check_out(out: Path) -> None:
                               "refusing to replace it")
 
 
+def _check_remote_out(uri: str) -> None:
+    files = list_files(uri)
+    if files and "summary.json" not in files:
+        raise EvaluationError(f"--out {uri}: holds other files and no evaluation summary.json; refusing to "
+                              "replace them")
+
+
 Predict = Callable[[ModelSource, Dataset, bool], Iterable[SequencePrediction]]
 """`(source, dataset, online) -> predictions` of every sequence, offline windows or (`online`) causal ones."""
 
@@ -172,7 +183,10 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
     cfg, keypoints = source.card(job.overrides)
     check_keypoints(keypoints, dataset, job.model)
     spec = CropSpec.of(cfg.data)
-    out = Path(job.out) if job.out else _default_out(job, source, dataset)
+    uri = str(job.out) if job.out is not None and is_remote(str(job.out)) else None
+    out = Path(job.out) if job.out is not None and uri is None else _default_out(job, source, dataset)
+    if uri is not None:
+        _check_remote_out(uri)
     _check_out(out)
     info = {"model": job.model, "model_version": source.version, "training_run_id": source.run_id,
             "data": str(Path(job.data).resolve()), "format": job.format, "split": job.split, "crop": job.crop,
@@ -202,8 +216,10 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if uri is not None:  # the summary last: a reader who finds it finds the rest
+        upload_folder(out, uri, last="summary.json", prune=True)
     run_id = log_evaluation(store, job, source, dataset, result, out) if job.mlflow else None
-    return EvalResult(out=out, summary=result, run_id=run_id)
+    return EvalResult(out=out, summary=result, run_id=run_id, uri=uri)
 
 
 def online_delta(offline: Mapping[str, Any], online: Mapping[str, Any]) -> dict[str, float]:

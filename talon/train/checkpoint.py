@@ -16,8 +16,6 @@ A folder is written under a temporary name and renamed, so a crash never leaves 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +25,7 @@ import torch
 from talon.config import TalonConfig, dump_yaml, from_yaml_text, merge
 from talon.data.formats.base import KeypointModel
 from talon.errors import InputError
-from talon.io import atomic_write_json, atomic_write_text, replace_dir
+from talon.io import atomic_write_json, atomic_write_text, staged_dir
 from talon.model.talon import TalonModel, build_model
 
 TRACKING_FILE = "tracking.json"
@@ -53,21 +51,14 @@ def save_checkpoint(folder: Path, model: TalonModel, optimizer: torch.optim.Opti
                     scheduler: torch.optim.lr_scheduler.LRScheduler, state: TrainState, cfg: TalonConfig,
                     keypoints: KeypointModel, rng_states: list[dict[str, torch.Tensor]]) -> Path:
     """Write a complete checkpoint folder at `folder` (atomically)."""
-    folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
-    try:
+    with staged_dir(folder) as tmp:
         torch.save(model.trainable_state_dict(), tmp / "model.pt")
         torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}, tmp / "optimizer.pt")
         torch.save({"ranks": rng_states}, tmp / "rng.pt")
         atomic_write_json(tmp / "state.json", {**state.__dict__, "backbone": model.backbone_identity()})
         atomic_write_text(tmp / "config.yaml", dump_yaml(cfg))
         atomic_write_json(tmp / "keypoints.json", keypoints.to_json())
-        replace_dir(tmp, folder)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return folder
+    return Path(folder)
 
 
 def _require(folder: Path, name: str) -> Path:

@@ -2,11 +2,20 @@
 
 Everything a run writes lives under one work folder: `data/` (generated data), `shards/`, `ray_results/`
 (Ray Train storage: checkpoints, restored from when a run of the same name is started again), `mlflow.db`
-and `mlartifacts/` (unless `MLFLOW_TRACKING_URI` points elsewhere). Run names are stable, never timestamped.
+and `mlartifacts/`, unless `TrainJob.storage` names other Ray storage (an `s3://` URI: `talon.storage`) and
+`MLFLOW_TRACKING_URI` another tracking server. Run names are stable, never timestamped.
+
+A tracking outage does not stop training: checkpoints go to Ray storage only, the epoch metrics a report could
+not log wait in `MlflowReportCallback`, and the end of `fit` logs whatever the run still lacks from the
+checkpoint's history, so every epoch's metrics are in MLflow exactly once.
 """
 
 from __future__ import annotations
 
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +27,9 @@ from talon.config import TalonConfig, dump_yaml, flatten
 from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, shard_paths, write_shards
 from talon.plots import training_curves
+from talon.storage import is_remote, join, local_checkpoint, put_file, storage_uri
 from talon.tracking import (
+    UNREACHABLE,
     Store,
     end_run,
     ensure_experiment,
@@ -26,11 +37,13 @@ from talon.tracking import (
     git_commit,
     log_artifact,
     log_metrics,
+    log_missing_metrics,
     log_params,
     register_model,
     set_tags,
+    wait_until_reachable,
 )
-from talon.train.checkpoint import read_state, write_tracking
+from talon.train.checkpoint import TRACKING_FILE, read_state, write_tracking
 from talon.train.loop import RESOLVED_PRECISION_KEY, train_loop_per_worker
 
 DEFAULT_EXPERIMENT = "talon"
@@ -40,7 +53,9 @@ MODEL_NAME = "talon"
 @dataclass(frozen=True)
 class TrainJob:
     """One training run. `cpus_per_worker` below 1 leaves CPU for Ray Data on small machines;
-    `gpus_per_worker` applies when `cfg.train.use_gpu`."""
+    `gpus_per_worker` applies when `cfg.train.use_gpu`. `storage`: Ray storage (a local folder or an object-store
+    URI; default `<workdir>/ray_results`). `tracking_wait_s`: how long the end of the run waits for an
+    unreachable tracking server."""
 
     cfg: TalonConfig
     workdir: Path
@@ -59,6 +74,9 @@ class TrainJob:
     metric: str = "val/E_P"
     mode: str = "min"
     callbacks: tuple = ()
+    storage: str | None = None
+    tracking_wait_s: float = 600.0
+    store: Store | None = None  # default: `Store.for_workdir(workdir)`, which reads this process's environment
 
     def __post_init__(self) -> None:
         # Absolute paths: Ray workers and Tune trials run in other folders than the driver.
@@ -76,17 +94,62 @@ class TrainOutcome:
     history: list[dict[str, float]]
 
 
+# The REST client retries a refused connection for minutes by default; the report callback runs on Ray Train's
+# controller, so it tries once and keeps the metrics for the next report instead.
+RETRIES_ENV = "MLFLOW_HTTP_REQUEST_MAX_RETRIES"
+
+
+@contextmanager
+def _one_try() -> Iterator[None]:
+    """MLflow REST calls inside fail at once on an unreachable server (unless the user set the retries)."""
+    if RETRIES_ENV in os.environ:
+        yield
+        return
+    os.environ[RETRIES_ENV] = "0"
+    try:
+        yield
+    finally:
+        os.environ.pop(RETRIES_ENV, None)
+
+
 class MlflowReportCallback(UserCallback):
-    """Logs rank 0's metrics of every committed `ray.train.report` to the run, step = epoch."""
+    """Logs rank 0's metrics of every committed `ray.train.report` to the run, step = epoch, on Ray Train's
+    controller. Reports the tracking server cannot take wait here, each with its first timestamp, and go with the
+    next report that gets through; one line names the outage and one its end."""
 
     def __init__(self, store: Store, run_id: str) -> None:
         self.store, self.run_id = store, run_id
+        self.pending: list[tuple[dict[str, float], int, int]] = []  # (metrics, step, timestamp in ms)
+        self.params: dict[str, str] = {}
+        self.outage = False
 
     def after_report(self, run_context: Any, metrics: list[dict[str, Any]], checkpoint: Any) -> None:
         values = {k: v for k, v in metrics[0].items() if k != "epoch" and isinstance(v, (int, float))}
-        log_metrics(self.store, self.run_id, values, step=int(metrics[0]["epoch"]))
+        self.pending.append((values, int(metrics[0]["epoch"]), int(time.time() * 1000)))
         if RESOLVED_PRECISION_KEY in metrics[0]:
-            log_params(self.store, self.run_id, {RESOLVED_PRECISION_KEY: metrics[0][RESOLVED_PRECISION_KEY]})
+            self.params[RESOLVED_PRECISION_KEY] = metrics[0][RESOLVED_PRECISION_KEY]
+        self.flush()
+
+    def flush(self) -> None:
+        try:
+            with _one_try():
+                while self.pending:
+                    values, step, stamp = self.pending[0]
+                    log_metrics(self.store, self.run_id, values, step, timestamp_ms=stamp)
+                    self.pending.pop(0)
+                if self.params:
+                    log_params(self.store, self.run_id, self.params)
+                    self.params = {}
+        except UNREACHABLE as err:
+            if not self.outage:
+                print(f"MLflow tracking store {self.store.tracking_uri} unreachable ({type(err).__name__}); training "
+                      "goes on and its metrics are logged when the store answers again", flush=True)
+            self.outage = True
+            return
+        if self.outage:
+            print(f"MLflow tracking store {self.store.tracking_uri} answers again; the metrics kept meanwhile are "
+                  "logged", flush=True)
+        self.outage = False
 
 
 def _score(metrics: dict[str, Any], metric: str, mode: str) -> float:
@@ -97,13 +160,16 @@ def _score(metrics: dict[str, Any], metric: str, mode: str) -> float:
     return value if mode == "min" else -value
 
 
-def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: tuple[str, ...] = ("train", "val")
-                 ) -> dict[str, Path]:
-    """Shard each split once under `workdir/shards/` (reused when the inputs match)."""
+def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: tuple[str, ...] = ("train", "val"),
+                 storage: str | None = None) -> dict[str, Path | str]:
+    """Shard each split once (reused when the inputs match) under `workdir/shards/`, or under `<storage>/shards/`
+    when the run's storage is an object store, so that workers on every node read the same shards."""
     spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin)
+    root = join(storage, "shards") if storage and is_remote(storage) else Path(workdir) / "shards"
     out = {}
     for split in splits:
-        folder = Path(workdir) / "shards" / f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
+        name = f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
+        folder = join(root, name) if isinstance(root, str) else root / name
         write_shards(read_dataset(data, fmt, split), folder, spec)
         shard_paths(folder, verify=True)  # a corrupt shard fails here, naming the file, not mid-training
         out[split] = folder
@@ -112,7 +178,7 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
 
 def start_tracking(job: TrainJob, parent_run_id: str | None = None) -> tuple[Store, str]:
     """Create (or find) the experiment and the run, with the flattened config as params."""
-    store = Store.for_workdir(job.workdir)
+    store = job.store or Store.for_workdir(job.workdir)
     experiment_id = ensure_experiment(store, job.experiment)
     run_id = ensure_run(store, experiment_id, job.run_name, parent_run_id=parent_run_id)
     log_params(store, run_id, flatten(job.cfg))
@@ -124,7 +190,7 @@ def start_tracking(job: TrainJob, parent_run_id: str | None = None) -> tuple[Sto
 
 def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     """Run the `TorchTrainer` to the end (or early stop) and log the checkpoint and config to MLflow."""
-    shards = shard_splits(job.cfg, job.workdir, job.data, job.format)
+    shards = shard_splits(job.cfg, job.workdir, job.data, job.format, storage=job.storage)
     t = job.cfg.train
     trainer = TorchTrainer(
         train_loop_per_worker,
@@ -140,7 +206,7 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
             "CPU": job.cpus_per_worker, **({"GPU": job.gpus_per_worker} if t.use_gpu else {})}),
         run_config=RunConfig(
             name=job.run_name,
-            storage_path=str((Path(job.workdir) / "ray_results").resolve()),
+            storage_path=storage_uri(job.storage, job.workdir),
             checkpoint_config=CheckpointConfig(num_to_keep=job.keep_checkpoints, checkpoint_score_attribute=job.metric,
                                                checkpoint_score_order=job.mode),
             failure_config=FailureConfig(max_failures=job.max_failures),
@@ -150,15 +216,22 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     try:
         result = trainer.fit()  # Train V2 raises TrainingFailedError when the run fails
     except BaseException:
-        end_run(store, run_id, "FAILED")
+        try:
+            end_run(store, run_id, "FAILED")
+        except UNREACHABLE as err:
+            print(f"could not mark run {run_id} FAILED: {err}", flush=True)
         raise
     best = min(result.best_checkpoints, key=lambda cm: _score(cm[1], job.metric, job.mode))[0]
-    best_dir, latest_dir = Path(best.path), Path(result.checkpoint.path)
+    cache = Path(job.workdir) / "checkpoints" / job.run_name  # local copies of checkpoints on remote storage
+    best_dir, latest_dir = local_checkpoint(best, cache), local_checkpoint(result.checkpoint, cache)
     state, _ = read_state(latest_dir)
+    wait_until_reachable(store, run_id, job.tracking_wait_s)
+    log_missing_metrics(store, run_id, state.history)
     curves = training_curves(state.history, Path(job.workdir) / "plots" / f"{job.run_name}-curves.png", job.run_name)
     log_artifact(store, run_id, curves, "plots")
-    for folder in {best_dir, latest_dir}:
+    for checkpoint, folder in ((best, best_dir), (result.checkpoint, latest_dir)):
         write_tracking(folder, store.tracking_uri, run_id)
+        put_file(folder / TRACKING_FILE, checkpoint)
     log_artifact(store, run_id, best_dir, "checkpoint")
     log_artifact(store, run_id, best_dir / "config.yaml", "config")
     set_tags(store, run_id, {"best_epoch": str(read_state(best_dir)[0].epoch),

@@ -16,6 +16,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", help="dataset root; default: the embedded synthetic dataset under --workdir")
     p.add_argument("--format", default="spades", choices=FORMATS)
     p.add_argument("--workdir", default="work", help="holds data, shards, Ray storage, mlflow.db, mlartifacts/")
+    p.add_argument("--storage", help="Ray Train storage: a folder or an object-store URI such as s3://bucket/talon "
+                   "(endpoint and keys from the standard AWS_* variables; default: <workdir>/ray_results)")
     p.add_argument("--run-name", default=None, help="stable run name (default: the preset's name); "
                    "starting a run of an existing name resumes it")
     p.add_argument("--experiment", default="talon")
@@ -38,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     data = Path(args.data) if args.data else ensure_synthetic(workdir, SMOKE, fmt=args.format)
     run_name = args.run_name or Path(args.config).stem + ("-smoke" if args.smoke_test else "")
     job = TrainJob(cfg=cfg, workdir=workdir, data=data, format=args.format, run_name=run_name,
-                   experiment=args.experiment, cpus_per_worker=args.cpus_per_worker, register_alias=args.register)
+                   experiment=args.experiment, cpus_per_worker=args.cpus_per_worker, register_alias=args.register,
+                   storage=args.storage)
     connect()
     store, run_id = start_tracking(job)
     outcome = fit(job, store, run_id)

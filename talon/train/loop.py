@@ -94,7 +94,7 @@ class Worker:
 
     def __init__(self, config: dict[str, Any]) -> None:
         self.cfg: TalonConfig = from_yaml_text(config["config_yaml"], source="train_loop_config")
-        self.train_dir, self.val_dir = Path(config["train_shards"]), Path(config["val_shards"])
+        self.train_dir, self.val_dir = config["train_shards"], config["val_shards"]  # folders or URIs
         self.fault = config.get("fault") or {}
         self.stop_after = config.get("stop_after_epoch")
         ctx = ray.train.get_context()

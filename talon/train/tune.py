@@ -21,6 +21,7 @@ from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 from talon.config import load_config
 from talon.data.embedded import DEMO, SMOKE, ensure_synthetic
 from talon.errors import InputError
+from talon.storage import storage_uri
 from talon.tracking import (
     Store,
     children,
@@ -60,7 +61,7 @@ class Sweep:
 
     @property
     def storage_path(self) -> str:
-        return self.storage or str((self.workdir / "ray_results").resolve())
+        return storage_uri(self.storage, self.workdir)
 
 
 def tune_space(space: SearchSpace) -> dict[str, Any]:
@@ -89,8 +90,10 @@ def _data_root(sweep: Sweep) -> Path:
     return ensure_synthetic(sweep.workdir, SYNTHETIC_SIZES[ds.synthetic], fmt=ds.format)
 
 
-def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: str) -> None:
-    """The Tune function trainable: build this trial's config, its MLflow child run and its `TorchTrainer`."""
+def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: str, store: Store) -> None:
+    """The Tune function trainable: build this trial's config, its MLflow child run (in the sweep's own store: a
+    trial runs in a Ray worker, whose environment need not name the driver's tracking server) and its
+    `TorchTrainer`."""
     space = sweep.space
     res = space.resources
     resources = {"train.num_workers": res.workers, "train.use_gpu": res.gpus_per_worker > 0}
@@ -99,7 +102,7 @@ def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: s
     job = TrainJob(cfg=cfg, workdir=sweep.workdir, data=Path(data), format=space.dataset.format,
                    run_name=f"{space.name}-{name}", experiment=sweep.experiment, cpus_per_worker=res.cpus_per_worker,
                    gpus_per_worker=res.gpus_per_worker, metric=space.metric, mode=space.mode,
-                   callbacks=(TuneReportCallback(),))
+                   callbacks=(TuneReportCallback(),), storage=sweep.storage, store=store)
     store, run_id = start_tracking(job, parent_run_id=parent_run_id)
     set_tags(store, run_id, {TRIAL_TAG: tune.get_context().get_trial_id()})
     log_params(store, run_id, {f"sampled.{k}": v for k, v in space.trial_overrides(sampled).items()})
@@ -139,7 +142,8 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     log_params(store, parent, {"space": str(space.path), "base": space.base, "metric": space.metric,
                                "trials": trial_count(space)})
     data = _data_root(sweep)
-    trainable = tune.with_resources(tune.with_parameters(run_trial, sweep=sweep, parent_run_id=parent, data=str(data)),
+    trainable = tune.with_resources(tune.with_parameters(run_trial, sweep=sweep, parent_run_id=parent, data=str(data),
+                                                         store=store),
                                     {"cpu": TRIAL_CPUS})
     path = f"{sweep.storage_path}/{sweep.parent_name.replace('/', '-')}"
     if resume and tune.Tuner.can_restore(path):

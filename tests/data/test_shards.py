@@ -121,3 +121,38 @@ def test_a_truncated_or_bit_flipped_frame_is_named_not_sharded(dataset, tmp_path
     with pytest.raises(ValueError, match=rf"{frame}: cannot decode image \({message}"):
         write_shards(copy, tmp_path / "shards", ShardSpec(size=64, crop="bbox", margin=0.15), workers=1)
     assert not (tmp_path / "shards").exists()
+
+
+def test_shards_in_an_s3_bucket_read_as_the_local_ones_and_corruption_is_named(dataset, shards, s3):
+    """`talon shard --out s3://...` against the session's S3 server (moto): the same rows as the local shards,
+    through the clip loader too; a rerun reuses them; a damaged object is named by its URI."""
+    import boto3
+
+    from talon.cli import main
+    from talon.data.clips import ClipLoader
+
+    uri = s3.uri("shards", "train")
+    assert main(["shard", "--data", str(dataset.root), "--format", "spades", "--split", "train", "--out", uri,
+                 "--size", "64", "--crop", "bbox", "--margin", "0.15"]) == 0
+    assert read_manifest(uri)["key"] == read_manifest(shards)["key"]
+    remote, local = shard_paths(uri, verify=True), shard_paths(shards)
+    assert remote == [f"{uri}/{p.name}" for p in local]
+    for there, here in zip(remote, local, strict=True):
+        assert read_shard(there).equals(read_shard(here))
+    batch = {"clip_id": np.array([0]), "file": np.array([local[0].name]), "frames": np.array([[0, 2, 4]]),
+             "counted": np.array([[True, True, True]])}
+    for key, value in ClipLoader(str(shards))(batch).items():
+        np.testing.assert_array_equal(ClipLoader(uri)(batch)[key], value, err_msg=key)
+
+    client = boto3.client("s3")
+    manifest_key = "shards/train/manifest.json"
+    stamp = client.head_object(Bucket=s3.bucket, Key=manifest_key)["ETag"]
+    write_shards(dataset, uri, ShardSpec(size=64, crop="bbox", margin=0.15))
+    assert client.head_object(Bucket=s3.bucket, Key=manifest_key)["ETag"] == stamp
+    with pytest.raises(ShardError, match="manifest key differs"):
+        write_shards(dataset, uri, ShardSpec(size=96, crop="bbox", margin=0.15))
+    victim = f"shards/train/{local[0].name}"
+    body = client.get_object(Bucket=s3.bucket, Key=victim)["Body"].read()
+    client.put_object(Bucket=s3.bucket, Key=victim, Body=body[: len(body) // 2])
+    with pytest.raises(ShardError, match=rf"{uri}/{local[0].name}: checksum mismatch"):
+        shard_paths(uri, verify=True)

@@ -21,7 +21,14 @@ from packaging.version import Version
 
 from talon.deploy import checks
 from talon.deploy.crds import CRDS_ENV, CrdSchemas, crd_folder, load_crds, strict_schema
-from talon.deploy.validate import main, manifest_files, validate_file, validate_folder
+from talon.deploy.validate import (
+    main,
+    manifest_files,
+    patched_objects,
+    strategic_merge,
+    validate_file,
+    validate_folder,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 K8S = REPO / "deploy" / "k8s"
@@ -475,3 +482,49 @@ def test_strict_schema_maps_int_or_string_and_closes_objects():
     assert "type" not in schema["properties"]["q"]
     assert "additionalProperties" not in schema["properties"]["open"]
     assert schema["properties"]["n"]["type"] == ["string", "null"]
+
+
+OVERLAY = K8S / "postgres-s3"
+
+
+def test_the_postgres_s3_overlay_gives_mlflow_a_database_and_a_bucket_from_one_secret():
+    kustomization = yaml.safe_load((OVERLAY / "kustomization.yaml").read_text())
+    assert kustomization["resources"][0] == ".." and kustomization["images"] == one("kustomization.yaml")["images"]
+    ((_, _, mlflow),) = patched_objects(OVERLAY, kustomization)
+    (container,) = mlflow["spec"]["template"]["spec"]["containers"]
+    assert container["image"] == "talon"  # the project image: MLflow with psycopg and boto3 (pyproject.toml)
+    assert "--backend-store-uri=$(MLFLOW_BACKEND_STORE_URI)" in container["args"]
+    assert "--artifacts-destination=$(MLFLOW_ARTIFACTS_DESTINATION)" in container["args"]
+    assert not any(a.startswith("--backend-store-uri=sqlite") for a in container["args"])
+    env = {e["name"]: e["valueFrom"]["secretKeyRef"] for e in container["env"] if "valueFrom" in e}
+    assert {ref["name"] for ref in env.values()} == {"mlflow-store"}
+    assert {"MLFLOW_BACKEND_STORE_URI", "MLFLOW_ARTIFACTS_DESTINATION", "AWS_ACCESS_KEY_ID",
+            "AWS_SECRET_ACCESS_KEY"} <= env.keys()
+    # What the patch leaves alone is the base's: its security context, probes and resources.
+    base = next(d for d in docs("mlflow.yaml") if d["kind"] == "Deployment")["spec"]["template"]["spec"]
+    assert container["securityContext"] == base["containers"][0]["securityContext"]
+    assert container["resources"] == base["containers"][0]["resources"]
+    statefulset, service = [d for d in yaml.safe_load_all((OVERLAY / "postgres.yaml").read_text())]
+    pg_env = {e["name"]: e.get("valueFrom", {}).get("secretKeyRef", {}).get("name") for e in
+              statefulset["spec"]["template"]["spec"]["containers"][0]["env"]}
+    assert pg_env["POSTGRES_PASSWORD"] == "mlflow-store" and service["metadata"]["name"] == "mlflow-postgres"
+
+
+def test_strategic_merge_merges_maps_and_named_lists_and_replaces_the_rest():
+    base = {"a": 1, "c": {"x": 1, "y": 2}, "containers": [{"name": "m", "image": "i", "args": ["--a", "--b"]}]}
+    patch = {"c": {"y": 3}, "containers": [{"name": "m", "args": ["--z"]}, {"name": "n", "image": "j"}]}
+    assert strategic_merge(base, patch) == {"a": 1, "c": {"x": 1, "y": 3}, "containers": [
+        {"name": "m", "image": "i", "args": ["--z"]}, {"name": "n", "image": "j"}]}
+
+
+def test_an_overlay_patch_is_checked_merged_and_one_without_a_target_fails(crds, tmp_path):
+    copy_dir = tmp_path / "deploy" / "k8s"
+    shutil.copytree(K8S, copy_dir)
+    patch = copy_dir / "postgres-s3" / "mlflow-postgres-s3.yaml"
+    patch.write_text(patch.read_text().replace("- --workers=4", "- --workers=4\n          privileged: true"))
+    problems = [str(p) for p in validate_folder(copy_dir, crds, REPO)]
+    assert any(p.startswith(f"{patch}: Deployment/mlflow: $.spec.template.spec.containers[0].privileged: unknown "
+                            "field") for p in problems), problems
+    patch.write_text(patch.read_text().replace("name: mlflow\n  namespace", "name: mlflow-typo\n  namespace", 1))
+    problems = [str(p) for p in validate_folder(copy_dir, crds, REPO)]
+    assert f"{patch}: document 0: $: patches no object of its base" in problems, problems

@@ -61,3 +61,30 @@ def test_a_dataset_with_another_camera_is_evaluated_with_its_own_camera(model, t
     rows = _frames(out)
     assert rows and all(r["image"].startswith(str(other)) for r in rows)
     assert "per-frame CSV, summary and plots" in capsys.readouterr().out
+
+
+def test_an_evaluation_to_an_s3_uri_uploads_the_folder_it_wrote(model, tiny_dataset, tmp_path, s3, capsys):
+    """`--out s3://...` (the session's moto server): every file of the local evaluation folder is uploaded, an
+    earlier evaluation there is replaced without leftovers, and a prefix holding other files is refused."""
+    import boto3
+
+    client = boto3.client("s3")
+    uri = s3.uri("evaluations", "sharp")
+    client.put_object(Bucket=s3.bucket, Key="evaluations/sharp/summary.json", Body=b"{}")  # an earlier one
+    client.put_object(Bucket=s3.bucket, Key="evaluations/sharp/plots/stale.png", Body=b"old")
+    args = ["evaluate", "--model", str(model), "--data", str(tiny_dataset), "--split", "val", "--out", uri,
+            "--workdir", str(tmp_path / "w"), "--no-mlflow"]
+    assert talon_main(args) == 0
+    local = Path(capsys.readouterr().out.split("per-frame CSV, summary and plots: ")[1].split(", uploaded to ")[0])
+    files = sorted(p.relative_to(local).as_posix() for p in local.rglob("*") if p.is_file())
+    assert {"summary.json", "per_frame.csv", "predictions.npz"} <= set(files)
+    pages = client.get_paginator("list_objects_v2").paginate(Bucket=s3.bucket, Prefix="evaluations/sharp/")
+    keys = sorted(o["Key"].removeprefix("evaluations/sharp/") for page in pages for o in page.get("Contents", [])
+                  if not o["Key"].endswith("/"))  # pyarrow writes empty folder markers too
+    assert keys == files
+    body = client.get_object(Bucket=s3.bucket, Key="evaluations/sharp/summary.json")["Body"].read()
+    assert json.loads(body) == json.loads((local / "summary.json").read_text())
+
+    client.put_object(Bucket=s3.bucket, Key="evaluations/other/notes.txt", Body=b"keep me")
+    assert talon_main([*args[:-4], s3.uri("evaluations", "other"), *args[-3:]]) == 2
+    assert "--out s3://talon-test/evaluations/other: holds other files" in capsys.readouterr().err

@@ -1,0 +1,147 @@
+"""Cluster storage against real servers on loopback: Ray Train and Tune storage in an S3 bucket (moto), MLflow on
+PostgreSQL with its artifacts in the same bucket, and a tracking server that goes down in the middle of a run."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import boto3
+import pytest
+import torch
+
+from talon.config import load_config
+from talon.model_source import resolve_model
+from talon.tracking import Store
+from talon.train.checkpoint import read_tracking
+from talon.train.driver import TrainJob, TrainOutcome, fit, start_tracking
+
+pytestmark = pytest.mark.integration
+KEYS = ("train/loss", "train/loss_hm", "val/loss_hm", "val/E_P", "val/E_R_deg")
+
+
+def _job(workdir: Path, data: Path, name: str, epochs: int, **kwargs) -> TrainJob:
+    cfg = load_config("tiny_cpu", [f"optim.epochs={epochs}", "optim.warmup_epochs=1", "train.num_workers=1",
+                                   "optim.lr=1e-3"])
+    return TrainJob(cfg=cfg, workdir=workdir, data=data, format="spades", run_name=name, **kwargs)
+
+
+def _fit(job: TrainJob) -> TrainOutcome:
+    return fit(job, *start_tracking(job))
+
+
+def _objects(bucket: str, prefix: str) -> set[str]:
+    pages = boto3.client("s3").get_paginator("list_objects_v2").paginate(Bucket=bucket, Prefix=prefix)
+    return {obj["Key"] for page in pages for obj in page.get("Contents", [])}
+
+
+def _steps(store: Store, run_id: str, key: str) -> list[int]:
+    return sorted(m.step for m in store.client().get_metric_history(run_id, key))
+
+
+def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults(ray_head, s3, tracking,
+                                                                                  tiny_dataset, tmp_path,
+                                                                                  monkeypatch):
+    local = _fit(_job(tmp_path / "local", tiny_dataset, "local", epochs=2))  # <workdir>/ray_results, SQLite
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
+    storage = s3.uri("ray")
+    first = _fit(_job(tmp_path / "remote", tiny_dataset, "remote", epochs=2, storage=storage, stop_after_epoch=0))
+    assert [row["epoch"] for row in first.history] == [0]
+    resumed = _fit(_job(tmp_path / "remote", tiny_dataset, "remote", epochs=2, storage=storage,
+                        register_alias="champion"))
+
+    # The resumed run restored epoch 0 from the bucket and went on exactly as the uninterrupted local run.
+    assert [row["epoch"] for row in resumed.history] == [0, 1]
+    for mine, theirs in zip(resumed.history, local.history, strict=True):
+        for key in KEYS:
+            assert mine[key] == pytest.approx(theirs[key], rel=1e-5), key
+    a = torch.load(local.latest_checkpoint / "model.pt", weights_only=True)
+    b = torch.load(resumed.latest_checkpoint / "model.pt", weights_only=True)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
+
+    # Checkpoints and the shards the workers read live in the bucket, each checkpoint with the run it belongs to;
+    # the driver works on local copies.
+    keys = _objects(s3.bucket, "ray/")
+    assert {"ray/remote/epoch_0000/model.pt", "ray/remote/epoch_0001/model.pt",
+            "ray/remote/epoch_0001/tracking.json"} <= keys
+    for split in ("train", "val"):
+        assert f"ray/shards/{tiny_dataset.name}-{split}-bbox128/manifest.json" in keys, split
+    assert not (tmp_path / "remote" / "shards").exists()
+    assert resumed.latest_checkpoint.is_relative_to(tmp_path / "remote" / "checkpoints")
+    assert read_tracking(resumed.latest_checkpoint) == {"tracking_uri": tracking.uri, "run_id": resumed.run_id}
+
+    # MLflow: one run (the resume continued it) in PostgreSQL, every epoch logged once, artifacts in the bucket,
+    # and the alias that Serve and `talon evaluate` load.
+    store = resumed.store
+    assert first.run_id == resumed.run_id
+    for key in KEYS:
+        assert _steps(store, resumed.run_id, key) == [0, 1], key
+    assert store.client().get_run(resumed.run_id).info.status == "FINISHED"
+    artifacts = _objects(s3.bucket, "mlflow/")
+    assert any(k.endswith(f"{resumed.run_id}/artifacts/checkpoint/model.pt") for k in artifacts), sorted(artifacts)
+    source = resolve_model("models:/talon@champion", cache_dir=tmp_path / "cache")
+    assert source.run_id == resumed.run_id
+    assert (source.folder / "model.pt").read_bytes() == (resumed.best_checkpoint / "model.pt").read_bytes()
+
+
+def test_a_sweep_on_s3_storage_nests_its_trial_in_postgres(ray_head, s3, tracking, tiny_dataset, tmp_path,
+                                                             monkeypatch):
+    from talon.train.space import load_space
+    from talon.train.tune import Sweep, run_sweep
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
+    path = tmp_path / "s3sweep.yaml"
+    path.write_text(f"name: s3sweep\nbase: tiny_cpu\ndataset: {{root: {tiny_dataset}, format: spades}}\n"
+                    "resources: {workers: 1, cpus_per_worker: 1.0}\nmax_concurrent_trials: 1\n"
+                    "overrides: {optim.epochs: 1, optim.warmup_epochs: 0}\nscheduler: {type: fifo}\n"
+                    "param_space:\n  optim.lr: {grid: [1.0e-3]}\n")
+    out = run_sweep(Sweep(space=load_space(path), workdir=tmp_path / "work", overrides={}, alias="s3best",
+                          storage=s3.uri("tune")))
+    client = Store.for_workdir(tmp_path).client()
+    parent = client.get_run(out["parent_run_id"])
+    trials = [client.get_run(row.run_id) for row in out["table"].rows]
+    assert len(trials) == 1 and parent.info.status == "FINISHED"
+    assert trials[0].data.tags["mlflow.parentRunId"] == parent.info.run_id
+    assert float(trials[0].data.params["optim.lr"]) == 1e-3 and trials[0].info.status == "FINISHED"
+    assert [m.step for m in client.get_metric_history(trials[0].info.run_id, "val/E_P")] == [0]
+    assert client.get_model_version_by_alias("talon", "s3best").run_id == out["best_run_id"]
+    keys = _objects(s3.bucket, "tune/")
+    assert any(k.startswith("tune/sweep-s3sweep/") for k in keys), sorted(keys)[:20]  # Tune's experiment state
+    assert f"tune/{trials[0].info.run_name}/epoch_0000/model.pt" in keys  # and the trial's checkpoint
+
+
+def test_a_tracking_outage_in_the_middle_of_a_run_loses_and_repeats_no_metric(ray_head, tracking, tiny_dataset,
+                                                                               tmp_path, monkeypatch):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
+    job = _job(tmp_path, tiny_dataset, "outage", epochs=4)
+    store, run_id = start_tracking(job)
+    outcome: list[TrainOutcome] = []
+    runner = threading.Thread(target=lambda: outcome.append(fit(job, store, run_id)))
+    runner.start()
+    try:
+        _wait(lambda: _steps(store, run_id, "val/E_P") == [0], "epoch 0's metrics in MLflow")
+        tracking.stop()
+        # Two more epochs report while the server is down; their checkpoints still land in Ray storage.
+        _wait(lambda: (tmp_path / "ray_results" / "outage" / "epoch_0002" / "model.pt").is_file(),
+              "epoch 2's checkpoint")
+    finally:
+        tracking.start()
+        runner.join(timeout=600)
+    assert outcome, "the run did not finish"
+    assert [row["epoch"] for row in outcome[0].history] == [0, 1, 2, 3]
+    for key in KEYS:
+        assert _steps(store, run_id, key) == [0, 1, 2, 3], key
+    values = [m.value for m in store.client().get_metric_history(run_id, "train/loss")]
+    assert values == pytest.approx([row["train/loss"] for row in outcome[0].history], rel=1e-6)
+    assert store.client().get_run(run_id).info.status == "FINISHED"
+
+
+def _wait(done, what: str, timeout: float = 300.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what}: not there after {timeout:.0f} s")
+        time.sleep(0.5)

@@ -1,0 +1,61 @@
+"""Starting and stopping the real servers the fixtures use, on loopback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+@dataclass(frozen=True)
+class S3Server:
+    endpoint: str
+    bucket: str
+
+    def uri(self, *parts: str) -> str:
+        return "s3://" + "/".join([self.bucket, *parts])
+
+
+def start_mlflow(backend: str, artifacts: str, port: int, log: Path) -> subprocess.Popen:
+    """`mlflow server` on loopback serving artifacts from `artifacts`, once it answers."""
+    proc = subprocess.Popen(
+        [str(BIN / "mlflow"), "server", "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
+         "--backend-store-uri", backend, "--artifacts-destination", artifacts,
+         "--allowed-hosts", f"127.0.0.1:{port},localhost:{port}"],
+        stdout=open(log, "ab"), stderr=subprocess.STDOUT)
+    try:
+        # Its imports took 100 s on a busy 2-core CPU.
+        wait_http(f"http://127.0.0.1:{port}/health", timeout=300.0, proc=proc, log=log)
+    except BaseException:
+        stop(proc)
+        raise
+    return proc
+
+
+def stop(proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def wait_http(url: str, timeout: float = 120.0, proc: subprocess.Popen | None = None, log: Path | None = None
+              ) -> None:
+    """Block until `url` answers; fail at once, naming `log`, if the server process `proc` exits first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"{url}: the server exited with status {proc.returncode}; its output is in {log}")
+        try:
+            with urllib.request.urlopen(url, timeout=2):
+                return
+        except OSError:
+            time.sleep(0.5)
+    raise TimeoutError(f"{url} did not answer within {timeout} s")
