@@ -26,6 +26,8 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=512, help="shard crop size S")
     parser.add_argument("--clip-len", type=int, default=8)
     parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--actors", type=int, nargs="+", default=[1], help="loader actor counts to measure "
+                        "(`train.loader_actors`)")
     parser.add_argument("--smoke-test", action="store_true", help="tiny sizes, seconds")
     args = parser.parse_args()
     if args.smoke_test:
@@ -44,18 +46,20 @@ def main() -> None:
         connect()
         clips = epochs_of({e: train_clips(Path(tmp) / "shards", args.clip_len, (4, 8, 12, 16), 0, e)
                            for e in range(3)})
-        stream = clip_dataset(Path(tmp) / "shards", clips, augment=Augment())
-        batches = stream.iter_batches(batch_size=args.batch, batch_format="numpy", prefetch_batches=2)
-        start = time.perf_counter()
-        first = None
-        n = 0
-        for batch in batches:
-            n += len(batch["clip_id"])
-            first = first or time.perf_counter() - start
-        total = time.perf_counter() - start
-        print(f"stream: {n} clips of T={args.clip_len} at {args.size}x{args.size} (augmented) in {total:.1f} s = "
-              f"{n / total:.1f} clips/s overall, {(n - args.batch) / max(total - first, 1e-9):.1f} clips/s after the "
-              f"first batch ({first:.1f} s start-up)")
+        for actors in args.actors:
+            stream = clip_dataset(Path(tmp) / "shards", clips, augment=Augment(), concurrency=actors)
+            batches = stream.iter_batches(batch_size=args.batch, batch_format="numpy", prefetch_batches=2)
+            start = time.perf_counter()
+            first = None
+            n = 0
+            for batch in batches:
+                n += len(batch["clip_id"])
+                first = first or time.perf_counter() - start
+            total = time.perf_counter() - start
+            steady = (n - args.batch) / max(total - first, 1e-9)
+            print(f"stream, {actors} loader actor(s): {n} clips of T={args.clip_len} at {args.size}x{args.size} "
+                  f"(augmented) in {total:.1f} s = {n / total:.1f} clips/s overall, {steady:.1f} clips/s = "
+                  f"{steady * args.clip_len:.0f} frames/s after the first batch ({first:.1f} s start-up)")
 
 
 if __name__ == "__main__":

@@ -82,7 +82,8 @@ def load(url: str, body: dict, requests: int, clients: int) -> tuple[list[float]
     return [s for s, _ in rows], sum(not ok for _, ok in rows), wall
 
 
-def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
+def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port: int) -> dict[str, float]:
+    """Print and return one preset's figures (milliseconds; `ratio` is end-to-end over model + PnP)."""
     from ray import serve
 
     from talon.serve import pose_app
@@ -96,7 +97,8 @@ def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port
     boxes = np.array([f.bbox for f in seq.frames[: args.frames]])
     folder = random_init_checkpoint(work / f"{name}-checkpoint", cfg, ds.keypoints)
     torch.set_num_threads(int(args.cpus))
-    estimator = PoseEstimator.from_checkpoint(folder)
+    device = torch.device("cuda" if args.gpus_per_replica else "cpu")
+    estimator = PoseEstimator.from_checkpoint(folder, device=device)
     estimator.warm_up()
     stages = breakdown(estimator, frames, seq.camera, boxes, args.repeats)
     body = {"frames": [base64.b64encode(f).decode() for f in frames], "boxes": boxes.tolist(),
@@ -109,7 +111,8 @@ def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port
     print(f"  in-process (median of {args.repeats}): "
           + ", ".join(f"{k} {v:.1f} ms" for k, v in stages.items()), flush=True)
 
-    options = ServeOptions(model=str(folder), cpus_per_replica=args.cpus, replicas=1, max_frames=max(64, args.frames),
+    options = ServeOptions(model=str(folder), cpus_per_replica=args.cpus, gpus_per_replica=args.gpus_per_replica,
+                           replicas=1, max_frames=max(64, args.frames),
                            max_batch_clips=max(16, 2 * windows), max_ongoing_requests=max(16, 2 * windows))
     serve.run(pose_app(options), name=name, route_prefix="/")
     url = f"http://127.0.0.1:{port}"
@@ -140,6 +143,8 @@ def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port
           f"p99 {p99:.1f} ms, {args.requests / wall:.2f} requests/s = {args.requests * len(frames) / wall:.1f} "
           f"frames/s over {wall:.1f} s", flush=True)
     serve.delete(name)
+    return {**{f"{k}_ms": v for k, v in stages.items()}, "end_to_end_ms": e2e, "ratio": e2e / core,
+            "p50_ms": float(p50), "p99_ms": float(p99), "requests_per_s": args.requests / wall, "errors": errors}
 
 
 def main() -> None:
@@ -150,6 +155,8 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=5, help="sequential repeats for the medians")
     parser.add_argument("--cpus", type=float, default=2.0, help="CPUs (and torch threads) of the one replica")
+    parser.add_argument("--gpus-per-replica", type=float, default=0.0, help="GPUs of the replica (and the "
+                        "in-process model on CUDA)")
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--smoke-test", action="store_true", help="tiny, 320 x 180, a few requests (seconds)")

@@ -26,4 +26,5 @@ applications:
       max_ongoing_requests: 16   # at least max_batch_clips
       replicas: 1
       cpus_per_replica: 1
+      gpus_per_replica: 0   # GPUs per replica (Ray num_gpus); model and inputs on its CUDA device
       health_check_period_s: 10

@@ -212,6 +212,11 @@ class TrainConfig(Settings):
     # Epochs one Ray Data stream covers: its start-up is paid once per chunk, and the chunk bounds the clip list
     # held in memory. The clips are a pure function of (seed, epoch), so the chunking never changes the result.
     epochs_per_stream: Count = 10
+    # Ray Data actors reading and augmenting each rank's clips, and the batches a rank keeps in flight. One actor
+    # feeds a CPU worker; a GPU consumes clips faster than one actor delivers them (the GPU presets say how many).
+    # Clip order is fixed whatever the count (the stream preserves order), so results never depend on it.
+    loader_actors: Count = 1
+    prefetch_batches: Count = 2
 
 
 class TalonConfig(Settings):

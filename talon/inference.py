@@ -86,29 +86,34 @@ class SplitNetwork(Network, Protocol):
 
 
 class TorchNetwork:
-    """The trained `TalonModel` in eval mode, on the CPU, in `precision` (`optim.precision` resolved here)."""
+    """The trained `TalonModel` in eval mode on `device` (the CPU unless told otherwise), in `precision`
+    (`optim.precision` resolved for that device: `auto` is bf16 autocast on a GPU that has it). Inputs go to
+    the device and outputs come back to the host as float32."""
 
     backend = "torch"
 
-    def __init__(self, model: torch.nn.Module, precision: str) -> None:
-        self.model = model.eval()
-        self.device = torch.device("cpu")
+    def __init__(self, model: torch.nn.Module, precision: str, device: torch.device | str = "cpu") -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
         self.precision = resolve_precision(precision, self.device)
         self.splits = isinstance(model, TalonModel)  # tests stand other modules in for the network
 
     @staticmethod
     def _output(out: TalonOutput) -> ModelOutput:
-        return ModelOutput(coords=out.coords.float().numpy(), confidence=out.confidence.float().numpy())
+        return ModelOutput(coords=out.coords.float().cpu().numpy(), confidence=out.confidence.float().cpu().numpy())
+
+    def _input(self, x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(x).to(self.device, non_blocking=True)
 
     @torch.no_grad()
     def __call__(self, x: np.ndarray) -> ModelOutput:
         with autocast(self.precision, self.device):
-            return self._output(self.model(torch.from_numpy(x)))
+            return self._output(self.model(self._input(x)))
 
     @torch.no_grad()
     def prefix(self, x: np.ndarray) -> torch.Tensor:
         with autocast(self.precision, self.device):
-            return cast(TalonModel, self.model).prefix(torch.from_numpy(x))
+            return cast(TalonModel, self.model).prefix(self._input(x))
 
     @torch.no_grad()
     def suffix(self, tokens: torch.Tensor) -> ModelOutput:
@@ -137,18 +142,20 @@ class PoseEstimator:
         self.margin = cfg.data.crop_margin
 
     @classmethod
-    def from_checkpoint(cls, folder: Path, overrides: dict[str, Any] | None = None) -> PoseEstimator:
-        """Load a checkpoint folder (`talon.train.checkpoint` format); `overrides` as for `load_model`."""
+    def from_checkpoint(cls, folder: Path, overrides: dict[str, Any] | None = None,
+                        device: torch.device | str = "cpu") -> PoseEstimator:
+        """Load a checkpoint folder (`talon.train.checkpoint` format) onto `device`; `overrides` as for
+        `load_model`."""
         model, cfg, keypoints = load_model(Path(folder), overrides)
-        return cls(TorchNetwork(model, cfg.optim.precision), cfg, keypoints)
+        return cls(TorchNetwork(model, cfg.optim.precision, device), cfg, keypoints)
 
     @classmethod
     def load(cls, folder: Path, backend: str = "torch", overrides: dict[str, Any] | None = None,
-             threads: int | None = None) -> PoseEstimator:
-        """A checkpoint folder (`backend='torch'`) or an export folder (`onnx`, `onnx-int8`; `talon export`),
-        whose network runs on `threads` threads (torch's setting for torch)."""
+             threads: int | None = None, device: torch.device | str = "cpu") -> PoseEstimator:
+        """A checkpoint folder (`backend='torch'`, on `device`) or an export folder (`onnx`, `onnx-int8`;
+        `talon export`, on the CPU), whose network runs on `threads` threads (torch's setting for torch)."""
         if backend == "torch":
-            return cls.from_checkpoint(folder, overrides)
+            return cls.from_checkpoint(folder, overrides, device)
         if overrides:
             raise InputError(f"{folder}: an export holds its whole network; {sorted(overrides)} cannot change it")
         from talon.export.runtime import load_export

@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# model_step.py and synth_speed.py have tests of their own output next to their subjects' tests.
-DEDICATED = {"model_step.py", "synth_speed.py"}
+# model_step.py and synth_speed.py have tests of their own output next to their subjects' tests; gpu_check.py
+# has its own below.
+DEDICATED = {"model_step.py", "synth_speed.py", "gpu_check.py"}
 # `_*.py` are helpers the scripts import (`_timing.py`), not scripts.
 SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py")
                  if p.name not in DEDICATED and not p.name.startswith("_"))
@@ -29,3 +30,26 @@ def test_benchmark_smoke_test_prints_figures(script, request):
                           timeout=600, cwd=REPO, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     assert re.search(r"\d+\.\d+", done.stdout), done.stdout
+
+
+def test_the_gpu_check_runs_every_section_on_the_cpu_and_writes_its_report(tmp_path):
+    """`gpu_check.py OUT --device cpu --smoke-test` (the device machine runs it without the two flags): every
+    section succeeds on its own Ray, and the JSON holds each section's figures (values, never timings, asserted)."""
+    import json
+
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    done = subprocess.run([sys.executable, str(REPO / "benchmarks" / "gpu_check.py"), str(tmp_path), "--device", "cpu",
+                           "--smoke-test"], capture_output=True, text=True, timeout=600, cwd=REPO, env=env)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    report = json.loads((tmp_path / "gpu_check.json").read_text())
+    assert {k: report[k]["ok"] for k in ("model", "sdpa", "train", "serve")} == dict.fromkeys(
+        ("model", "sdpa", "train", "serve"), True)
+    (row,) = report["model"]["result"]
+    assert (row["backbone"], row["L"], row["compile"], row["precision"]) == ("tiny", 2, False, "fp32")
+    assert row["forward_s_per_clip"] > 0 and row["fwd_bwd_s_per_clip"] > 0
+    assert report["sdpa"]["result"]["runs"] in ("FLASH_ATTENTION", "EFFICIENT_ATTENTION", "MATH")
+    train = report["train"]["result"]
+    assert train["steps_per_s"] > 0 and 0 <= train["data_wait_frac"] <= 1
+    serve = report["serve"]["result"]
+    assert serve["errors"] == 0 and serve["ratio"] > 0
+    assert (tmp_path / "gpu_check.md").read_text().startswith("# GPU check: CPU")

@@ -38,6 +38,7 @@ spec:
           max_ongoing_requests: 16
           replicas: 1
           cpus_per_replica: 1
+          gpus_per_replica: 0   # GPUs per replica (Ray num_gpus); model and inputs on its CUDA device
           health_check_period_s: 10
   rayClusterConfig:
     rayVersion: "2.61.0"

@@ -13,8 +13,9 @@ from talon.signals import Stopped
 
 FIELDS = ServeOptions.model_fields
 # The `ServeOptions` a command line sets; defaults and help come from the model.
-FLAGS = ("backend", "replicas", "cpus_per_replica", "tracking_uri", "backbone_weights", "max_frames", "max_payload_mb",
-         "max_batch_clips", "stream_max_frame_mb", "stream_max_frames", "stream_idle_s", "stream_max_sessions")
+FLAGS = ("backend", "replicas", "cpus_per_replica", "gpus_per_replica", "tracking_uri", "backbone_weights",
+         "max_frames", "max_payload_mb", "max_batch_clips", "stream_max_frame_mb", "stream_max_frames", "stream_idle_s",
+         "stream_max_sessions")
 
 
 def _flag_type(name: str) -> type:

@@ -101,7 +101,8 @@ class PoseService:
         self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir,
                                     self.options.backend)
         overrides = {"model.backbone.weights": self.options.backbone_weights} if self.options.backbone_weights else {}
-        self.estimator = PoseEstimator.load(self.source.folder, self.options.backend, overrides, self.options.threads)
+        self.estimator = PoseEstimator.load(self.source.folder, self.options.backend, overrides, self.options.threads,
+                                            replica_device(self.options))
         windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
         if windows > self.options.max_batch_clips:
             raise InputError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
@@ -189,10 +190,26 @@ class PoseService:
                 "streams": len(self.streams.sessions)}
 
 
+def replica_device(options: ServeOptions) -> torch.device:
+    """Where a replica's model runs: its CUDA device when it was given GPUs (Ray sets `CUDA_VISIBLE_DEVICES` to
+    them, so it is `cuda:0`), the CPU otherwise. GPUs asked for where torch sees none is an error, not a silent
+    CPU fallback; so is a GPU for the onnxruntime backends (their sessions are CPU-only)."""
+    if options.gpus_per_replica == 0:
+        return torch.device("cpu")
+    if options.backend != "torch":
+        raise InputError(f"gpus_per_replica: {options.gpus_per_replica} with backend {options.backend!r}; the ONNX "
+                         "backends run on the CPU")
+    if not torch.cuda.is_available():
+        raise InputError(f"gpus_per_replica: {options.gpus_per_replica}, but torch sees no CUDA device on this "
+                         "replica (a CPU build of torch, or no GPU node)")
+    return torch.device("cuda", 0)
+
+
 def pose_app(options: ServeOptions, runtime_env: dict[str, Any] | None = None) -> Application:
-    """The pose service with `options.replicas` replicas of `options.cpus_per_replica` CPUs each;
-    `runtime_env` (e.g. `env_vars`) applies to the replicas."""
-    actor = {"num_cpus": options.cpus_per_replica, **({"runtime_env": runtime_env} if runtime_env else {})}
+    """The pose service with `options.replicas` replicas of `options.cpus_per_replica` CPUs (and
+    `options.gpus_per_replica` GPUs) each; `runtime_env` (e.g. `env_vars`) applies to the replicas."""
+    actor = {"num_cpus": options.cpus_per_replica, "num_gpus": options.gpus_per_replica,
+             **({"runtime_env": runtime_env} if runtime_env else {})}
     return PoseService.options(num_replicas=options.replicas, max_ongoing_requests=options.max_ongoing_requests,
                                health_check_period_s=options.health_check_period_s,
                                ray_actor_options=actor).bind(options.model_dump())

@@ -30,6 +30,8 @@ class ServeOptions(BaseModel):
     max_ongoing_requests: int = Field(default=16, ge=1, description="concurrent requests per replica")
     replicas: int = Field(default=1, ge=1)
     cpus_per_replica: float = Field(default=1.0, gt=0)
+    gpus_per_replica: float = Field(default=0.0, ge=0, description="GPUs per replica (Ray's num_gpus); above 0 the "
+                                    "model and its inputs live on the replica's CUDA device, bf16 where native")
     torch_threads: int | None = Field(default=None, ge=1, description="default: cpus_per_replica, at least 1")
     health_check_period_s: float = Field(default=10.0, gt=0)
     stream_max_frame_mb: float = Field(default=5.0, gt=0, description="bytes per stream frame, in MB (10^6)")

@@ -136,14 +136,13 @@ class Worker:
         Returns the two iterators and the first epoch after the chunk."""
         end = min(first_epoch + self.cfg.train.epochs_per_stream, self.cfg.optim.epochs)
         epochs = range(first_epoch, end)
-        d = self.cfg.data
+        d, t = self.cfg.data, self.cfg.train
         augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift)
         train = clip_dataset(self.train_dir, epochs_of({e: self._train_clips(e) for e in epochs}), augment=augment,
-                             seed=self.cfg.train.seed)
-        val = clip_dataset(self.val_dir, epochs_of({e: self._val_clips() for e in epochs}))
-        batch = self.cfg.train.batch_size
-        return (iter(train.iter_batches(batch_size=batch, batch_format="numpy", prefetch_batches=2)),
-                iter(val.iter_batches(batch_size=batch, batch_format="numpy", prefetch_batches=2)), end)
+                             seed=t.seed, concurrency=t.loader_actors)
+        val = clip_dataset(self.val_dir, epochs_of({e: self._val_clips() for e in epochs}), concurrency=t.loader_actors)
+        stream = {"batch_size": t.batch_size, "batch_format": "numpy", "prefetch_batches": t.prefetch_batches}
+        return iter(train.iter_batches(**stream)), iter(val.iter_batches(**stream)), end
 
     def _maybe_fail(self, epoch: int, step: int) -> None:
         """Fault injection for tests: die once, mid-epoch, on the configured rank and epoch."""

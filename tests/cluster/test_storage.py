@@ -12,6 +12,8 @@ import pytest
 import torch
 
 from talon.config import load_config
+from talon.evaluate.job import EvalJob, predict_local, run_evaluation
+from talon.inference import PoseEstimator
 from talon.model_source import resolve_model
 from talon.tracking import Store
 from talon.train.checkpoint import read_tracking
@@ -82,9 +84,20 @@ def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults
     assert store.client().get_run(resumed.run_id).info.status == "FINISHED"
     artifacts = _objects(s3.bucket, "mlflow/")
     assert any(k.endswith(f"{resumed.run_id}/artifacts/checkpoint/model.pt") for k in artifacts), sorted(artifacts)
-    source = resolve_model("models:/talon@champion", cache_dir=tmp_path / "cache")
+    source = resolve_model("models:/talon@champion", cache_dir=tmp_path / "cache")  # as a Serve replica loads it
     assert source.run_id == resumed.run_id
     assert (source.folder / "model.pt").read_bytes() == (resumed.best_checkpoint / "model.pt").read_bytes()
+
+    # An evaluation of the alias: its run nested under the training run in PostgreSQL, its folder in the bucket.
+    result = run_evaluation(EvalJob(model="models:/talon@champion", data=tiny_dataset, format="spades", split="val",
+                                    out=s3.uri("evaluations", "champion-val"), workdir=tmp_path / "remote"),
+                            lambda src, dataset, online: predict_local(PoseEstimator.from_checkpoint(src.folder),
+                                                                       dataset, "gt", online))
+    evaluation = store.client().get_run(result.run_id)
+    assert evaluation.data.tags["mlflow.parentRunId"] == resumed.run_id
+    assert "evaluations/champion-val/summary.json" in _objects(s3.bucket, "evaluations/")
+    assert any(k.endswith(f"{result.run_id}/artifacts/evaluation/summary.json") for k in _objects(s3.bucket,
+                                                                                                   "mlflow/"))
 
 
 def test_a_sweep_on_s3_storage_nests_its_trial_in_postgres(ray_head, s3, tracking, tiny_dataset, tmp_path,

@@ -92,9 +92,11 @@ def test_augmented_keypoints_still_map_back_to_the_original_image(shards, origin
 
 
 @pytest.mark.integration
-def test_ray_data_stream_equals_the_loader(ray_head, shards):
+@pytest.mark.parametrize("actors", [1, 2])
+def test_ray_data_stream_equals_the_loader_whatever_the_loader_actors(ray_head, shards, actors):
     clips = eval_clips(shards, T)
-    got = list(clip_dataset(shards, clips).iter_batches(batch_size=2, batch_format="numpy"))
+    stream = clip_dataset(shards, clips, concurrency=actors, clips_per_task=1)
+    got = list(stream.iter_batches(batch_size=2, batch_format="numpy", prefetch_batches=3))
     direct = ClipLoader(str(shards))({k: np.array([c[k] for c in clips], dtype=object) for k in clips[0]})
     images = np.concatenate([b["image"] for b in got])
     np.testing.assert_array_equal(images, direct["image"])

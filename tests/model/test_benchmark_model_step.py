@@ -19,6 +19,24 @@ def test_model_step_benchmark_smoke_test() -> None:
     lines = result.stdout.splitlines()
     assert lines[0].startswith("precision auto -> ")
     assert "RANDOM backbone weights" in lines[1]
-    rows = [line.split() for line in lines[4:]]
+    assert lines[2].startswith("GEMM peak (same run): fp32 ") and ", bf16 " in lines[2]
+    rows = [line.split() for line in lines[5:]]
     assert [(r[0], r[2], r[3]) for r in rows] == [("tiny", p, m) for p in ("fp32", "bf16") for m in ("full", "suffix")]
-    assert all(float(r[4]) > 0 and float(r[5]) > 0 for r in rows)
+    assert all(len(r) == 9 and all(float(v) > 0 for v in r[4:]) for r in rows)
+    full, suffix = rows[0], rows[1]
+    assert float(suffix[6]) < float(full[6])  # the suffix skips the blocks before the first adapter
+
+
+def test_the_flop_count_of_a_linear_layer_and_a_matmul_is_two_per_multiply_add() -> None:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from _peak import count_flops
+    finally:
+        sys.path.pop(0)
+    import torch
+
+    layer = torch.nn.Linear(48, 20, bias=False)
+    x = torch.rand(7, 48)
+    assert count_flops(lambda: layer(x)) == 2 * 7 * 48 * 20
+    a, b = torch.rand(5, 6), torch.rand(6, 9)
+    assert count_flops(lambda: a @ b) == 2 * 5 * 6 * 9

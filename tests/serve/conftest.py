@@ -1,4 +1,6 @@
-"""The pose service the HTTP and stream tests share, started once for this folder on the session's Ray: `/`
+"""The pose service the HTTP and stream tests share, started once for this package on the session's Ray (the
+folder is a package, `__init__.py`, so that `scope="package"` ends with its last test: without one, pytest
+keeps such fixtures to the end of the session, and the replicas held their CPUs through every later test): `/`
 without auth from `models:/talon@champion` on the MLflow server, `/secure` with `TALON_API_TOKEN` set from the
 checkpoint folder. Both serve one tiny model trained for an epoch."""
 
@@ -9,7 +11,6 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from serving import MAX_FRAMES, MAX_PAYLOAD_MB, STREAM_LIMITS, TOKEN, Clip, Service, Trained
 
 from talon.config import load_config
 from talon.data.formats import read_dataset
@@ -18,6 +19,8 @@ from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.train.driver import TrainJob, fit, start_tracking
 from talon.train.head import free_port
+
+from .serving import MAX_FRAMES, MAX_PAYLOAD_MB, STREAM_LIMITS, TOKEN, Clip, Service, Trained
 
 
 @pytest.fixture(scope="package")
@@ -64,14 +67,14 @@ def service(ray_head, trained, tmp_path_factory) -> Iterator[Service]:
 
 
 def _wait_for_the_controller_to_go(timeout: float = 120.0) -> None:
-    """`serve.shutdown` returns while the controller actor may still be dying; a later `serve.start` (the
-    serving benchmarks' smoke tests) that meets it fails, as it did once on a busy machine."""
+    """`serve.shutdown` returns while the controller actor may still be dying, and its replicas still hold CPUs
+    that later tests' trainers need; fail here, naming it, rather than starve them."""
     import ray
 
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if not any(a["name"] == "SERVE_CONTROLLER_ACTOR" for a in ray.util.list_named_actors(all_namespaces=True)):
-            return
+    while any(a["name"] == "SERVE_CONTROLLER_ACTOR" for a in ray.util.list_named_actors(all_namespaces=True)):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"Serve's controller is still alive {timeout:.0f} s after serve.shutdown()")
         time.sleep(0.5)
 
 

@@ -22,13 +22,14 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
-from serving import MAX_FRAMES, MAX_PAYLOAD_MB, TOKEN, Clip, T, png
 
 from talon.inference import PoseEstimator
 from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.serve.requests import decode_image
 from talon.train.head import free_port
+
+from .serving import MAX_FRAMES, MAX_PAYLOAD_MB, TOKEN, Clip, T, png
 
 pytestmark = pytest.mark.integration
 

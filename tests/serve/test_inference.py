@@ -115,3 +115,15 @@ def test_self_check_fails_when_the_model_cannot_run(random_estimator):
     finally:
         with torch.no_grad():
             weight.copy_(saved)
+
+
+@pytest.mark.gpu
+def test_a_network_on_the_gpu_answers_as_on_the_cpu(sharp_checkpoint):
+    """A GPU replica's estimator (`device='cuda'`, bf16 autocast where the GPU has it) against the CPU's fp32."""
+    cpu = PoseEstimator.from_checkpoint(sharp_checkpoint)
+    gpu = PoseEstimator.from_checkpoint(sharp_checkpoint, device="cuda")
+    assert gpu.network.device.type == "cuda" and next(gpu.network.model.parameters()).is_cuda
+    clips = np.random.default_rng(0).integers(0, 256, (2, cpu.clip_len, cpu.size, cpu.size, 3), dtype=np.uint8)
+    a, b = cpu.predict(clips), gpu.predict(clips)
+    np.testing.assert_allclose(b.coords, a.coords, atol=0.05)
+    np.testing.assert_allclose(b.confidence, a.confidence, atol=0.05)

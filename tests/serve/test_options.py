@@ -44,3 +44,27 @@ def test_serve_command_binds_loopback_by_default_without_importing_ray():
             "print(sorted(m for m in ('ray', 'torch') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert done.stdout.strip() == "[]"
+
+
+def test_gpus_per_replica_reaches_the_replica_actor_and_cuda_is_required_for_it():
+    import torch
+
+    from talon.errors import InputError
+    from talon.serve.cli import options_from_args
+    from talon.serve.deployment import pose_app, replica_device
+
+    cpu = ServeOptions(model="m")
+    assert cpu.gpus_per_replica == 0 and replica_device(cpu) == torch.device("cpu")
+    args = build_parser().parse_args(["serve", "--model", "m", "--gpus-per-replica", "1", "--cpus-per-replica", "4"])
+    gpu = options_from_args(args)
+    assert pose_app(gpu)._bound_deployment.ray_actor_options == {"num_cpus": 4.0, "num_gpus": 1.0}
+    assert pose_app(cpu)._bound_deployment.ray_actor_options["num_gpus"] == 0
+    with pytest.raises(InputError, match="backend 'onnx'; the ONNX backends run on the CPU"):
+        replica_device(ServeOptions(model="m", backend="onnx", gpus_per_replica=1))
+    if torch.cuda.is_available():
+        assert replica_device(gpu) == torch.device("cuda", 0)
+    else:
+        with pytest.raises(InputError, match="gpus_per_replica: 1.0, but torch sees no CUDA device"):
+            replica_device(gpu)
+    with pytest.raises(ValidationError, match="gpus_per_replica"):
+        ServeOptions(model="m", gpus_per_replica=-1)

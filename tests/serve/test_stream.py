@@ -10,12 +10,13 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
-from serving import STREAM_LIMITS, TOKEN, T
 
 from talon.client import StreamClient, StreamClosed
 from talon.geometry.crop import CropTransform
 from talon.model.pose import to_original_pixels
 from talon.serve.requests import decode_image
+
+from .serving import STREAM_LIMITS, TOKEN, T
 
 pytestmark = pytest.mark.integration
 

@@ -8,12 +8,13 @@ import json
 import numpy as np
 import pytest
 from cdp import Browser
-from serving import T
 
 from talon.client import StreamClient
 from talon.geometry.box import box_corners
 from talon.geometry.camera import project
 from talon.geometry.rotations import quat_to_matrix
+
+from .serving import T
 
 pytestmark = pytest.mark.integration
 KEYPOINT_RGB = [0, 255, 102]  # the viewer's keypoint colour, #00ff66
