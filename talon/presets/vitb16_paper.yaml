@@ -8,3 +8,10 @@ model:
   adapter:
     placement: pre_mhsa
     depth: 8
+# Loader actors per GPU worker, from a stated calculation (no GPU was lent to measure one): ViT-B/16 at 512 x 512
+# costs 0.46 TFLOP per frame forward + backward (torch's FLOP counter on this model); an A100 at 40 % of its
+# 312 TFLOP/s bf16 peak takes 125 TFLOP/s, about 270 frames/s; one loader actor delivers about 80 augmented
+# 512 x 512 frames/s on one AMD EPYC core (benchmarks/data_pipeline.py --actors 1 2). 270 / 80 -> 4 actors.
+train:
+  loader_actors: 4
+  prefetch_batches: 4
