@@ -90,6 +90,23 @@ def response_body(estimate: PoseEstimate, model: dict, decode_s: float) -> dict:
     return {"model": model, "frames": frames, "timings_ms": {k: 1000.0 * v for k, v in timings.items()}}
 
 
+# Defined before `PoseService`: Serve pickles the deployment class when the decorator runs, with the module-level
+# names its methods use that exist at that moment (one defined below it was a NameError in every replica).
+def replica_device(options: ServeOptions) -> torch.device:
+    """Where a replica's model runs: its CUDA device when it was given GPUs (Ray sets `CUDA_VISIBLE_DEVICES` to
+    them, so it is `cuda:0`), the CPU otherwise. GPUs asked for where torch sees none is an error, not a silent
+    CPU fallback; so is a GPU for the onnxruntime backends (their sessions are CPU-only)."""
+    if options.gpus_per_replica == 0:
+        return torch.device("cpu")
+    if options.backend != "torch":
+        raise InputError(f"gpus_per_replica: {options.gpus_per_replica} with backend {options.backend!r}; the ONNX "
+                         "backends run on the CPU")
+    if not torch.cuda.is_available():
+        raise InputError(f"gpus_per_replica: {options.gpus_per_replica}, but torch sees no CUDA device on this "
+                         "replica (a CPU build of torch, or no GPU node)")
+    return torch.device("cuda", 0)
+
+
 @serve.deployment
 @serve.ingress(app)
 class PoseService:
@@ -188,21 +205,6 @@ class PoseService:
         `streams` counts the stream sessions it holds now."""
         return {"status": "ok", "model": self.model_ref, "replica": serve.get_replica_context().replica_id.unique_id,
                 "streams": len(self.streams.sessions)}
-
-
-def replica_device(options: ServeOptions) -> torch.device:
-    """Where a replica's model runs: its CUDA device when it was given GPUs (Ray sets `CUDA_VISIBLE_DEVICES` to
-    them, so it is `cuda:0`), the CPU otherwise. GPUs asked for where torch sees none is an error, not a silent
-    CPU fallback; so is a GPU for the onnxruntime backends (their sessions are CPU-only)."""
-    if options.gpus_per_replica == 0:
-        return torch.device("cpu")
-    if options.backend != "torch":
-        raise InputError(f"gpus_per_replica: {options.gpus_per_replica} with backend {options.backend!r}; the ONNX "
-                         "backends run on the CPU")
-    if not torch.cuda.is_available():
-        raise InputError(f"gpus_per_replica: {options.gpus_per_replica}, but torch sees no CUDA device on this "
-                         "replica (a CPU build of torch, or no GPU node)")
-    return torch.device("cuda", 0)
 
 
 def pose_app(options: ServeOptions, runtime_env: dict[str, Any] | None = None) -> Application:
