@@ -136,20 +136,17 @@ def log_metrics(store: Store, run_id: str, metrics: Mapping[str, float], step: i
     store.client().log_batch(run_id, metrics=items)
 
 
-def log_missing_metrics(store: Store, run_id: str, history: list[dict[str, float]], step_key: str = "epoch") -> int:
+def log_missing_metrics(store: Store, run_id: str, history: list[dict[str, float]], step_key: str = "epoch") -> None:
     """Log each value of `history` (one row per step, `step_key` naming the step) that the run does not hold
-    yet, such as those reported while the tracking server was down; returns how many were logged."""
+    yet, such as those reported while the tracking server was down."""
     client = store.client()
     keys = {k for row in history for k in row if k != step_key}
     have = {k: {m.step for m in client.get_metric_history(run_id, k)} for k in keys}
-    logged = 0
     for row in history:
         step = int(row[step_key])
         missing = {k: v for k, v in row.items() if k != step_key and step not in have[k]}
         if missing:
             log_metrics(store, run_id, missing, step)
-            logged += len(missing)
-    return logged
 
 
 # What a call to an unreachable tracking server raises: the REST client wraps connection errors in

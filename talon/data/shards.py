@@ -159,12 +159,9 @@ def _write_remote(ds: Dataset, out: str, spec: ShardSpec, key: str, workers: int
         if manifest["key"] == key:
             return manifest
         raise ShardError(f"{out}: holds shards of other inputs (manifest key differs); choose another --out")
-    tmp = Path(tempfile.mkdtemp(prefix="talon-shards-"))
-    try:
-        manifest = _build(ds, spec, key, tmp / "shards", workers)
-        upload_folder(tmp / "shards", out, last=MANIFEST)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix="talon-shards-") as tmp:
+        manifest = _build(ds, spec, key, Path(tmp) / "shards", workers)
+        upload_folder(Path(tmp) / "shards", out, last=MANIFEST)
     return manifest
 
 
@@ -220,33 +217,20 @@ def keypoint_model(manifest: dict) -> KeypointModel:
 def shard_paths(folder: Path | str, verify: bool = False) -> list[Path | str]:
     """The shard files of a folder (as paths) or a URI (as URIs) in manifest order; `verify` checks each
     file's checksum."""
-    if is_remote(str(folder)):
-        fs, root = open_location(folder)
-        for entry in read_manifest(folder)["files"]:
-            where = join(folder, entry["path"])
-            if fs.get_file_info(f"{root}/{entry['path']}").type != pafs.FileType.File:
-                raise ShardError(f"{where}: shard listed in the manifest is missing")
-            if verify and _stream_sha256(fs, f"{root}/{entry['path']}") != entry["sha256"]:
-                raise ShardError(f"{where}: checksum mismatch (corrupt or truncated shard)")
-        return [join(folder, entry["path"]) for entry in read_manifest(folder)["files"]]
-    folder = Path(folder)
-    paths = []
+    fs, root = open_location(folder)
+    remote = is_remote(str(folder))
+    paths: list[Path | str] = []
     for entry in read_manifest(folder)["files"]:
-        path = folder / entry["path"]
-        if not path.is_file():
-            raise ShardError(f"{path}: shard listed in the manifest is missing")
-        if verify and file_sha256(path) != entry["sha256"]:
-            raise ShardError(f"{path}: checksum mismatch (corrupt or truncated shard)")
-        paths.append(path)
+        where = join(folder, entry["path"]) if remote else Path(folder) / entry["path"]
+        inside = f"{root}/{entry['path']}"
+        if fs.get_file_info(inside).type != pafs.FileType.File:
+            raise ShardError(f"{where}: shard listed in the manifest is missing")
+        if verify:
+            with fs.open_input_stream(inside) as stream:
+                if hashlib.file_digest(stream, "sha256").hexdigest() != entry["sha256"]:
+                    raise ShardError(f"{where}: checksum mismatch (corrupt or truncated shard)")
+        paths.append(where)
     return paths
-
-
-def _stream_sha256(fs: pafs.FileSystem, path: str) -> str:
-    digest = hashlib.sha256()
-    with fs.open_input_stream(path) as stream:
-        while chunk := stream.read(1 << 20):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def read_shard(path: Path | str) -> pa.Table:
