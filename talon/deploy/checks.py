@@ -10,7 +10,8 @@ Each check takes one parsed manifest document and returns `(json_path, message)`
   is limited and non-root too;
 - RayService: `serveConfigV2` passes Ray Serve's `ServeDeploySchema`, each application's `args` pass
   `ServeOptions`, its `import_path` resolves to a callable, and it equals `deploy/serve_config.yaml` except
-  for `CLUSTER_VALUES`;
+  for `CLUSTER_VALUES` and the hardware of its replicas (`HARDWARE_ARGS`); replicas that ask for GPUs need a
+  worker group whose pods have at least that many (`nvidia.com/gpu`);
 - RayJob: `runtimeEnvYAML` has only Ray's runtime_env fields, the entrypoint's script exists in the repository,
   and a sweep's arguments parse, its search space loads and its overrides apply to the space's preset.
 """
@@ -32,6 +33,10 @@ SECRET_NAME = re.compile(r"TOKEN|PASSWORD|SECRET|CREDENTIAL|ACCESS_KEY|PRIVATE_K
 MLFLOW_URI = "http://mlflow.talon.svc:5000"  # the Service of deploy/k8s/mlflow.yaml, from inside the namespace
 # The only values a RayService's serveConfigV2 may change in deploy/serve_config.yaml, and what they must be.
 CLUSTER_VALUES = {"$.http_options.host": "0.0.0.0", "$.applications[talon].args.tracking_uri": MLFLOW_URI}
+# Arguments a cluster may set to its own hardware (any value ServeOptions accepts): how many replicas, and the
+# CPUs and GPUs of each (the GPU variant, deploy/k8s/gpu-serve).
+HARDWARE_ARGS = ("replicas", "cpus_per_replica", "gpus_per_replica")
+GPU = "nvidia.com/gpu"
 
 
 def join(path: str, key: str | int) -> str:
@@ -139,15 +144,17 @@ def flatten(node: Any, path: str = "$") -> dict[str, Any]:
 
 def serve_config_differences(cluster: dict, project: dict) -> list[Finding]:
     """Where `cluster` (a serveConfigV2) departs from `project` (deploy/serve_config.yaml) beyond
-    `CLUSTER_VALUES`, and where it does not hold the values `CLUSTER_VALUES` requires."""
+    `CLUSTER_VALUES` and `HARDWARE_ARGS`, and where it does not hold the values `CLUSTER_VALUES` requires."""
     ours, theirs = flatten(cluster), flatten(project)
+    hardware = {f"$.applications[{app.get('name')}].args.{arg}" for app in cluster.get("applications") or []
+                for arg in HARDWARE_ARGS}
     found = [
         (key, f"is {ours[key]!r} but must be {value!r} in the cluster")
         for key, value in CLUSTER_VALUES.items()
         if ours.get(key) != value
     ]
     for key in sorted(set(ours) | set(theirs)):
-        if key in CLUSTER_VALUES or ours.get(key) == theirs.get(key):
+        if key in CLUSTER_VALUES or key in hardware or ours.get(key) == theirs.get(key):
             continue
         if key not in theirs:
             found.append((key, "is not in deploy/serve_config.yaml"))
@@ -204,8 +211,22 @@ def check_serve_config(doc: dict, repo: Path) -> list[Finding]:
             found += [(_at(join(where, "args"), e["loc"]), e["msg"]) for e in err.errors()]
         if (problem := _resolve(app["import_path"])) is not None:
             found.append((join(where, "import_path"), problem))
+        found += _gpu_placement(doc, where, (app.get("args") or {}).get("gpus_per_replica", 0))
     project = yaml.safe_load((repo / "deploy" / "serve_config.yaml").read_text())
     return found + [(path + key[1:], message) for key, message in serve_config_differences(config, project)]
+
+
+def _gpu_placement(doc: dict, where: str, gpus: float) -> list[Finding]:
+    """A replica of `gpus` GPUs needs a worker group whose pods' containers have at least that many."""
+    if not gpus:
+        return []
+    groups = ((doc.get("spec") or {}).get("rayClusterConfig") or {}).get("workerGroupSpecs") or []
+    offered = [sum(float(((c.get("resources") or {}).get("limits") or {}).get(GPU, 0))
+                   for c in ((g.get("template") or {}).get("spec") or {}).get("containers") or []) for g in groups]
+    if max(offered, default=0.0) >= gpus:
+        return []
+    return [(f"{where}.args.gpus_per_replica",
+             f"is {gpus:g} but no worker group's pods have that many {GPU} (limits): the replica can never start")]
 
 
 def _sweep_parser() -> argparse.ArgumentParser:

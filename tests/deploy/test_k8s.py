@@ -517,14 +517,61 @@ def test_strategic_merge_merges_maps_and_named_lists_and_replaces_the_rest():
         {"name": "m", "image": "i", "args": ["--z"]}, {"name": "n", "image": "j"}]}
 
 
-def test_an_overlay_patch_is_checked_merged_and_one_without_a_target_fails(crds, tmp_path):
+def edited_copy(tmp_path: Path, name: str, old: str, new: str) -> tuple[Path, Path]:
+    """A copy of deploy/k8s under `tmp_path` with `old` replaced by `new` in its file `name`: (folder, file)."""
     copy_dir = tmp_path / "deploy" / "k8s"
     shutil.copytree(K8S, copy_dir)
-    patch = copy_dir / "postgres-s3" / "mlflow-postgres-s3.yaml"
-    patch.write_text(patch.read_text().replace("- --workers=4", "- --workers=4\n          privileged: true"))
+    path = copy_dir / name
+    path.write_text(path.read_text().replace(old, new))
+    return copy_dir, path
+
+
+def test_an_overlay_patch_is_checked_merged_and_one_without_a_target_fails(crds, tmp_path):
+    copy_dir, patch = edited_copy(tmp_path, "postgres-s3/mlflow-postgres-s3.yaml", "- --workers=4",
+                                  "- --workers=4\n          privileged: true")
     problems = [str(p) for p in validate_folder(copy_dir, crds, REPO)]
     assert any(p.startswith(f"{patch}: Deployment/mlflow: $.spec.template.spec.containers[0].privileged: unknown "
                             "field") for p in problems), problems
     patch.write_text(patch.read_text().replace("name: mlflow\n  namespace", "name: mlflow-typo\n  namespace", 1))
     problems = [str(p) for p in validate_folder(copy_dir, crds, REPO)]
     assert f"{patch}: document 0: $: patches no object of its base" in problems, problems
+
+
+GPU_OVERLAY = K8S / "gpu-serve"
+
+
+def test_the_gpu_overlay_serves_one_replica_per_gpu_worker_and_changes_nothing_else():
+    kustomization = yaml.safe_load((GPU_OVERLAY / "kustomization.yaml").read_text())
+    assert kustomization["resources"][0] == ".." and kustomization["images"] == one("kustomization.yaml")["images"]
+    ((_, _, service),) = patched_objects(GPU_OVERLAY, kustomization)
+    base = one("rayservice-pose.yaml")
+    gpu_config, base_config = (yaml.safe_load(d["spec"]["serveConfigV2"]) for d in (service, base))
+    (gpu_args,), (base_args,) = ([a["args"] for a in c["applications"]] for c in (gpu_config, base_config))
+    assert (gpu_args["gpus_per_replica"], base_args["gpus_per_replica"]) == (1, 0)
+    for args in (gpu_args, base_args):  # the hardware keys aside, the Serve configs are the same
+        for key in ("replicas", "cpus_per_replica", "gpus_per_replica"):
+            args.pop(key)
+    assert gpu_config == base_config
+    (group,) = service["spec"]["rayClusterConfig"]["workerGroupSpecs"]
+    (container,) = group["template"]["spec"]["containers"]
+    limits = container["resources"]["limits"]
+    assert limits["nvidia.com/gpu"] >= 1 and float(limits["cpu"]) >= 4  # one replica's GPU and CPUs fit a pod
+    assert container["resources"]["requests"] == limits
+    assert {"key": "nvidia.com/gpu", "operator": "Exists", "effect": "NoSchedule"} in group["template"]["spec"][
+        "tolerations"]
+    head = service["spec"]["rayClusterConfig"]["headGroupSpec"]
+    assert head == base["spec"]["rayClusterConfig"]["headGroupSpec"]  # the patch leaves the head as it is
+    assert service["spec"]["rayClusterConfig"]["authOptions"] == base["spec"]["rayClusterConfig"]["authOptions"]
+
+
+def test_a_gpu_replica_with_no_gpu_worker_and_a_changed_model_argument_fail(crds, tmp_path):
+    copy_dir, patch = edited_copy(tmp_path, "gpu-serve/rayservice-gpu.yaml", "nvidia.com/gpu: 1\n",
+                                  "nvidia.com/gpu: 0\n")
+    problems = [str(p) for p in validate_folder(copy_dir, crds, REPO)]
+    where = "$.spec.serveConfigV2.applications[0].args.gpus_per_replica"
+    assert any(p.startswith(f"{patch}: RayService/talon-pose: {where}: is 1 but no worker group") for p in problems
+               ), problems
+    patch.write_text(patch.read_text().replace("max_frames: 64", "max_frames: 32"))
+    problems = [str(p) for p in validate_folder(copy_dir, crds, REPO)]
+    assert any("$.spec.serveConfigV2.applications[talon].args.max_frames: is 32 but deploy/serve_config.yaml has 64"
+               in p for p in problems), problems
