@@ -3,6 +3,7 @@ SIGTERM stops a long command cleanly with nothing half-written."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -46,3 +47,37 @@ def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_
     assert proc.returncode == 128 + signal.SIGTERM
     assert err.strip().endswith("talon synth: stopped (SIGTERM)") and "Traceback" not in err
     assert not out.exists() and not (tmp_path / "data.partial").exists()
+
+
+def test_sigterm_stops_a_training_run_its_ray_and_marks_the_run_killed(tmp_path):
+    """`talon train` blocks in Ray Train's `ray.get`, where Ray drops the exception a SIGTERM handler raises: the
+    run must stop anyway, with its local Ray, and say so in MLflow."""
+    from mlflow.tracking import MlflowClient
+
+    work = tmp_path / "work"
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # its own local Ray, started by the command
+    proc = subprocess.Popen([TALON, "train", "--smoke-test", "--workdir", str(work), "--run-name", "stopped",
+                             "optim.epochs=200"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not (work / "ray_results" / "stopped").exists() and time.monotonic() < deadline:  # the trainer runs
+        time.sleep(0.5)
+    time.sleep(5)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    assert "talon train: stopped (SIGTERM)" in err.splitlines(), err[-3000:]  # Ray's log lines may follow it
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # every process the command started (Ray's included) is gone
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.5)
+    else:
+        survivors = subprocess.run(["ps", "-o", "pid,cmd", "-g", str(proc.pid)], capture_output=True, text=True)
+        pytest.fail(f"processes of the stopped command still run:\n{survivors.stdout}")
+    (run,) = MlflowClient(f"sqlite:///{work / 'mlflow.db'}").search_runs(
+        [e.experiment_id for e in MlflowClient(f"sqlite:///{work / 'mlflow.db'}").search_experiments()])
+    assert run.info.status == "KILLED"

@@ -27,6 +27,7 @@ from talon.config import TalonConfig, dump_yaml, flatten
 from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, shard_paths, write_shards
 from talon.plots import training_curves
+from talon.signals import Stopped, interruptibly
 from talon.storage import is_remote, join, local_checkpoint, put_file, storage_uri
 from talon.tracking import (
     UNREACHABLE,
@@ -214,12 +215,13 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
         ),
     )
     try:
-        result = trainer.fit()  # Train V2 raises TrainingFailedError when the run fails
-    except BaseException:
+        result = interruptibly(trainer.fit)  # Train V2 raises TrainingFailedError when the run fails
+    except BaseException as stop:
+        status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) else "FAILED"
         try:
-            end_run(store, run_id, "FAILED")
+            end_run(store, run_id, status)
         except UNREACHABLE as err:
-            print(f"could not mark run {run_id} FAILED: {err}", flush=True)
+            print(f"could not mark run {run_id} {status}: {err}", flush=True)
         raise
     best = min(result.best_checkpoints, key=lambda cm: _score(cm[1], job.metric, job.mode))[0]
     cache = Path(job.workdir) / "checkpoints" / job.run_name  # local copies of checkpoints on remote storage
