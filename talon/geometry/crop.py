@@ -50,12 +50,21 @@ class CropTransform:
         s = self.scale
         if s < 0.5:
             # warpAffine has no area filter: shrink with cv2.resize(INTER_AREA) first so downscaling does not
-            # alias. An explicit size makes the resize's scale exactly `small / original` on each axis.
+            # alias. Only the crop's source window is shrunk (padded so the filters at its edges see real
+            # neighbours): a small target in a large frame costs its own area, not the frame's. An explicit size
+            # makes the resize's scale exactly `small / window` on each axis.
             h, w = image.shape[:2]
-            small_w, small_h = max(1, round(w * 2 * s)), max(1, round(h * 2 * s))
-            small = cv2.resize(image, (small_w, small_h), interpolation=cv2.INTER_AREA)
-            sx, sy = small_w / w, small_h / h
-            pre = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+            pad = int(np.ceil(1.0 / s)) + 2
+            (x0, y0), (x1, y1) = self.inverse(np.array([[-0.5, -0.5], [self.size - 0.5, self.size - 0.5]]))
+            xa, ya = max(0, int(np.floor(x0)) - pad), max(0, int(np.floor(y0)) - pad)
+            xb, yb = min(w, int(np.ceil(x1)) + pad), min(h, int(np.ceil(y1)) + pad)
+            if xb <= xa or yb <= ya:  # the crop lies wholly outside the frame
+                return np.zeros((self.size, self.size, *image.shape[2:]), image.dtype)
+            window = image[ya:yb, xa:xb]
+            small_w, small_h = max(1, round((xb - xa) * 2 * s)), max(1, round((yb - ya) * 2 * s))
+            small = cv2.resize(window, (small_w, small_h), interpolation=cv2.INTER_AREA)
+            sx, sy = small_w / (xb - xa), small_h / (yb - ya)
+            pre = np.array([[sx, 0.0, sx * (0.5 - xa) - 0.5], [0.0, sy, sy * (0.5 - ya) - 0.5], [0.0, 0.0, 1.0]])
             A = self.matrix @ np.linalg.inv(pre)
             return cv2.warpAffine(small, A[:2], (self.size, self.size), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -46,18 +47,34 @@ def test_crop_intrinsics_project_like_the_crop_of_the_projection():
     np.testing.assert_allclose(project(pts, R, t, cam_crop), crop.forward(project(pts, R, t, cam)), atol=1e-9)
 
 
-@pytest.mark.parametrize("scale_down", [False, True])
-def test_warp_moves_a_pixel_where_forward_says(scale_down):
+@pytest.mark.parametrize(("side", "half", "centre"), [(100.0, 8, (640.0, 320.0)),  # no downscale
+                                                      (1200.0, 40, (640.0, 320.0)),  # most of the frame
+                                                      (300.0, 12, (300.0, 200.0))])  # a window off-centre
+def test_warp_moves_a_pixel_where_forward_says(side, half, centre):
     img = np.zeros((720, 1280), np.float32)
-    half = 40 if scale_down else 8  # the blob must cover a few crop pixels either way
-    img[300 - half:300 + half, 600 - half:600 + half] = 1.0  # centred on pixel (599.5, 299.5)
-    side = 1200.0 if scale_down else 100.0
-    crop = square_crop(np.array([640.0, 320.0]), side=side, size=64)
+    cx, cy = int(centre[0]) - 40, int(centre[1]) - 20  # the blob's centre pixel edge, away from the crop's centre
+    img[cy - half:cy + half, cx - half:cx + half] = 1.0  # centred on pixel (cx - 0.5, cy - 0.5)
+    crop = square_crop(np.array(centre), side=side, size=64)
     out = crop.warp(img)
     ys, xs = np.nonzero(out > 0)
     w = out[ys, xs]
     centroid = np.array([np.sum(xs * w), np.sum(ys * w)]) / w.sum()
-    np.testing.assert_allclose(centroid, crop.forward(np.array([599.5, 299.5])), atol=0.15)  # a half-pixel slip fails
+    want = crop.forward(np.array([cx - 0.5, cy - 0.5]))
+    np.testing.assert_allclose(centroid, want, atol=0.15)  # a half-pixel slip fails
+
+
+def test_a_downscaled_window_matches_the_whole_frame_shrunk_first():
+    """The window-only shrink against the reference: the whole frame area-resized by `2 s`, then warped."""
+    yy, xx = np.mgrid[0:720, 0:1280].astype(np.float32)
+    img = 0.5 + 0.25 * np.sin(xx / 23.0) + 0.25 * np.cos(yy / 17.0)  # smooth, so both resamplings agree closely
+    crop = square_crop(np.array([900.0, 260.0]), side=320.0, size=64)
+    s = crop.scale
+    small = cv2.resize(img, (round(1280 * 2 * s), round(720 * 2 * s)), interpolation=cv2.INTER_AREA)
+    sx, sy = small.shape[1] / 1280, small.shape[0] / 720
+    pre = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    want = cv2.warpAffine(small, (crop.matrix @ np.linalg.inv(pre))[:2], (64, 64), flags=cv2.INTER_LINEAR)
+    np.testing.assert_allclose(crop.warp(img), want, atol=0.01)
+    assert not crop.warp(img[:, :100]).any()  # a crop wholly outside the frame is black
 
 
 def test_normalisation_is_dsnt_convention():
