@@ -35,7 +35,7 @@ from talon.data.synthetic import SynthConfig, generate
 from talon.inference import PoseEstimator
 from talon.model_source import random_init_checkpoint
 from talon.serve.deployment import response_body
-from talon.serve.requests import decode_image
+from talon.serve.requests import decode_frames
 from talon.train.head import free_port
 
 PRESETS = {"tiny": ("tiny_cpu", {}), "vits16": ("vits16_paper", {"data.image_size": 512})}
@@ -45,13 +45,17 @@ def _median_ms(values: list[float]) -> float:
     return 1000.0 * statistics.median(values)
 
 
-def breakdown(estimator: PoseEstimator, frames: list[bytes], camera, boxes: np.ndarray, repeats: int
-              ) -> dict[str, float]:
-    """Median milliseconds per stage for one clip, in this process (the replica runs the same code)."""
-    stages: dict[str, list[float]] = {k: [] for k in ("decode", "crop", "model", "pnp", "serialise")}
+def breakdown(estimator: PoseEstimator, frames: list[bytes], camera, boxes: np.ndarray, repeats: int,
+              threads: int) -> dict[str, float]:
+    """Median milliseconds per stage for one clip, in this process (the replica runs the same code, decoding on
+    its `threads` CPUs; `decode_1` is the same decode on one thread)."""
+    stages: dict[str, list[float]] = {k: [] for k in ("decode_1", "decode", "crop", "model", "pnp", "serialise")}
     for _ in range(repeats):
         start = time.perf_counter()
-        images = [decode_image(f, "frame", camera) for f in frames]
+        decode_frames(frames, camera, 1)
+        stages["decode_1"].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        images = decode_frames(frames, camera, threads)
         decode_s = time.perf_counter() - start
         estimate = estimator.estimate_sync(images, camera, boxes)
         start = time.perf_counter()
@@ -100,7 +104,7 @@ def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port
     device = torch.device("cuda" if args.gpus_per_replica else "cpu")
     estimator = PoseEstimator.from_checkpoint(folder, device=device)
     estimator.warm_up()
-    stages = breakdown(estimator, frames, seq.camera, boxes, args.repeats)
+    stages = breakdown(estimator, frames, seq.camera, boxes, args.repeats, max(1, int(args.cpus)))
     body = {"frames": [base64.b64encode(f).decode() for f in frames], "boxes": boxes.tolist(),
             "camera": {"K": seq.camera.K.tolist(), "dist": seq.camera.dist.tolist(), "width": seq.camera.width,
                        "height": seq.camera.height}}

@@ -34,6 +34,7 @@ from talon.model_source import resolve_model
 from talon.serve.options import ServeOptions
 from talon.serve.requests import Limits, RequestError, parse_pose_request
 from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseResponse, frame_pose_body
+from talon.serve.shared_network import SharedNetwork
 from talon.serve.stream import StreamHub, StreamLimits
 
 logger = logging.getLogger("ray.serve")
@@ -118,15 +119,17 @@ class PoseService:
         self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir,
                                     self.options.backend)
         overrides = {"model.backbone.weights": self.options.backbone_weights} if self.options.backbone_weights else {}
-        self.estimator = PoseEstimator.load(self.source.folder, self.options.backend, overrides, self.options.threads,
-                                            replica_device(self.options))
+        loaded = PoseEstimator.load(self.source.folder, self.options.backend, overrides, self.options.threads,
+                                    replica_device(self.options))
+        self.network = SharedNetwork(loaded.network)  # one model thread for /v1/pose and every stream
+        self.estimator = PoseEstimator(self.network, loaded.cfg, loaded.keypoints)
         windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
         if windows > self.options.max_batch_clips:
             raise InputError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
                              f"T={self.estimator.clip_len} that max_frames={self.options.max_frames} needs")
         self._predict_batch.set_max_batch_size(self.options.max_batch_clips)
         self._predict_batch.set_batch_wait_timeout_s(self.options.batch_wait_s)
-        self.limits = Limits(self.options.max_frames, int(self.options.max_payload_mb * 1e6))
+        self.limits = Limits(self.options.max_frames, int(self.options.max_payload_mb * 1e6), self.options.threads)
         self.token = os.environ.get(TOKEN_ENV) or None
         self.model_ref = {"name": self.source.name, "version": self.source.version, "uri": self.source.uri}
         o = self.options
@@ -202,9 +205,11 @@ class PoseService:
     @app.get("/healthz")
     async def healthz(self) -> dict:
         """Liveness and readiness (open without a token): the replica is up and its model ran at start-up;
-        `streams` counts the stream sessions it holds now."""
+        `streams` counts the stream sessions it holds now, `model_calls` the model's batched calls and the
+        callers' calls they served since start-up."""
         return {"status": "ok", "model": self.model_ref, "replica": serve.get_replica_context().replica_id.unique_id,
-                "streams": len(self.streams.sessions)}
+                "streams": len(self.streams.sessions),
+                "model_calls": {"batches": self.network.batches, "served": self.network.served}}
 
 
 def pose_app(options: ServeOptions, runtime_env: dict[str, Any] | None = None) -> Application:

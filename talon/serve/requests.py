@@ -14,6 +14,7 @@ import base64
 import binascii
 import io
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,7 @@ class RequestError(Exception):
 class Limits:
     max_frames: int
     max_payload_bytes: int
+    decode_threads: int = 1  # the frames of one request decoded at once (the replica's CPUs)
 
 
 @dataclass
@@ -103,6 +105,18 @@ def decode_image(data: bytes, field: str, camera: Camera) -> np.ndarray:
         raise RequestError.one(400, field, f"cannot decode the image: {err}") from err
 
 
+def decode_frames(frames: list[bytes], camera: Camera, threads: int = 1) -> list[np.ndarray]:
+    """`decode_image` of each posted frame (`frames[i]` in errors), on up to `threads` threads at once (Pillow
+    decodes without the GIL); a bad frame raises as it would alone, the first bad one in order."""
+    def decode(item: tuple[int, bytes]) -> np.ndarray:
+        return decode_image(item[1], f"frames[{item[0]}]", camera)
+
+    if threads <= 1 or len(frames) <= 1:
+        return [decode(item) for item in enumerate(frames)]
+    with ThreadPoolExecutor(min(threads, len(frames)), thread_name_prefix="talon-decode") as pool:
+        return list(pool.map(decode, enumerate(frames)))
+
+
 def b64_bytes(text: str, field: str) -> bytes:
     """Base64 text (a `data:` URL prefix allowed) -> bytes, or a 400 naming `field`."""
     if text.startswith("data:"):
@@ -135,7 +149,7 @@ def _pose_input(frames: list[bytes], camera: Camera, boxes: list[list[float]] | 
         raise RequestError.one(422, "frames", f"{len(frames)} frames, at most {limits.max_frames} per request")
     checked = None if boxes is None else check_boxes(boxes, len(frames), camera)
     start = time.perf_counter()
-    images = [decode_image(data, f"frames[{i}]", camera) for i, data in enumerate(frames)]
+    images = decode_frames(frames, camera, limits.decode_threads)
     return PoseInput(images=images, camera=camera, boxes=checked, decode_s=time.perf_counter() - start)
 
 

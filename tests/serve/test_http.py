@@ -234,7 +234,10 @@ def test_bad_input_gets_a_4xx_naming_the_field_and_the_replica_keeps_serving(ser
     r = httpx.post(f"{service.url}/v1/pose", json=clip.payload(frames=slice(0, T)), timeout=60)
     assert r.status_code == 200
     _assert_same_poses(r.json()["frames"], _in_process(local, clip, slice(0, T), boxes=True))
-    assert httpx.get(f"{service.url}/healthz", timeout=30).json() == replica_before
+    replica_after = httpx.get(f"{service.url}/healthz", timeout=30).json()
+    assert {k: replica_after[k] for k in ("status", "replica", "model")} == {
+        k: replica_before[k] for k in ("status", "replica", "model")}  # the same replica, still serving
+    assert replica_after["model_calls"]["served"] > replica_before["model_calls"]["served"]  # through its one thread
 
 
 def test_auth_on_and_off(service, clip):

@@ -1,0 +1,114 @@
+"""`SharedNetwork`: calls from many threads run on one model thread, batched, and each caller gets what its own
+call gives; sessions pushing through it answer as sessions on the bare network do."""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+import torch
+
+from talon.data.formats import read_dataset
+from talon.data.formats.base import read_image_rgb
+from talon.inference import PoseEstimator, TorchNetwork
+from talon.online import OnlineSession
+from talon.serve.shared_network import SharedNetwork
+
+
+class GatedNetwork(TorchNetwork):
+    """The real network, whose first prefix call waits for `release`: calls submitted meanwhile queue up."""
+
+    def __init__(self, network: TorchNetwork) -> None:
+        super().__init__(network.model, network.precision)
+        self.release, self.started = threading.Event(), threading.Event()
+        self.prefix_rows: list[int] = []
+
+    def prefix(self, x: np.ndarray) -> torch.Tensor:
+        if not self.prefix_rows:
+            self.started.set()
+            self.release.wait(30)
+        self.prefix_rows.append(len(x))
+        return super().prefix(x)
+
+
+@pytest.fixture(scope="module")
+def estimator(sharp_checkpoint) -> PoseEstimator:
+    return PoseEstimator.from_checkpoint(sharp_checkpoint)
+
+
+def _clips(n: int, estimator: PoseEstimator, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    shape = (1, estimator.clip_len, estimator.size, estimator.size, 3)
+    return [estimator.model_input(rng.integers(0, 256, shape, dtype=np.uint8)) for _ in range(n)]
+
+
+def test_waiting_calls_run_as_one_batch_and_each_caller_gets_its_own_rows(estimator):
+    gated = GatedNetwork(estimator.network)
+    shared = SharedNetwork(gated)
+    first, *rest = _clips(7, estimator, seed=0)
+    with ThreadPoolExecutor(7) as pool:
+        head = pool.submit(shared.prefix, first)
+        assert gated.started.wait(30)
+        tail = [pool.submit(shared.prefix, x) for x in rest]
+        while shared.calls.qsize() < len(rest):  # all six are queued behind the gated call
+            time.sleep(0.01)
+        gated.release.set()
+        got = [head.result(30)] + [f.result(30) for f in tail]
+    assert gated.prefix_rows == [1, 6]  # the gated call alone, then the six that waited, together
+    assert (shared.batches, shared.served) == (2, 7)
+    for x, tokens in zip([first, *rest], got, strict=True):
+        torch.testing.assert_close(tokens, estimator.network.prefix(x), atol=1e-5, rtol=1e-5)
+        out = shared.suffix(tokens)
+        want = estimator.network.suffix(tokens)
+        np.testing.assert_allclose(out.coords, want.coords, atol=1e-5)
+        np.testing.assert_allclose(out.confidence, want.confidence, atol=1e-5)
+
+
+def test_a_failing_call_raises_in_its_caller_and_the_thread_serves_on(estimator):
+    shared = SharedNetwork(estimator.network)
+    with pytest.raises(ValueError, match=r"clip: expected \(B, T, 3, H, W\)"):
+        shared.prefix(np.zeros((1, 2, 3, 5), np.float32))  # not a clip: the model's own error, in the caller
+    x = _clips(1, estimator, seed=1)[0]
+    np.testing.assert_allclose(shared(x).coords, estimator.network(x).coords, atol=1e-5)
+
+
+class WholeOnly:
+    """A backend that does not split (as an ONNX export): the whole network only."""
+
+    backend, precision, splits = "onnx", "fp32", False
+
+    def __init__(self, network: TorchNetwork) -> None:
+        self.network = network
+
+    def __call__(self, x: np.ndarray):
+        return self.network(x)
+
+
+def test_a_backend_that_does_not_split_serves_whole_calls_and_refuses_parts(estimator):
+    shared = SharedNetwork(WholeOnly(estimator.network))
+    x = _clips(1, estimator, seed=2)[0]
+    with pytest.raises(AttributeError, match="prefix"):
+        shared.prefix(x)
+    np.testing.assert_allclose(shared(x).coords, estimator.network(x).coords, atol=1e-5)
+    assert (shared.batches, shared.served) == (1, 1)
+
+
+def test_concurrent_sessions_on_the_shared_network_answer_as_alone(estimator, tiny_dataset):
+    seq = read_dataset(tiny_dataset, "spades", "train").sequences[0]
+    images = [read_image_rgb(f.image, seq.camera) for f in seq.frames[:6]]
+    boxes = [np.array(f.bbox) for f in seq.frames[:6]]
+    shared = PoseEstimator(SharedNetwork(estimator.network), estimator.cfg, estimator.keypoints)
+
+    def run(on: PoseEstimator) -> np.ndarray:
+        session = OnlineSession(on, seq.camera)
+        return np.stack([session.push(image, box).pose.keypoints_px for image, box in zip(images, boxes, strict=True)])
+
+    alone = run(estimator)
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(run, [shared] * 4))
+    for keypoints in together:
+        np.testing.assert_allclose(keypoints, alone, atol=1e-3)
+    assert shared.network.served == 4 * 6 * 2  # a prefix and a suffix per frame of each session
