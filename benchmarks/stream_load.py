@@ -7,12 +7,14 @@ Cache speed-up: per frame, the uncached session runs all `n` blocks on `T` frame
 `T n / ((n - L) + T L)`; the decoder, DSNT and PnP are outside it. Measured on `talon.online.OnlineSession`, the
 code the stream runs, as the median seconds per frame in steady state (the window full).
 
-Models have RANDOM weights (the architecture sets the cost); frames are synthetic JPEGs (procedural spacecraft)
-with the first frame's true box, then tracked.
+Models have RANDOM weights (the architecture sets the cost); frames are synthetic JPEGs (procedural spacecraft),
+each sent with its true box so the replica does the reference's work per frame (`--track`: only the first box,
+then tracked; a random model loses the track and detects every frame again, which costs a full-frame pass).
 
     python benchmarks/stream_load.py                    # cache: tiny, ViT-S/16 L=2 and 8 at 512; load: tiny, 4 x 10 fps
     python benchmarks/stream_load.py --streams 8 --fps 5 --seconds 60
     python benchmarks/stream_load.py --cache-presets tiny --vits-size 224
+    python benchmarks/stream_load.py --cache-presets tiny --track    # tracking and re-detection under load
     python benchmarks/stream_load.py --smoke-test       # small frames, a few seconds of load
 
 Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds 127.0.0.1 on a free port.
@@ -21,10 +23,13 @@ Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds
 from __future__ import annotations
 
 import argparse
+import base64
 import itertools
+import json
 import statistics
 import tempfile
 import time
+import urllib.request
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -103,12 +108,15 @@ def cache_table(names: list[str], root: Path, work: Path, vits_size: int, repeat
               f"{cost['suffix']:>8.4f}{cost['pnp']:>7.4f}", flush=True)
 
 
-def one_stream(url: str, camera: dict, frames: list[bytes], box: list[float], fps: float, seconds: float
-               ) -> dict[str, list]:
-    """Send frames at `fps` for `seconds` (each after the previous answer): latencies (s), frames sent late
-    (their slot had passed), errors, and the replica's own milliseconds per frame."""
+def one_stream(url: str, camera: dict, frames: list[bytes], boxes: list[list[float]], track: bool, fps: float,
+               seconds: float) -> dict[str, list]:
+    """Send frames at `fps` for `seconds` (each after the previous answer): each with its box (base64 JSON, so
+    every frame is cropped from its box, the work the in-process reference times) or, with `track`, as binary
+    messages tracked from the first frame's box. Returns latencies (s), frames sent late (their slot had
+    passed), errors, and the replica's own milliseconds per stage of each frame."""
     latencies, late, errors, server = [], 0, [], []
-    with StreamClient(url, camera, box=box) as stream:
+    payloads = frames if track else [base64.b64encode(f).decode() for f in frames]
+    with StreamClient(url, camera, box=boxes[0]) as stream:
         start = time.perf_counter()
         i = 0
         while time.perf_counter() - start < seconds:
@@ -119,12 +127,13 @@ def one_stream(url: str, camera: dict, frames: list[bytes], box: list[float], fp
             else:
                 late += 1
             sent = time.perf_counter()
-            answer = stream.send(frames[i % len(frames)])
+            k = i % len(frames)
+            answer = stream.send(payloads[k], None if track else boxes[k])
             latencies.append(time.perf_counter() - sent)
             if answer["type"] == "error":
                 errors.append(answer["error"])
             else:
-                server.append(sum(answer["timings_ms"].values()))
+                server.append(answer["timings_ms"])
             i += 1
     return {"latencies": latencies, "late": [late], "errors": errors, "server": server}
 
@@ -148,23 +157,33 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     options = ServeOptions(model=str(folder), cpus_per_replica=args.cpus, stream_max_sessions=max(8, args.streams))
     serve.run(pose_app(options), name="stream", route_prefix="/")
     url = f"http://127.0.0.1:{port}"
-    camera, box = _camera_json(seq.camera), list(map(float, seq.frames[0].bbox))
+    camera = _camera_json(seq.camera)
+    boxes = [list(map(float, f.bbox)) for f in seq.frames]
     with ThreadPoolExecutor(args.streams) as pool:
-        parts = list(pool.map(lambda _: one_stream(url, camera, frames, box, args.fps, args.seconds),
+        parts = list(pool.map(lambda _: one_stream(url, camera, frames, boxes, args.track, args.fps,
+                                                        args.seconds),
                               range(args.streams)))
+    with urllib.request.urlopen(f"{url}/healthz", timeout=30) as reply:
+        calls = json.load(reply)["model_calls"]
     serve.delete("stream")
     latencies = np.array([x for p in parts for x in p["latencies"]]) * 1000
     server = [x for p in parts for x in p["server"]]
     errors = [e for p in parts for e in p["errors"]]
     p50, p99 = np.percentile(latencies, [50, 99])
     print(f"load: {args.streams} streams x {args.fps:g} fps for {args.seconds:g} s, tiny preset (RANDOM weights), "
-          f"{seq.camera.width}x{seq.camera.height} JPEGs, one replica of {args.cpus:g} CPUs", flush=True)
+          f"{seq.camera.width}x{seq.camera.height} JPEGs ({'tracked' if args.track else 'each with its box'}), one "
+          f"replica of {args.cpus:g} CPUs", flush=True)
     print(f"  {len(latencies)} frames answered, {len(errors)} errors, {sum(p['late'][0] for p in parts)} sent late "
           f"(their slot had passed); per-frame latency p50 {p50:.1f} ms, p99 {p99:.1f} ms", flush=True)
-    replica = statistics.median(server)
-    print(f"  replica per frame (decode + crop + prefix + model + pnp, median) {replica:.1f} ms; in-process one "
-          f"frame's prefix + suffix + PnP {1000 * reference:.1f} ms; ratio {replica / 1000 / reference:.2f} "
-          "(target <= 1.2)", flush=True)
+    stages = {k: statistics.median(t.get(k, 0.0) for t in server) for k in ("decode", "crop", "prefix", "model", "pnp")}
+    whole = statistics.median(sum(t.values()) for t in server)
+    inference = statistics.median(sum(v for k, v in t.items() if k != "decode") for t in server)
+    print("  replica per frame, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()), flush=True)
+    print(f"  replica per frame without decoding (crop + prefix + model + pnp) {inference:.1f} ms, with it "
+          f"{whole:.1f} ms; in-process one frame's prefix + suffix + PnP {1000 * reference:.1f} ms; ratios "
+          f"{inference / 1000 / reference:.2f} and {whole / 1000 / reference:.2f} (target <= 1.2)", flush=True)
+    print(f"  model calls on the replica's shared network: {calls['served']} from the sessions in {calls['batches']} "
+          f"batched passes ({calls['served'] / max(1, calls['batches']):.2f} per pass)", flush=True)
 
 
 def main() -> None:
@@ -174,6 +193,9 @@ def main() -> None:
     parser.add_argument("--streams", type=int, default=4)
     parser.add_argument("--fps", type=float, default=10.0)
     parser.add_argument("--seconds", type=float, default=30.0, help="how long each stream sends")
+    parser.add_argument("--track", action="store_true",
+                        help="send binary frames tracked from the first box (with RANDOM weights the track is lost "
+                             "and each frame is detected again) instead of each frame with its box")
     parser.add_argument("--cpus", type=float, default=2.0, help="CPUs (and torch threads) of the one replica")
     parser.add_argument("--repeats", type=int, default=7, help="repeats of each in-process median")
     parser.add_argument("--smoke-test", action="store_true", help="tiny only, small frames, 3 s of 2 streams")
