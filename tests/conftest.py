@@ -97,6 +97,19 @@ def tiny_dataset(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def reference_run(ray_head, tiny_dataset, tmp_path_factory):
+    """One uninterrupted training of the CPU preset on `tiny_dataset` (2 epochs, 1 worker, lr 1e-3, local storage
+    and SQLite): the run that other ways of training the same job (a stream per epoch, remote storage with a
+    resume) must reproduce exactly. Shared because each fit costs about 35 s of Ray start-up here."""
+    from runs import reference_job
+
+    from talon.train.driver import fit, start_tracking
+
+    job = reference_job(tmp_path_factory.mktemp("reference"), tiny_dataset, "reference")
+    return fit(job, *start_tracking(job))
+
+
 SHARPEN = 100.0  # scales a random heatmap head so its keypoints depend on the image and PnP succeeds
 
 

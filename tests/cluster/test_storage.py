@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import boto3
 import pytest
 import torch
+from runs import reference_job
 
-from talon.config import load_config
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
 from talon.model_source import resolve_model
@@ -21,12 +20,6 @@ from talon.train.driver import TrainJob, TrainOutcome, fit, start_tracking
 
 pytestmark = pytest.mark.integration
 KEYS = ("train/loss", "train/loss_hm", "val/loss_hm", "val/E_P", "val/E_R_deg")
-
-
-def _job(workdir: Path, data: Path, name: str, epochs: int, **kwargs) -> TrainJob:
-    cfg = load_config("tiny_cpu", [f"optim.epochs={epochs}", "optim.warmup_epochs=1", "train.num_workers=1",
-                                   "optim.lr=1e-3"])
-    return TrainJob(cfg=cfg, workdir=workdir, data=data, format="spades", run_name=name, **kwargs)
 
 
 def _fit(job: TrainJob) -> TrainOutcome:
@@ -42,17 +35,16 @@ def _steps(store: Store, run_id: str, key: str) -> list[int]:
     return sorted(m.step for m in store.client().get_metric_history(run_id, key))
 
 
-def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults(ray_head, s3, tracking,
+def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults(reference_run, s3, tracking,
                                                                                   tiny_dataset, tmp_path,
                                                                                   monkeypatch):
-    local = _fit(_job(tmp_path / "local", tiny_dataset, "local", epochs=2))  # <workdir>/ray_results, SQLite
-
+    local = reference_run  # the same job with <workdir>/ray_results and SQLite
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
     storage = s3.uri("ray")
-    first = _fit(_job(tmp_path / "remote", tiny_dataset, "remote", epochs=2, storage=storage, stop_after_epoch=0))
+    first = _fit(reference_job(tmp_path / "remote", tiny_dataset, "remote", storage=storage, stop_after_epoch=0))
     assert [row["epoch"] for row in first.history] == [0]
-    resumed = _fit(_job(tmp_path / "remote", tiny_dataset, "remote", epochs=2, storage=storage,
-                        register_alias="champion"))
+    resumed = _fit(reference_job(tmp_path / "remote", tiny_dataset, "remote", storage=storage,
+                                 register_alias="champion"))
 
     # The resumed run restored epoch 0 from the bucket and went on exactly as the uninterrupted local run.
     assert [row["epoch"] for row in resumed.history] == [0, 1]
@@ -129,7 +121,7 @@ def test_a_sweep_on_s3_storage_nests_its_trial_in_postgres(ray_head, s3, trackin
 def test_a_tracking_outage_in_the_middle_of_a_run_loses_and_repeats_no_metric(ray_head, tracking, tiny_dataset,
                                                                                tmp_path, monkeypatch):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
-    job = _job(tmp_path, tiny_dataset, "outage", epochs=4)
+    job = reference_job(tmp_path, tiny_dataset, "outage", "optim.epochs=4")
     store, run_id = start_tracking(job)
     outcome: list[TrainOutcome] = []
     runner = threading.Thread(target=lambda: outcome.append(fit(job, store, run_id)))

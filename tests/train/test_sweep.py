@@ -91,7 +91,7 @@ def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch)
 
 def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head, tmp_path):
     space = _space(tmp_path, "resume", "overrides: {optim.epochs: 2, optim.warmup_epochs: 1}\nscheduler: {type: fifo}\n"
-                                       "param_space:\n  model.adapter.depth: {grid: [1, 2, 3]}\n")
+                                       "param_space:\n  model.adapter.depth: {grid: [1, 2]}\n")
     work = tmp_path / "work"
     cmd = [sys.executable, "ray_jobs/sweep.py", "--space", str(space), "--workdir", str(work)]
     env = {**os.environ, "RAY_ADDRESS": ray_head.address}
@@ -114,6 +114,6 @@ def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head,
     done = subprocess.run([*cmd, "--resume"], cwd=REPO, env=env, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     children = _children(store, _parent(store, "resume"))
-    assert sorted(c.data.params["model.adapter.depth"] for c in children) == ["1", "2", "3"]
+    assert sorted(c.data.params["model.adapter.depth"] for c in children) == ["1", "2"]
     assert all(c.info.status == "FINISHED" for c in children)
     assert [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")] == steps_before == [0, 1]

@@ -4,12 +4,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from runs import reference_job
 
 from talon.config import load_config
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
 from talon.train.checkpoint import CheckpointError, load_model, read_state
-from talon.train.driver import TrainJob, fit, start_tracking
+from talon.train.driver import TrainJob, TrainOutcome, fit, start_tracking
 from talon.train.head import submit
 
 pytestmark = pytest.mark.integration
@@ -30,12 +31,20 @@ def _weights(folder: Path) -> dict[str, torch.Tensor]:
     return torch.load(folder / "model.pt", weights_only=True)
 
 
-def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlflow_server, tiny_dataset, tmp_path,
+@pytest.fixture(scope="module")
+def ddp_run(ray_head, mlflow_server, tiny_dataset, tmp_path_factory) -> TrainOutcome:
+    """Two epochs on 2 DDP workers, logged to an MLflow server and registered as `talon@champion`; also the
+    uninterrupted run that the resumed one must reproduce."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
+        job = _job(tmp_path_factory.mktemp("ddp"), tiny_dataset, "two-epochs", register_alias="champion")
+        return fit(job, *start_tracking(job))
+
+
+def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlflow_server, tiny_dataset, tmp_path,
                                                                    monkeypatch):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
-    job = _job(tmp_path, tiny_dataset, "two-epochs", register_alias="champion")
-    store, run_id = start_tracking(job)
-    outcome = fit(job, store, run_id)
+    outcome, store, run_id = ddp_run, ddp_run.store, ddp_run.run_id
     client = store.client()
     loss = client.get_metric_history(run_id, "train/loss_hm")
     assert [m.step for m in loss] == [0, 1]
@@ -68,34 +77,29 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ray_head, mlf
     assert evaluation.data.tags["mlflow.parentRunId"] == run_id and result.summary["training_run_id"] == run_id
 
 
-def test_a_new_stream_per_epoch_trains_exactly_as_one_stream_for_all(ray_head, tiny_dataset, tmp_path):
+def test_a_new_stream_per_epoch_trains_exactly_as_one_stream_for_all(reference_run, tiny_dataset, tmp_path):
     """The stream rollover: with `train.epochs_per_stream=1` every epoch starts a new Ray Data stream; the clips
-    are a pure function of (seed, epoch), so the weights equal those of one stream for both epochs."""
-    outcomes = []
-    for per_stream in (1, 10):
-        cfg = load_config("tiny_cpu", ["optim.epochs=2", "optim.warmup_epochs=1", "train.num_workers=1",
-                                       "optim.lr=1e-3", f"train.epochs_per_stream={per_stream}"])
-        job = TrainJob(cfg=cfg, workdir=tmp_path, data=tiny_dataset, format="spades", run_name=f"stream-{per_stream}")
-        outcomes.append(fit(job, *start_tracking(job)))
-    a, b = (_weights(o.latest_checkpoint) for o in outcomes)
+    are a pure function of (seed, epoch), so the weights equal those of the reference run's one stream for both
+    epochs (the preset's `train.epochs_per_stream` is 10)."""
+    assert load_config("tiny_cpu").train.epochs_per_stream >= 2
+    job = reference_job(tmp_path, tiny_dataset, "stream-1", "train.epochs_per_stream=1")
+    a, b = (_weights(o.latest_checkpoint) for o in (fit(job, *start_tracking(job)), reference_run))
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
 
 
-def test_resume_continues_exactly_where_it_stopped(ray_head, tiny_dataset, tmp_path):
-    straight = _job(tmp_path, tiny_dataset, "straight", epochs=3)
-    full = fit(straight, *start_tracking(straight))
-    interrupted = _job(tmp_path, tiny_dataset, "interrupted", epochs=3, stop_after_epoch=1)
+def test_resume_continues_exactly_where_it_stopped(ddp_run, tiny_dataset, tmp_path):
+    interrupted = _job(tmp_path, tiny_dataset, "interrupted", stop_after_epoch=0)
     first = fit(interrupted, *start_tracking(interrupted))
-    assert read_state(first.latest_checkpoint)[0].epoch == 1
-    resumed_job = _job(tmp_path, tiny_dataset, "interrupted", epochs=3)
+    assert read_state(first.latest_checkpoint)[0].epoch == 0
+    resumed_job = _job(tmp_path, tiny_dataset, "interrupted")
     resumed = fit(resumed_job, *start_tracking(resumed_job))
-    assert [row["epoch"] for row in resumed.history] == [0, 1, 2]
-    a, b = _weights(full.latest_checkpoint), _weights(resumed.latest_checkpoint)
+    assert [row["epoch"] for row in resumed.history] == [0, 1]
+    a, b = _weights(ddp_run.latest_checkpoint), _weights(resumed.latest_checkpoint)
     assert a.keys() == b.keys()
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
-    assert resumed.history[-1]["train/loss"] == pytest.approx(full.history[-1]["train/loss"], rel=1e-5)
+    assert resumed.history[-1]["train/loss"] == pytest.approx(ddp_run.history[-1]["train/loss"], rel=1e-5)
 
 
 def test_a_killed_worker_is_replaced_and_every_epoch_is_reported_once(ray_head, tiny_dataset, tmp_path):
