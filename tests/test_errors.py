@@ -52,7 +52,7 @@ def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_
 def test_sigterm_stops_a_training_run_its_ray_and_marks_the_run_killed(tmp_path):
     """`talon train` blocks in Ray Train's `ray.get`, where Ray drops the exception a SIGTERM handler raises: the
     run must stop anyway, with its local Ray, and say so in MLflow."""
-    from mlflow.tracking import MlflowClient
+    from talon.tracking import Store
 
     work = tmp_path / "work"
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # its own local Ray, started by the command
@@ -78,6 +78,6 @@ def test_sigterm_stops_a_training_run_its_ray_and_marks_the_run_killed(tmp_path)
     else:
         survivors = subprocess.run(["ps", "-o", "pid,cmd", "-g", str(proc.pid)], capture_output=True, text=True)
         pytest.fail(f"processes of the stopped command still run:\n{survivors.stdout}")
-    (run,) = MlflowClient(f"sqlite:///{work / 'mlflow.db'}").search_runs(
-        [e.experiment_id for e in MlflowClient(f"sqlite:///{work / 'mlflow.db'}").search_experiments()])
+    client = Store.for_workdir(work).client()
+    (run,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
     assert run.info.status == "KILLED"

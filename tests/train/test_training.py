@@ -17,10 +17,9 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _job(workdir: Path, data: Path, name: str, epochs: int = 2, **kwargs) -> TrainJob:
-    cfg = load_config("tiny_cpu", [f"optim.epochs={epochs}", "optim.warmup_epochs=1", "train.num_workers=2",
-                                   "optim.lr=1e-3"])
-    return TrainJob(cfg=cfg, workdir=workdir, data=data, format="spades", run_name=name, **kwargs)
+def _job(workdir: Path, data: Path, name: str, **kwargs) -> TrainJob:
+    """The reference job on 2 DDP workers."""
+    return reference_job(workdir, data, name, "train.num_workers=2", **kwargs)
 
 
 def _predict_local(source, dataset, online):
@@ -124,9 +123,7 @@ def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path, capfd):
 def test_patience_stops_a_run_whose_validation_loss_does_not_improve(ray_head, tiny_dataset, tmp_path):
     """lr 0: the validation heatmap loss of epoch 1 equals epoch 0's, no improvement, so patience 1 stops the run
     after epoch 1 of 4."""
-    cfg = load_config("tiny_cpu", ["optim.epochs=4", "optim.warmup_epochs=1", "train.num_workers=1", "optim.lr=0",
-                                   "train.patience=1"])
-    job = TrainJob(cfg=cfg, workdir=tmp_path, data=tiny_dataset, format="spades", run_name="patience")
+    job = reference_job(tmp_path, tiny_dataset, "patience", "optim.epochs=4", "optim.lr=0", "train.patience=1")
     outcome = fit(job, *start_tracking(job))
     assert [row["epoch"] for row in outcome.history] == [0, 1]
     state = read_state(outcome.latest_checkpoint)[0]
