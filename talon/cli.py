@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from talon.arguments import parse_command_line
 from talon.data.formats import FORMATS, read_dataset
 from talon.errors import reporting_input_errors
 from talon.signals import Stopped, exit_status, stopping_on_signals
@@ -186,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_command_line(build_parser(), argv)
     prog = f"talon {args.command}"
     with stopping_on_signals():
         try:

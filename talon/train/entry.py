@@ -6,6 +6,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
+from talon.arguments import parse_command_line
 from talon.config import load_config
 from talon.data.embedded import SMOKE, ensure_synthetic
 from talon.data.formats import FORMATS
@@ -57,4 +58,4 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ray_jobs/train.py", description="Train TALON on Ray (one run).")
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run(parse_command_line(parser, argv))

@@ -6,6 +6,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
+from talon.arguments import parse_command_line
 from talon.config import parse_overrides
 from talon.errors import InputError
 from talon.train.space import load_space
@@ -82,4 +83,4 @@ def run_report_command(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ray_jobs/sweep.py", description="Sweep a TALON search space on Ray Tune.")
     add_sweep_arguments(parser)
-    return run_sweep_command(parser.parse_args(argv))
+    return run_sweep_command(parse_command_line(parser, argv))
