@@ -132,6 +132,9 @@ class ModelConfig(Settings):
     backbone: BackboneConfig = BackboneConfig()
     adapter: AdapterConfig = AdapterConfig()
     decoder: DecoderConfig = DecoderConfig()
+    # A linear head on the last block's patch tokens predicting each pixel's surface normal and coverage
+    # (`talon.model.dense`): the pretraining's view-determined objective. Needs data with dense labels.
+    dense_head: bool = False
 
     @model_validator(mode="after")
     def _adapter_depth(self) -> ModelConfig:
@@ -169,6 +172,7 @@ class LossConfig(Settings):
     # The minimum over the keypoint model's rotational symmetries (`talon.geometry.symmetry`): for the
     # pretraining's canonical box, whose corners cannot be named from the box alone. Off for a real target.
     symmetric: bool = False
+    dense_weight: NonNegative = 1.0  # of the dense-label loss, with `model.dense_head` only
     token: TokenLossConfig = TokenLossConfig()
 
 

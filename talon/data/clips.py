@@ -115,6 +115,7 @@ class ClipLoader:
         self.folder = folder  # a path or an object-store URI
         manifest = read_manifest(self.folder)
         self.size = manifest["size"]
+        self.dense = bool(manifest.get("dense", False))
         # One string width for every batch: Ray Data cannot concatenate blocks whose sequence-id tensors differ
         # in width (`seq_999` next to `seq_1000`). A shard's file name holds its sequence id, so it bounds it.
         self.id_dtype = f"U{max(len(entry['path']) for entry in manifest['files'])}"
@@ -135,6 +136,8 @@ class ClipLoader:
         cols = {name: np.asarray(table.column(name).to_pylist()) for name in
                 ("frame", "crop", "q", "t", "K", "dist", "image_size", "keypoints", "visibility")}
         cols["image"] = decode_images(table, self.size, path)
+        if self.dense:
+            cols["dense"] = decode_images(table, self.size, path, column="dense")
         cols["sequence"] = np.asarray(table.column("sequence").to_pylist(), dtype=self.id_dtype)
         return cols
 
@@ -149,6 +152,8 @@ class ClipLoader:
         center = np.full(2, (S - 1) / 2) + np.clip(rng.uniform(-a.jitter_shift, a.jitter_shift, 2) * S, -slack, slack)
         jitter = square_crop(center, side, S)
         images = []
+        if "dense" in rows:
+            rows["dense"] = np.stack([jitter.warp(d) for d in rows["dense"]])
         for i in range(len(rows["frame"])):
             images.append(jitter.warp(rows["image"][i]))
             crop = CropTransform.from_array(rows["crop"][i], S)

@@ -32,6 +32,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from talon.data.dense import CHANNELS, dense_path, read_dense
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
 from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
@@ -49,8 +50,9 @@ class ShardError(InputError):
     """A shard file or manifest that is missing, corrupt or does not match what was asked for."""
 
 
-def schema(num_keypoints: int) -> pa.Schema:
+def schema(num_keypoints: int, dense: bool = False) -> pa.Schema:
     k = num_keypoints
+    extra = [("dense", pa.binary())] if dense else []  # S * S * 4 bytes, `talon.data.dense`'s encoding
     return pa.schema([
         ("sequence", pa.string()),
         ("frame", pa.int32()),
@@ -63,6 +65,7 @@ def schema(num_keypoints: int) -> pa.Schema:
         ("image_size", pa.list_(pa.int32(), 2)),  # original width, height
         ("keypoints", pa.list_(pa.float64(), 2 * k)),  # crop pixels, (u, v) per keypoint
         ("visibility", pa.list_(pa.bool_(), k)),
+        *extra,
     ])
 
 
@@ -71,6 +74,7 @@ class ShardSpec:
     size: int = 512
     crop: str = "bbox"
     margin: float = 0.15
+    dense: bool = False  # carry each frame's dense labels (`<frame>.dense.png`), cropped like the image
 
     def __post_init__(self) -> None:
         if self.crop not in CROPS:
@@ -87,10 +91,12 @@ CROPS = {
 
 def _sequence_table(seq: Sequence, spec: ShardSpec, k: int) -> pa.Table:
     cam = seq.camera
-    rows: dict[str, list] = {name: [] for name in schema(k).names}
+    rows: dict[str, list] = {name: [] for name in schema(k, spec.dense).names}
     for f in seq.frames:
         crop: CropTransform = CROPS[spec.crop](f, cam, spec)
         rgb = crop.warp(read_image_rgb(f.image, cam))
+        if spec.dense:
+            rows["dense"].append(crop.warp(read_dense(dense_path(f.image), cam.width, cam.height)).tobytes())
         rows["sequence"].append(seq.id)
         rows["frame"].append(f.index)
         rows["image"].append(rgb.tobytes())
@@ -102,7 +108,7 @@ def _sequence_table(seq: Sequence, spec: ShardSpec, k: int) -> pa.Table:
         rows["image_size"].append([cam.width, cam.height])
         rows["keypoints"].append(crop.forward(f.keypoints_2d).ravel().tolist())
         rows["visibility"].append(f.visibility.tolist())
-    return pa.table(rows, schema=schema(k))
+    return pa.table(rows, schema=schema(k, spec.dense))
 
 
 def _write_sequence(args: tuple[Sequence, ShardSpec, int, Path]) -> tuple[str, int, str]:
@@ -115,7 +121,8 @@ def _write_sequence(args: tuple[Sequence, ShardSpec, int, Path]) -> tuple[str, i
 
 def input_key(ds: Dataset, spec: ShardSpec) -> str:
     """Hash of everything the shards depend on: labels, image paths and sizes, camera, keypoints, spec."""
-    h = hashlib.sha256(json.dumps([SHARD_VERSION, spec.size, spec.crop, spec.margin, ds.keypoints.to_json()]).encode())
+    h = hashlib.sha256(json.dumps([SHARD_VERSION, spec.size, spec.crop, spec.margin, ds.keypoints.to_json(),
+                                   *(["dense"] if spec.dense else [])]).encode())
     for seq in ds.sequences:
         h.update(json.dumps([seq.id, seq.camera.to_json()]).encode())
         for f in seq.frames:
@@ -183,6 +190,7 @@ def _build(ds: Dataset, spec: ShardSpec, key: str, tmp: Path, workers: int) -> d
             "crop": spec.crop,
             "margin": spec.margin,
             "size": spec.size,
+            "dense": spec.dense,
             "keypoints": ds.keypoints.to_json(),
             "sequences": len(ds.sequences),
             "frames": sum(n for _, n, _ in files),
@@ -243,10 +251,12 @@ def read_shard(path: Path | str) -> pa.Table:
         raise ShardError(f"{path}: cannot read shard: {err}") from err
 
 
-def decode_images(table: pa.Table, size: int, source: Path | str = "<table>") -> np.ndarray:
-    """The `image` column of shard rows read from `source` as `(N, S, S, 3)` uint8 RGB."""
-    blobs = table.column("image").to_pylist()
-    bad = [i for i, b in enumerate(blobs) if len(b) != size * size * 3]
+def decode_images(table: pa.Table, size: int, source: Path | str = "<table>", column: str = "image") -> np.ndarray:
+    """The `image` column of shard rows read from `source` as `(N, S, S, 3)` uint8 RGB; `column='dense'`: the
+    dense labels `(N, S, S, 4)`."""
+    channels = CHANNELS if column == "dense" else 3
+    blobs = table.column(column).to_pylist()
+    bad = [i for i, b in enumerate(blobs) if len(b) != size * size * channels]
     if bad:
-        raise ShardError(f"{source}: rows {bad[:5]}: image bytes are not {size}x{size}x3")
-    return np.frombuffer(b"".join(blobs), np.uint8).reshape(len(blobs), size, size, 3)
+        raise ShardError(f"{source}: rows {bad[:5]}: {column} bytes are not {size}x{size}x{channels}")
+    return np.frombuffer(b"".join(blobs), np.uint8).reshape(len(blobs), size, size, channels)

@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from talon.config import LossConfig, TokenLossConfig
+from talon.model.dense import dense_loss
 from talon.model.tokens import fold_time, normalized_centres, patch_centres
 
 if TYPE_CHECKING:
@@ -141,11 +142,12 @@ class LossTerms:
     hm: Tensor
     tok: Tensor
     smooth: Tensor
+    dense: Tensor
 
     def as_dict(self) -> dict[str, float]:
         """`{'loss': ..., 'loss_kp': ..., ...}` as floats for logging."""
         terms = {"loss": self.total, "loss_kp": self.kp, "loss_hm": self.hm, "loss_tok": self.tok,
-                 "loss_smooth": self.smooth}
+                 "loss_smooth": self.smooth, "loss_dense": self.dense}
         return {k: float(v.detach()) for k, v in terms.items()}
 
 
@@ -178,10 +180,13 @@ def nearest_symmetric_labels(logits: Tensor, keypoints: Tensor, visibility: Tens
 
 
 def talon_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: LossConfig,
-               tok_weight: float, symmetries: Tensor | None = None) -> LossTerms:
+               tok_weight: float, symmetries: Tensor | None = None, dense: Tensor | None = None,
+               frames: Tensor | None = None) -> LossTerms:
     """Eq. (10), the total loss of the implementation details:
     `L = w_kp L_kp + w_hm L_hm + tok_weight L_tok + w_smooth L_smooth` (`tok_weight` from `token_weight`).
-    With `symmetries (G, K)` (`cfg.symmetric`), the targets are first relabelled to the nearest symmetric pose."""
+    With `symmetries (G, K)` (`cfg.symmetric`), the targets are first relabelled to the nearest symmetric pose.
+    With a dense head, `+ w_dense L_dense` on the encoded dense labels `dense (B, T, S, S, 4)` of the frames
+    `frames (B, T)` bool marks (all by default; `talon.model.dense`)."""
     if symmetries is not None:
         keypoints, visibility = nearest_symmetric_labels(output.logits, keypoints, visibility, symmetries,
                                                          cfg.hm_sigma, cfg.hm_sharpen)
@@ -190,5 +195,12 @@ def talon_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: 
     zero = kp.new_zeros(())
     tok = adapter_token_loss(output, keypoints, visibility, cfg.token) if tok_weight > 0 else zero
     smooth = smoothness_loss(output.coords, visibility, keypoints if cfg.smooth_on == "error" else None)
-    total = cfg.kp_weight * kp + cfg.hm_weight * hm + tok_weight * tok + cfg.smooth_weight * smooth
-    return LossTerms(total=total, kp=kp, hm=hm, tok=tok, smooth=smooth)
+    dense_term = zero
+    if output.dense is not None:
+        if dense is None:
+            raise ValueError("talon_loss: the model has a dense head but the batch has no dense labels")
+        owned = frames if frames is not None else torch.ones(dense.shape[:2], dtype=torch.bool, device=dense.device)
+        dense_term = dense_loss(output.dense, dense, owned)
+    total = (cfg.kp_weight * kp + cfg.hm_weight * hm + tok_weight * tok + cfg.smooth_weight * smooth
+             + cfg.dense_weight * dense_term)
+    return LossTerms(total=total, kp=kp, hm=hm, tok=tok, smooth=smooth, dense=dense_term)

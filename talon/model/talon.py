@@ -19,11 +19,12 @@ from talon.config import ModelConfig
 from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks, build_adapters
 from talon.model.backbone import DinoV3ViT, build_backbone
 from talon.model.decoder import HeatmapDecoder
+from talon.model.dense import DenseHead
 from talon.model.dsnt import dsnt, mass_near
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
 from talon.model.weights import WeightsError, load_backbone_weights, load_strictly, resolve_weights, weights_sha256
 
-TRAINABLE_PREFIXES = ("adapters.", "decoder.")
+TRAINABLE_PREFIXES = ("adapters.", "decoder.", "dense_head.")
 FINE_TUNE_PREFIXES = ("backbone.", *TRAINABLE_PREFIXES)
 
 
@@ -34,7 +35,8 @@ class TalonOutput:
     logits `(B, T, K, 8 Hp, 8 Wp)` (compute dtype), heatmaps: their spatial softmax (float32), coords
     `(B, T, K, 2)` DSNT `(x, y)` in [-1, 1] (float32), confidence `(B, T, K)` heatmap mass within 3 heatmap
     pixels of `coords` (no gradient), adapter_tokens: the patch tokens `(B, T, P, D)` each adapter outputs,
-    in block order (empty without adapters), grid `(Hp, Wp)`.
+    in block order (empty without adapters), grid `(Hp, Wp)`, dense: the dense head's `(B, T, 4, 4 Hp, 4 Wp)`
+    (float32; None without `model.dense_head`).
     """
 
     logits: Tensor
@@ -43,6 +45,7 @@ class TalonOutput:
     confidence: Tensor
     adapter_tokens: list[Tensor]
     grid: tuple[int, int]
+    dense: Tensor | None = None
 
 
 class TalonModel(nn.Module):
@@ -61,6 +64,7 @@ class TalonModel(nn.Module):
         self.slot = WIRING[cfg.adapter.placement]  # the Block hook the adapters fill; None: no adapters
         self.adapters = build_adapters(cfg.backbone, cfg.adapter)
         self.decoder = HeatmapDecoder(cfg.backbone.embed_dim, num_keypoints, cfg.decoder)
+        self.dense_head = DenseHead(cfg.backbone.embed_dim) if cfg.dense_head else None
 
     def train(self, mode: bool = True) -> TalonModel:
         """Adapters and decoder follow `mode`; the frozen backbone always stays in `eval()` (a fine-tuned one
@@ -98,8 +102,9 @@ class TalonModel(nn.Module):
         patches = unfold_time(x[:, layout.n_prefix :], frames)  # (B, T, P, D)
         logits = self.decoder(patches, grid)  # (B, T, K, 8 Hp, 8 Wp)
         heatmaps, coords = dsnt(logits)
+        dense = self.dense_head(patches, grid) if self.dense_head is not None else None
         return TalonOutput(logits=logits, heatmaps=heatmaps, coords=coords, confidence=mass_near(heatmaps, coords),
-                           adapter_tokens=adapter_tokens, grid=grid)
+                           adapter_tokens=adapter_tokens, grid=grid, dense=dense)
 
     def forward(self, clip: Tensor) -> TalonOutput:
         """`clip (B, T, 3, S, S)` RGB in [0, 1], `S` a multiple of 16 -> `TalonOutput`."""
@@ -121,8 +126,8 @@ class TalonModel(nn.Module):
         return side, side
 
     def trainable_state_dict(self) -> dict[str, Tensor]:
-        """Adapter and decoder weights (the frozen backbone is named by `backbone_identity`), plus the backbone's
-        when it is fine-tuned."""
+        """Adapter, decoder and dense-head weights (the frozen backbone is named by `backbone_identity`), plus the
+        backbone's when it is fine-tuned."""
         prefixes = FINE_TUNE_PREFIXES if self.cfg.backbone.trainable else TRAINABLE_PREFIXES
         return {k: v for k, v in self.state_dict().items() if k.startswith(prefixes)}
 

@@ -165,11 +165,12 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
                  storage: str | None = None) -> dict[str, Path | str]:
     """Shard each split once (reused when the inputs match) under `workdir/shards/`, or under `<storage>/shards/`
     when the run's storage is an object store, so that workers on every node read the same shards."""
-    spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin)
+    spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin,
+                     dense=cfg.model.dense_head)
     root = join(storage, "shards") if storage and is_remote(storage) else Path(workdir) / "shards"
     out = {}
     for split in splits:
-        name = f"{Path(data).name}-{split}-{spec.crop}{spec.size}"
+        name = f"{Path(data).name}-{split}-{spec.crop}{spec.size}{'-dense' * spec.dense}"
         folder = join(root, name) if isinstance(root, str) else root / name
         write_shards(read_dataset(data, fmt, split), folder, spec)
         shard_paths(folder, verify=True)  # a corrupt shard fails here, naming the file, not mid-training

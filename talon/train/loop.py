@@ -59,6 +59,11 @@ def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[tor
     return clip, keypoints, visibility
 
 
+def _dense(batch: dict[str, np.ndarray], device: torch.device) -> torch.Tensor | None:
+    """The batch's encoded dense labels `(B, T, S, S, 4)` uint8, if its shards carry them."""
+    return torch.from_numpy(batch["dense"].copy()).to(device) if "dense" in batch else None
+
+
 def batch_poses(coords: np.ndarray, confidence: np.ndarray, batch: dict[str, np.ndarray], keypoints_3d: np.ndarray,
                 size: int) -> list[list[FramePose]]:
     """PnP for every frame of a clip batch: coords `(B, T, K, 2)` normalised -> `[B][T]` poses, using each
@@ -167,7 +172,8 @@ class Worker:
             clip, keypoints, visibility = _to_tensors(batch, self.device)
             with autocast(self.precision, self.device):
                 out = self.ddp(clip)
-            terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok, self.symmetries)
+            terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok, self.symmetries,
+                               _dense(batch, self.device))
             self.optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             if self.cfg.optim.grad_clip:
@@ -207,9 +213,10 @@ class Worker:
             with autocast(self.precision, self.device):
                 out = self.model(clip)
             # Padding clips and the overlap of a sequence's last window are not counted, in losses either.
-            owned = visibility & torch.from_numpy(batch["counted"].copy()).to(self.device)[..., None]
-            for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok,
-                                                self.symmetries).as_dict().items():
+            counted = torch.from_numpy(batch["counted"].copy()).to(self.device)
+            owned = visibility & counted[..., None]
+            for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok, self.symmetries,
+                                   _dense(batch, self.device), counted).as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
             poses = batch_poses(out.coords.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)

@@ -3,9 +3,11 @@
 The DINOv3-architecture ViT of the `pretrain_cpu` preset is trained whole (`model.backbone.trainable`, no
 adapters) on random spacecraft (`SynthConfig.craft = 'random'`: a new geometry and set of materials per
 sequence, never the target, at random attitudes, ranges, lighting and backgrounds) to find the 8 corners of
-each craft's box: generic keypoints that carry over to any spacecraft. It runs on the same machinery as
-`talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume by run name,
-an MLflow run), so a user with GPUs pretrains a larger one the same way, with a bigger preset and more data.
+each craft's box: generic keypoints that carry over to any spacecraft. `model.dense_head=true` adds the
+view-determined dense objective (`talon.model.dense`: each patch's surface normals and coverage, rendered with
+the data). It runs on the same machinery as `talon train` (shards, the Ray Data clip stream, `TorchTrainer`
+DDP workers, checkpoints, resume by run name, an MLflow run), so a user with GPUs pretrains a larger one the
+same way, with a bigger preset and more data.
 
 Outputs, beside each other: `<out>.pth`, the backbone's weights in the official DINOv3 key layout (the strict
 loader reads it as it reads a downloaded checkpoint), and `<out>.json`, its recipe: the resolved config, the
@@ -18,7 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -45,10 +47,12 @@ class PretrainData:
     frames: int = 4
     image: int = 384
     seed: int = 1000  # other seeds than the embedded target datasets' (0, 7, ...)
+    dense: bool = False  # with each frame's dense labels, for `model.dense_head` (`talon.data.dense`)
 
     def synth_config(self) -> SynthConfig:
         return SynthConfig(format="spades", craft="random", sequences=self.sequences, frames=self.frames,
-                           width=self.image, height=self.image, seed=self.seed, split_fractions=(0.97, 0.02, 0.01))
+                           width=self.image, height=self.image, seed=self.seed, split_fractions=(0.97, 0.02, 0.01),
+                           dense=self.dense)
 
 
 SMOKE_DATA = PretrainData(sequences=12, frames=2, image=128, seed=1000)
@@ -58,7 +62,8 @@ SMOKE_OVERRIDES = ("optim.epochs=2", "train.batch_size=2", "model.backbone.depth
 def ensure_data(workdir: Path, data: PretrainData) -> Path:
     """The random-craft dataset under `workdir/data/`, generated once (a complete folder is reused)."""
     cfg = data.synth_config()
-    root = Path(workdir) / "data" / f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px"
+    name = f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px{'-dense' * data.dense}"
+    root = Path(workdir) / "data" / name
     if (root / CARD).is_file():
         print(f"reusing the pretraining data at {root}")
         return root
@@ -109,6 +114,9 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
         raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
+    if cfg.model.dense_head != run.data.dense:
+        raise InputError(f"model.dense_head: {cfg.model.dense_head}, but the pretraining data is "
+                         f"{'' if run.data.dense else 'not '}rendered with dense labels")
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",
@@ -168,10 +176,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    data = PretrainData(sequences=args.sequences, frames=args.frames, image=args.image, seed=args.data_seed)
     overrides = list(args.overrides)
+    data = PretrainData(sequences=args.sequences, frames=args.frames, image=args.image, seed=args.data_seed)
     if args.smoke_test:
         data, overrides = SMOKE_DATA, [*SMOKE_OVERRIDES, *overrides]
+    # The data follows the objective: a dense head needs each frame's dense labels rendered with it.
+    data = replace(data, dense=load_config(PRESET, overrides).model.dense_head)
     pretrain_run = PretrainRun(data=data, overrides=tuple(overrides), run_name=args.run_name,
                                 stop_after_epoch=args.stop_after_epoch)
     recipe = run_pretrain(Path(args.workdir), args.out, pretrain_run)

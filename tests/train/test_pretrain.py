@@ -23,9 +23,11 @@ def _sha256(path: Path) -> str:
 
 
 def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_its_init(ray_head, tmp_path) -> None:
+    # With the dense objective on top of the box corners: its data is rendered with dense labels to match.
     out = tmp_path / "standin-smoke.pth"
-    assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out)]) == 0
-    cfg = load_config("pretrain_cpu", list(SMOKE_OVERRIDES))
+    assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out),
+                 "model.dense_head=true"]) == 0
+    cfg = load_config("pretrain_cpu", [*SMOKE_OVERRIDES, "model.dense_head=true"])
     loaded = build_backbone(cfg.model.backbone)
     load_backbone_weights(loaded, out, cfg.model.backbone)  # strict: raises on any missing or extra key
     init = build_backbone(cfg.model.backbone, seed=cfg.train.seed).state_dict()  # the worker's initialisation
@@ -36,7 +38,12 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     client = MlflowClient(recipe["mlflow"]["tracking_uri"])
     logged = {a.path for a in client.list_artifacts(recipe["mlflow"]["run_id"], "backbone")}
     assert logged == {"backbone/standin-smoke.pth", "backbone/standin-smoke.json"}
-    assert "optim.precision_resolved" in client.get_run(recipe["mlflow"]["run_id"]).data.params
+    run = client.get_run(recipe["mlflow"]["run_id"]).data
+    assert "optim.precision_resolved" in run.params
+    assert run.metrics["train/loss_dense"] > 0 and run.metrics["val/loss_dense"] > 0
+    assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"]
+    assert recipe["regenerate"].endswith("model.dense_head=true")
+    assert not any(k.startswith("dense_head.") for k in torch.load(out, weights_only=True))
 
 
 def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:

@@ -38,6 +38,7 @@ HELP = {
     "jpeg_quality": "JPEG quality 1-100",
     "visibility_tolerance": "keypoint occlusion tolerance, in diameters",
     "split_fractions": "fractions of sequences per split",
+    "dense": "also write each frame's surface normals and coverage beside it, <frame>.dense.png",
 }
 
 
@@ -51,6 +52,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
             kwargs["choices"] = FORMATS
         elif name == "craft":
             kwargs["choices"] = CRAFTS
+        elif isinstance(default, bool):
+            kwargs.update(action=argparse.BooleanOptionalAction)
         elif name == "profiles":
             kwargs.update(nargs="+", choices=PROFILES)
         elif isinstance(default, tuple):

@@ -58,6 +58,7 @@ class SynthConfig(Settings):
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 95
     visibility_tolerance: NonNegative = 0.03
     split_fractions: tuple[Share, Share, Share] = (0.7, 0.15, 0.15)
+    dense: bool = False  # also write each frame's dense labels, `<frame>.dense.png` (`talon.data.dense`)
 
     @model_validator(mode="after")
     def _orders(self) -> SynthConfig:

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from talon.data.dense import dense_path, write_dense
 from talon.data.formats.base import CARD
 from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.layouts import (
@@ -87,6 +88,8 @@ def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> 
         path = image_path(root, cfg.format, split, seq, frame.index)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(jpeg.tobytes())
+        if cfg.dense:
+            write_dense(dense_path(path), frame.layer.dense_labels(cfg.width, cfg.height))
         R.append(frame.R)
         t.append(frame.t)
         q.append(frame.q)

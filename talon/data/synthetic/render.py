@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from talon.data.dense import encode_dense
 from talon.data.synthetic.materials import CrinkleTexture
 from talon.data.synthetic.raster import rasterize
 from talon.data.synthetic.shading import Lighting, shade
@@ -22,7 +23,8 @@ SHADOW_TEXELS = 256
 @dataclass(frozen=True)
 class Layer:
     """The spacecraft within the image box `[x0, x0 + w) x [y0, y0 + h)`: `mask (h, w)`, `inv_depth (h, w)`
-    (`1/z`, -inf on background), `face (h, w)` (-1 on background) and `radiance (h, w, 3)` BGR (0 outside)."""
+    (`1/z`, -inf on background), `face (h, w)` (-1 on background), `radiance (h, w, 3)` BGR (0 outside) and
+    `normals (h, w, 3)`, the camera-frame unit normal of the surface seen (facing the camera; 0 outside)."""
 
     x0: int
     y0: int
@@ -30,6 +32,7 @@ class Layer:
     inv_depth: np.ndarray
     face: np.ndarray
     radiance: np.ndarray
+    normals: np.ndarray
 
     def full_mask(self, width: int, height: int) -> np.ndarray:
         """The spacecraft mask `(height, width)` of the whole image."""
@@ -37,6 +40,13 @@ class Layer:
         h, w = self.mask.shape
         out[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.mask
         return out
+
+    def dense_labels(self, width: int, height: int) -> np.ndarray:
+        """The whole image's dense labels `(height, width, 4) uint8` (`talon.data.dense`)."""
+        normals = np.zeros((height, width, 3), np.float32)
+        h, w = self.mask.shape
+        normals[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.normals
+        return encode_dense(normals, self.full_mask(width, height).astype(np.float32))
 
 
 class ShadowMap:
@@ -107,7 +117,9 @@ def render(craft: Spacecraft, crinkle: CrinkleTexture, R: np.ndarray, t: np.ndar
         shadow = ShadowMap(craft, R.T @ lighting.sun) if shadows and lighting.intensity > 0 else None
         radiance[rows, cols] = shade(face[rows, cols], cols + float(x0), rows + float(y0), key[rows, cols], normals,
                                      R, t, mesh, camera, lighting, crinkle, shadow)
-    return Layer(x0=x0, y0=y0, mask=mask, inv_depth=key, face=face, radiance=radiance)
+    seen = np.zeros((*mask.shape, 3), np.float32)
+    seen[rows, cols] = normals[face[rows, cols]]
+    return Layer(x0=x0, y0=y0, mask=mask, inv_depth=key, face=face, radiance=radiance, normals=seen)
 
 
 def _clamp_depth(p: np.ndarray) -> np.ndarray:
@@ -117,7 +129,8 @@ def _clamp_depth(p: np.ndarray) -> np.ndarray:
 
 def _empty_layer() -> Layer:
     return Layer(x0=0, y0=0, mask=np.zeros((0, 0), bool), inv_depth=np.zeros((0, 0), np.float32),
-                 face=np.zeros((0, 0), np.int32), radiance=np.zeros((0, 0, 3), np.float32))
+                 face=np.zeros((0, 0), np.int32), radiance=np.zeros((0, 0, 3), np.float32),
+                 normals=np.zeros((0, 0, 3), np.float32))
 
 
 def keypoint_visibility(layer: Layer, keypoints: np.ndarray, R: np.ndarray, t: np.ndarray, camera: Camera,

@@ -1,0 +1,70 @@
+"""Dense labels: each pixel's camera-frame surface normal and spacecraft coverage, stored as a 4-channel image.
+
+The view-determined pretraining objective (`model.dense_head`): unlike the corners of a box, the direction a
+surface faces and where the spacecraft is are fixed by the image alone, with no symmetry to leave ambiguous,
+and they are local, so every patch token has to describe its own piece of the surface.
+
+Encoding `(H, W, 4) uint8`: channels 0-2 hold `128 + 127 * coverage * n` (camera frame: x right, y down,
+z forward, so a face seen head-on has `n = (0, 0, -1)`), channel 3 holds `255 * coverage`; the background is
+`(128, 128, 128, 0)`. The encoding is linear in `coverage * n`, so resampling it (the crop's area filter and
+bilinear warp, the jitter, average pooling) gives the coverage-weighted mean normal of the new pixel, whose
+direction is the mean surface direction and whose alpha is the spacecraft's share of the pixel.
+
+The generator writes it beside each frame as `<frame>.dense.png` (`talon synth --dense`); shards carry it
+cropped like the image.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from talon.data.formats.base import DatasetError
+
+CHANNELS = 4
+SUFFIX = ".dense.png"
+
+
+def dense_path(image: Path) -> Path:
+    """Where the dense labels of the frame image `image` are: `<stem>.dense.png` beside it."""
+    return image.with_name(image.stem + SUFFIX)
+
+
+def encode_dense(normals: np.ndarray, coverage: np.ndarray) -> np.ndarray:
+    """Unit camera-frame normals `(H, W, 3)` and coverage `(H, W)` in [0, 1] -> `(H, W, 4) uint8`."""
+    scaled = np.clip(normals, -1.0, 1.0) * coverage[..., None]
+    out = np.empty((*coverage.shape, CHANNELS), np.uint8)
+    out[..., :3] = np.rint(128.0 + 127.0 * scaled)
+    out[..., 3] = np.rint(255.0 * np.clip(coverage, 0.0, 1.0))
+    return out
+
+
+def decode_dense(encoded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`(..., 4)` encoded values (uint8 or resampled floats) -> `coverage * n (..., 3)` and coverage `(...)`,
+    both float32."""
+    x = np.asarray(encoded, np.float32)
+    return (x[..., :3] - 128.0) / 127.0, x[..., 3] / 255.0
+
+
+def write_dense(path: Path, encoded: np.ndarray) -> None:
+    """Write encoded dense labels as a lossless 4-channel PNG (the order of the channels is kept as is)."""
+    ok, png = cv2.imencode(".png", encoded)
+    if not ok:
+        raise RuntimeError(f"{path}: PNG encoding of the dense labels failed")
+    path.write_bytes(png.tobytes())
+
+
+def read_dense(path: Path, width: int, height: int) -> np.ndarray:
+    """The dense labels at `path` as `(height, width, 4) uint8`; missing, unreadable or of another size: a
+    `DatasetError` naming the file."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: dense labels not found (generate the data with `talon synth --dense`)")
+    encoded = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if encoded is None or encoded.ndim != 3 or encoded.shape[2] != CHANNELS:
+        raise DatasetError(f"{path}: not a 4-channel PNG of dense labels")
+    if encoded.shape[:2] != (height, width):
+        raise DatasetError(f"{path}: dense labels are {encoded.shape[1]}x{encoded.shape[0]}, the image "
+                           f"{width}x{height}")
+    return encoded

@@ -1,0 +1,54 @@
+"""The dense-label objective (`model.dense_head`, `talon.data.dense`): each patch token predicts the surface
+normal and the spacecraft coverage of the `SUB x SUB` cells of its patch.
+
+The head is one linear map per token, on purpose: whatever the targets ask for has to be in the backbone's
+tokens, where the frozen TALON model finds it later; a deep head would learn it instead and be thrown away.
+
+    tokens (B, T, Hp * Wp, D) -> Linear D -> 4 SUB^2 -> (B, T, 4, SUB Hp, SUB Wp)
+    channels 0-2: the normal (any length; its direction is compared), channel 3: the coverage logit
+"""
+
+from __future__ import annotations
+
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+SUB = 4  # cells per patch side: 4 x 4 cells of 4 x 4 pixels for patch 16
+COVERED = 0.5  # cells at least this much spacecraft count in the normal term
+
+
+class DenseHead(nn.Module):
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.proj = nn.Linear(dim, 4 * SUB * SUB)
+
+    def forward(self, tokens: Tensor, grid: tuple[int, int]) -> Tensor:
+        """`tokens (B, T, Hp * Wp, D)` -> `(B, T, 4, SUB Hp, SUB Wp)`."""
+        b, t = tokens.shape[:2]
+        hp, wp = grid
+        x = self.proj(tokens).float().view(b, t, hp, wp, 4, SUB, SUB)
+        return x.permute(0, 1, 4, 2, 5, 3, 6).reshape(b, t, 4, hp * SUB, wp * SUB)
+
+
+def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
+    """Encoded dense labels `(B, T, S, S, 4)` uint8 -> per cell `coverage * n (B, T, 3, h, w)` and coverage
+    `(B, T, h, w)`, averaged over each cell (the encoding is linear, `talon.data.dense`); `size = (h, w)`."""
+    b, t, s = encoded.shape[:3]
+    x = encoded.float().flatten(0, 1).permute(0, 3, 1, 2)  # (B * T, 4, S, S)
+    x = F.adaptive_avg_pool2d(x, size) if (s, s) != tuple(size) else x
+    x = x.unflatten(0, (b, t))
+    return (x[:, :, :3] - 128.0) / 127.0, x[:, :, 3] / 255.0
+
+
+def dense_loss(pred: Tensor, encoded: Tensor, frames: Tensor) -> Tensor:
+    """Coverage BCE over every cell plus `1 - cos` between predicted and labelled normals over the covered
+    cells (`coverage >= COVERED`), each averaged over the frames `frames (B, T)` bool marks; `pred` as
+    `DenseHead` returns it, `encoded (B, T, S, S, 4)` uint8."""
+    normal, coverage = dense_targets(encoded, pred.shape[-2:])
+    weight = frames.float()[..., None, None].expand_as(coverage)  # (B, T, h, w)
+    bce = F.binary_cross_entropy_with_logits(pred[:, :, 3], coverage, reduction="none")
+    bce = (bce * weight).sum() / weight.sum().clamp_min(1.0)
+    covered = weight * (coverage >= COVERED).float()
+    cos = F.cosine_similarity(pred[:, :, :3], normal, dim=2, eps=1e-6)  # (B, T, h, w)
+    return bce + ((1.0 - cos) * covered).sum() / covered.sum().clamp_min(1.0)
+

@@ -1,0 +1,150 @@
+"""Dense labels (`talon.data.dense`): rendered, written beside each frame, sharded and jittered like the image,
+and the dense head's loss (`talon.model.dense`) on closed-form cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
+from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense
+from talon.data.formats import DatasetError, read_dataset
+from talon.data.shards import ShardSpec, write_shards
+from talon.data.synthetic import SynthConfig, generate
+from talon.data.synthetic.materials import crinkle_texture
+from talon.data.synthetic.random_craft import CANONICAL_HALF, canonical_box
+from talon.data.synthetic.render import render
+from talon.data.synthetic.shading import Lighting
+from talon.geometry.crop import CropTransform
+from talon.model.dense import SUB, DenseHead, dense_loss
+
+SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def dense_data(tmp_path_factory):
+    cfg = SynthConfig(craft="random", sequences=3, frames=3, width=160, height=160, seed=3, dense=True)
+    return generate(tmp_path_factory.mktemp("dense") / "data", cfg, workers=1, progress=False)
+
+
+@pytest.fixture(scope="module")
+def dense_shards(dense_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("dense-shards") / "train"
+    write_shards(read_dataset(dense_data, "spades", "train"), out, ShardSpec(size=SIZE, dense=True), workers=1)
+    return out
+
+
+def test_the_encoding_of_a_head_on_face_and_of_the_background():
+    normals = np.array([[[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]])
+    encoded = encode_dense(normals, np.array([[1.0, 0.0]]))
+    np.testing.assert_array_equal(encoded, [[[128, 128, 1, 255], [128, 128, 128, 0]]])
+    # Half a pixel of spacecraft, as resampling gives it: the mean of the two pixels.
+    vec, coverage = decode_dense(encoded.astype(np.float32).mean(axis=1))
+    np.testing.assert_allclose(vec, [[0.0, 0.0, -0.5]], atol=1e-6)
+    np.testing.assert_allclose(coverage, [0.5])
+
+
+def test_a_box_seen_face_on_shows_one_normal_over_its_projected_area():
+    # Camera on the body -z axis looking along +z: only the -z face (1 x 2.5 m half extents) faces it.
+    cam = SynthConfig(width=320, height=320).camera
+    R, t = np.eye(3), np.array([0.0, 0.0, 10.0])
+    light = Lighting(sun=np.array([0.0, 0.0, -1.0]), intensity=1.0, ambient=np.zeros(3))
+    layer = render(canonical_box(), crinkle_texture(), R, t, cam, light)
+    vec, coverage = decode_dense(layer.dense_labels(cam.width, cam.height))
+    covered = coverage > 0.5
+    np.testing.assert_allclose(vec[covered], np.tile([0.0, 0.0, -1.0], (covered.sum(), 1)), atol=1 / 127)
+    np.testing.assert_allclose(vec[~covered], 0.0, atol=1 / 127)
+    f, depth = cam.K[0, 0], t[2] - CANONICAL_HALF[2]
+    area = (2 * f * CANONICAL_HALF[0] / depth) * (2 * f * CANONICAL_HALF[1] / depth)
+    assert covered.sum() == pytest.approx(area, rel=0.03)
+
+
+def test_the_generator_writes_unit_normals_facing_the_camera_beside_each_frame(dense_data):
+    images = sorted(dense_data.glob("*/*/images/*.jpg"))
+    assert len(images) == 9
+    for image in images:
+        vec, coverage = decode_dense(read_dense(dense_path(image), 160, 160))
+        full = coverage == 1.0
+        assert full.any()
+        np.testing.assert_allclose(np.linalg.norm(vec[full], axis=1), 1.0, atol=0.02)
+        assert (vec[full][:, 2] <= 1 / 127).all()  # a visible surface faces the camera (n . z <= 0)
+
+
+def test_shards_without_the_dense_labels_name_the_missing_file(dense_data, tmp_path):
+    ds = read_dataset(dense_data, "spades", "train")
+    missing = dense_path(ds.sequences[0].frames[1].image)
+    moved = tmp_path / "moved.png"
+    missing.rename(moved)
+    try:
+        with pytest.raises(DatasetError, match=rf"{missing.name}: dense labels not found.*--dense"):
+            write_shards(ds, tmp_path / "shards", ShardSpec(size=SIZE, dense=True), workers=1)
+    finally:
+        moved.rename(missing)
+    assert not (tmp_path / "shards").exists()
+
+
+def _centroid(coverage: np.ndarray) -> np.ndarray:
+    """Coverage-weighted centre `(x, y)` in pixel coordinates."""
+    ys, xs = np.indices(coverage.shape)
+    return np.array([(xs * coverage).sum(), (ys * coverage).sum()]) / coverage.sum()
+
+
+@pytest.mark.parametrize("augment", [None, Augment()])
+def test_loaded_dense_labels_lie_where_the_crop_maps_the_frame_labels(dense_data, dense_shards, augment):
+    ds = read_dataset(dense_data, "spades", "train")
+    frames = {(s.id, f.index): f for s in ds.sequences for f in s.frames}
+    clip = (train_clips(dense_shards, 2, (1,), 0, 0) if augment else eval_clips(dense_shards, 2))[0]
+    batch = ClipLoader(str(dense_shards), augment=augment)({k: np.array([clip[k]], dtype=object) for k in clip})
+    assert batch["dense"].shape == (1, 2, SIZE, SIZE, 4) and batch["dense"].dtype == np.uint8
+    for t in range(2):
+        f = frames[(str(batch["sequence"][0, t]), int(batch["frame"][0, t]))]
+        _, full = decode_dense(read_dense(dense_path(f.image), 160, 160))
+        crop = CropTransform.from_array(batch["crop"][0, t], SIZE)
+        expected = crop.forward(_centroid(full)[None])[0]
+        _, coverage = decode_dense(batch["dense"][0, t])
+        np.testing.assert_allclose(_centroid(coverage), expected, atol=0.5)
+        assert coverage.sum() == pytest.approx(full.sum() * crop.scale**2, rel=0.05)
+
+
+def test_the_head_puts_each_token_in_its_own_patch_cells():
+    head = DenseHead(dim=3)
+    with torch.no_grad():
+        head.proj.weight.zero_()
+        head.proj.bias.zero_()
+        head.proj.weight[:, 0] = torch.arange(4 * SUB * SUB, dtype=torch.float32)
+    tokens = torch.zeros(1, 1, 6, 3)
+    tokens[0, 0, 4, 0] = 1.0  # patch (row 1, column 1) of a 2 x 3 grid
+    with torch.no_grad():
+        out = head(tokens, (2, 3))
+    assert out.shape == (1, 1, 4, 2 * SUB, 3 * SUB)
+    cells = out[0, 0, :, SUB:2 * SUB, SUB:2 * SUB]
+    # The projection's outputs in (channel, row, column) order fill the patch's cells.
+    np.testing.assert_array_equal(cells.numpy(), np.arange(4 * SUB * SUB).reshape(4, SUB, SUB))
+    assert out.abs().sum() == cells.abs().sum()
+
+
+def test_the_dense_loss_is_log1p_exp_of_the_margin_plus_one_minus_the_cosine():
+    # Left half of every frame covered by a face seen head-on, right half background.
+    normals = np.zeros((SIZE, SIZE, 3))
+    normals[:, : SIZE // 2] = [0.0, 0.0, -1.0]
+    coverage = np.zeros((SIZE, SIZE))
+    coverage[:, : SIZE // 2] = 1.0
+    encoded = torch.from_numpy(encode_dense(normals, coverage)).expand(2, 3, SIZE, SIZE, 4)
+    h = w = SIZE // 4
+    margin, angle = 3.0, math.radians(40)
+    pred = torch.zeros(2, 3, 4, h, w)
+    pred[:, :, 0] = math.sin(angle)
+    pred[:, :, 2] = -math.cos(angle)  # 40 degrees from the labelled normal, at twice unit length
+    pred[:, :, :3] *= 2.0
+    pred[:, :, 3, :, : w // 2] = margin
+    pred[:, :, 3, :, w // 2:] = -margin
+    frames = torch.ones(2, 3, dtype=torch.bool)
+    expected = math.log1p(math.exp(-margin)) + 1.0 - math.cos(angle)
+    assert float(dense_loss(pred, encoded, frames)) == pytest.approx(expected, rel=1e-4)
+    # Frames left out do not count: wrong predictions there change nothing.
+    frames[1] = False
+    pred[1, :, :3] *= -1.0
+    assert float(dense_loss(pred, encoded, frames)) == pytest.approx(expected, rel=1e-4)
