@@ -47,8 +47,8 @@ def _shard(args: argparse.Namespace) -> int:
     from talon.data.shards import ShardSpec, write_shards
 
     ds = read_dataset(args.data, args.format, args.split)
-    manifest = write_shards(ds, args.out, ShardSpec(size=args.size, crop=args.crop, margin=args.margin),
-                            workers=args.workers)
+    spec = ShardSpec(size=args.size, crop=args.crop, margin=args.margin, dense=args.dense)
+    manifest = write_shards(ds, args.out, spec, workers=args.workers)
     print(f"{args.out}: {manifest['frames']} frames of {manifest['sequences']} sequences, "
           f"{manifest['crop']} crops at {manifest['size']}x{manifest['size']}")
     return 0
@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, default=512, help="crop side S in pixels")
     p.add_argument("--crop", choices=("bbox", "full"), default="bbox")
     p.add_argument("--margin", type=float, default=0.15, help="box margin on each side, fraction of its side")
+    p.add_argument("--dense", action="store_true", help="also carry each frame's dense labels (<frame>.dense.png, "
+                   "written by talon synth --dense), for model.dense_head")
     p.add_argument("--workers", type=int, default=2, help="processes (one sequence each at a time)")
     p.set_defaults(func=_shard)
 

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 import torch
 
+from talon.cli import main
 from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
 from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense
 from talon.data.formats import DatasetError, read_dataset
 from talon.data.shards import ShardSpec, write_shards
-from talon.data.synthetic import SynthConfig, generate
+from talon.data.synthetic import SynthConfig
 from talon.data.synthetic.materials import crinkle_texture
 from talon.data.synthetic.random_craft import CANONICAL_HALF, canonical_box
 from talon.data.synthetic.render import render
@@ -26,14 +27,19 @@ SIZE = 64
 
 @pytest.fixture(scope="module")
 def dense_data(tmp_path_factory):
-    cfg = SynthConfig(craft="random", sequences=3, frames=3, width=160, height=160, seed=3, dense=True)
-    return generate(tmp_path_factory.mktemp("dense") / "data", cfg, workers=1, progress=False)
+    """Through the CLI flags a user gives: `talon synth --dense`."""
+    out = tmp_path_factory.mktemp("dense") / "data"
+    assert main(["synth", "--out", str(out), "--craft", "random", "--sequences", "3", "--frames", "3", "--width",
+                 "160", "--height", "160", "--seed", "3", "--dense", "--workers", "1", "--quiet"]) == 0
+    return out
 
 
 @pytest.fixture(scope="module")
 def dense_shards(dense_data, tmp_path_factory):
+    """`talon shard --dense`."""
     out = tmp_path_factory.mktemp("dense-shards") / "train"
-    write_shards(read_dataset(dense_data, "spades", "train"), out, ShardSpec(size=SIZE, dense=True), workers=1)
+    assert main(["shard", "--data", str(dense_data), "--format", "spades", "--split", "train", "--out", str(out),
+                 "--size", str(SIZE), "--dense", "--workers", "1"]) == 0
     return out
 
 
