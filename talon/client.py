@@ -20,6 +20,7 @@ from urllib.parse import urlsplit, urlunsplit
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
+from talon.data.dense import SUFFIX as DENSE_SUFFIX
 from talon.errors import InputError
 
 TOKEN_ENV = "TALON_API_TOKEN"
@@ -99,10 +100,11 @@ class StreamClient:
 
 
 def frame_files(folder: Path) -> list[Path]:
-    """The PNG / JPEG files of `folder` in name order (the stream's time order)."""
+    """The PNG / JPEG files of `folder` in name order (the stream's time order), without dense-label files."""
     if not Path(folder).is_dir():
         raise InputError(f"--frames {folder}: not a folder")
-    files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
+    files = sorted(p for p in Path(folder).iterdir()
+                   if p.suffix.lower() in FRAME_SUFFIXES and not p.name.endswith(DENSE_SUFFIX))
     if not files:
         raise InputError(f"--frames {folder}: no {', '.join(FRAME_SUFFIXES)} files")
     return files

@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from talon.config import DataConfig
+from talon.data.dense import BACKGROUND, CHANNELS
 from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
 from talon.geometry.crop import CropTransform, normalize, square_crop
 from talon.storage import join, open_location
@@ -137,7 +138,7 @@ class ClipLoader:
                 ("frame", "crop", "q", "t", "K", "dist", "image_size", "keypoints", "visibility")}
         cols["image"] = decode_images(table, self.size, path)
         if self.dense:
-            cols["dense"] = decode_images(table, self.size, path, column="dense")
+            cols["dense"] = decode_images(table, self.size, path, column="dense", channels=CHANNELS)
         cols["sequence"] = np.asarray(table.column("sequence").to_pylist(), dtype=self.id_dtype)
         return cols
 
@@ -151,17 +152,19 @@ class ClipLoader:
         slack = (S - side) / 2
         center = np.full(2, (S - 1) / 2) + np.clip(rng.uniform(-a.jitter_shift, a.jitter_shift, 2) * S, -slack, slack)
         jitter = square_crop(center, side, S)
-        images = []
-        if "dense" in rows:
-            rows["dense"] = np.stack([jitter.warp(d) for d in rows["dense"]])
+        images, dense = [], []
         for i in range(len(rows["frame"])):
             images.append(jitter.warp(rows["image"][i]))
+            if "dense" in rows:
+                dense.append(jitter.warp(rows["dense"][i], fill=BACKGROUND))
             crop = CropTransform.from_array(rows["crop"][i], S)
             rows["crop"][i] = [crop.scale * jitter.scale, *(jitter.forward(np.asarray(crop.offset)))]
             rows["keypoints"][i] = jitter.forward(rows["keypoints"][i].reshape(-1, 2)).ravel()
         gain = np.float32(1 + rng.uniform(-a.gain, a.gain))
         noise = rng.standard_normal(rows["image"].shape, dtype=np.float32) * np.float32(a.noise)
         rows["image"] = np.clip(np.stack(images).astype(np.float32) * gain + noise, 0, 255).astype(np.uint8)
+        if dense:
+            rows["dense"] = np.stack(dense)
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out: dict[str, list] = {}
@@ -184,8 +187,9 @@ def clips_per_block(folder: Path | str, clip_len: int) -> int:
     """Clips per Ray Data block: about `BLOCK_BYTES` of pixels (2 clips of 8 frames at 512 px, 170 of 2 frames
     at 128 px). Ray Data pays a fixed cost per block on the consuming side (metadata, stats, object refs): with
     a few clips per block, a fast model at small crops spends nearly all its time waiting on that bookkeeping."""
-    size = read_manifest(folder)["size"]
-    return max(1, BLOCK_BYTES // (clip_len * size * size * 3))
+    manifest = read_manifest(folder)
+    size, channels = manifest["size"], 3 + CHANNELS * bool(manifest.get("dense", False))
+    return max(1, BLOCK_BYTES // (clip_len * size * size * channels))
 
 
 def clip_dataset(folder: Path | str, clips: list[dict], augment: Augment | None = None, seed: int = 0,

@@ -5,10 +5,11 @@ surface faces and where the spacecraft is are fixed by the image alone, with no 
 and they are local, so every patch token has to describe its own piece of the surface.
 
 Encoding `(H, W, 4) uint8`: channels 0-2 hold `128 + 127 * coverage * n` (camera frame: x right, y down,
-z forward, so a face seen head-on has `n = (0, 0, -1)`), channel 3 holds `255 * coverage`; the background is
-`(128, 128, 128, 0)`. The encoding is linear in `coverage * n`, so resampling it (the crop's area filter and
-bilinear warp, the jitter, average pooling) gives the coverage-weighted mean normal of the new pixel, whose
-direction is the mean surface direction and whose alpha is the spacecraft's share of the pixel.
+z forward, so a face seen head-on has `n = (0, 0, -1)`), channel 3 holds `255 * coverage`; the background,
+and the fill of a crop that reaches past the frame, is `BACKGROUND = (128, 128, 128, 0)`. The encoding is
+linear in `coverage * n`, so resampling it (the crop's area filter and bilinear warp, the jitter, average
+pooling) gives the coverage-weighted mean normal of the new pixel, whose direction is the mean surface
+direction and whose alpha is the spacecraft's share of the pixel.
 
 The generator writes it beside each frame as `<frame>.dense.png` (`talon synth --dense`); shards carry it
 cropped like the image.
@@ -25,6 +26,8 @@ from talon.data.formats.base import DatasetError
 
 CHANNELS = 4
 SUFFIX = ".dense.png"
+MID, HALF_RANGE, FULL = 128.0, 127.0, 255.0  # normal channel = MID + HALF_RANGE * coverage * n; alpha = FULL * c
+BACKGROUND = (MID, MID, MID, 0.0)  # what no spacecraft encodes to: the crop's fill outside the frame
 
 
 def dense_path(image: Path) -> Path:
@@ -36,8 +39,8 @@ def encode_dense(normals: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     """Unit camera-frame normals `(H, W, 3)` and coverage `(H, W)` in [0, 1] -> `(H, W, 4) uint8`."""
     scaled = np.clip(normals, -1.0, 1.0) * coverage[..., None]
     out = np.empty((*coverage.shape, CHANNELS), np.uint8)
-    out[..., :3] = np.rint(128.0 + 127.0 * scaled)
-    out[..., 3] = np.rint(255.0 * np.clip(coverage, 0.0, 1.0))
+    out[..., :3] = np.rint(MID + HALF_RANGE * scaled)
+    out[..., 3] = np.rint(FULL * np.clip(coverage, 0.0, 1.0))
     return out
 
 
@@ -45,7 +48,7 @@ def decode_dense(encoded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`(..., 4)` encoded values (uint8 or resampled floats) -> `coverage * n (..., 3)` and coverage `(...)`,
     both float32."""
     x = np.asarray(encoded, np.float32)
-    return (x[..., :3] - 128.0) / 127.0, x[..., 3] / 255.0
+    return (x[..., :3] - MID) / HALF_RANGE, x[..., 3] / FULL
 
 
 def write_dense(path: Path, encoded: np.ndarray) -> None:

@@ -32,7 +32,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from talon.data.dense import CHANNELS, dense_path, read_dense
+from talon.data.dense import BACKGROUND, dense_path, read_dense
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
 from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
@@ -96,7 +96,8 @@ def _sequence_table(seq: Sequence, spec: ShardSpec, k: int) -> pa.Table:
         crop: CropTransform = CROPS[spec.crop](f, cam, spec)
         rgb = crop.warp(read_image_rgb(f.image, cam))
         if spec.dense:
-            rows["dense"].append(crop.warp(read_dense(dense_path(f.image), cam.width, cam.height)).tobytes())
+            dense = read_dense(dense_path(f.image), cam.width, cam.height)
+            rows["dense"].append(crop.warp(dense, fill=BACKGROUND).tobytes())
         rows["sequence"].append(seq.id)
         rows["frame"].append(f.index)
         rows["image"].append(rgb.tobytes())
@@ -127,7 +128,17 @@ def input_key(ds: Dataset, spec: ShardSpec) -> str:
         h.update(json.dumps([seq.id, seq.camera.to_json()]).encode())
         for f in seq.frames:
             h.update(f"{f.image}:{f.image.stat().st_size}:{f.q.tolist()}:{f.t.tolist()}".encode())
+            if spec.dense:
+                h.update(f":{_dense_size(f.image)}".encode())
     return h.hexdigest()
+
+
+def _dense_size(image: Path) -> int:
+    """The size of the dense-label file of the frame `image`; missing: the `DatasetError` `read_dense` gives."""
+    path = dense_path(image)
+    if not path.is_file():
+        read_dense(path, 0, 0)
+    return path.stat().st_size
 
 
 def write_shards(ds: Dataset, out: Path | str, spec: ShardSpec, workers: int = 2) -> dict:
@@ -251,10 +262,10 @@ def read_shard(path: Path | str) -> pa.Table:
         raise ShardError(f"{path}: cannot read shard: {err}") from err
 
 
-def decode_images(table: pa.Table, size: int, source: Path | str = "<table>", column: str = "image") -> np.ndarray:
-    """The `image` column of shard rows read from `source` as `(N, S, S, 3)` uint8 RGB; `column='dense'`: the
-    dense labels `(N, S, S, 4)`."""
-    channels = CHANNELS if column == "dense" else 3
+def decode_images(table: pa.Table, size: int, source: Path | str = "<table>", column: str = "image",
+                  channels: int = 3) -> np.ndarray:
+    """A pixel column of shard rows read from `source` as `(N, S, S, channels)` uint8: `image` RGB, or `dense`
+    with `channels=CHANNELS` (`talon.data.dense`)."""
     blobs = table.column(column).to_pylist()
     bad = [i for i, b in enumerate(blobs) if len(b) != size * size * channels]
     if bad:

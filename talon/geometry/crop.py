@@ -45,8 +45,9 @@ class CropTransform:
         """`K_crop = A @ K`."""
         return self.matrix @ np.asarray(K, np.float64)
 
-    def warp(self, image: np.ndarray) -> np.ndarray:
-        """Resample `image (H, W[, C])` into the `size x size` crop (bilinear, black outside the frame)."""
+    def warp(self, image: np.ndarray, fill: float | tuple[float, ...] = 0) -> np.ndarray:
+        """Resample `image (H, W[, C])` into the `size x size` crop (bilinear; `fill` outside the frame, black by
+        default, per channel if a tuple)."""
         s = self.scale
         if s < 0.5:
             # warpAffine has no area filter: shrink with cv2.resize(INTER_AREA) first so downscaling does not
@@ -59,7 +60,7 @@ class CropTransform:
             xa, ya = max(0, int(np.floor(x0)) - pad), max(0, int(np.floor(y0)) - pad)
             xb, yb = min(w, int(np.ceil(x1)) + pad), min(h, int(np.ceil(y1)) + pad)
             if xb <= xa or yb <= ya:  # the crop lies wholly outside the frame
-                return np.zeros((self.size, self.size, *image.shape[2:]), image.dtype)
+                return np.full((self.size, self.size, *image.shape[2:]), fill, image.dtype)
             window = image[ya:yb, xa:xb]
             small_w, small_h = max(1, round((xb - xa) * 2 * s)), max(1, round((yb - ya) * 2 * s))
             small = cv2.resize(window, (small_w, small_h), interpolation=cv2.INTER_AREA)
@@ -67,9 +68,9 @@ class CropTransform:
             pre = np.array([[sx, 0.0, sx * (0.5 - xa) - 0.5], [0.0, sy, sy * (0.5 - ya) - 0.5], [0.0, 0.0, 1.0]])
             A = self.matrix @ np.linalg.inv(pre)
             return cv2.warpAffine(small, A[:2], (self.size, self.size), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
         return cv2.warpAffine(image, self.matrix[:2], (self.size, self.size), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
 
     def to_array(self) -> np.ndarray:
         """`(scale, offset_x, offset_y)` for storage beside the pixels."""

@@ -13,21 +13,25 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from talon.data.dense import CHANNELS, FULL, HALF_RANGE, MID
+
 SUB = 4  # cells per patch side: 4 x 4 cells of 4 x 4 pixels for patch 16
 COVERED = 0.5  # cells at least this much spacecraft count in the normal term
 
 
 class DenseHead(nn.Module):
+    """One linear map from a patch token to the normal and coverage logit of its `SUB x SUB` cells."""
+
     def __init__(self, dim: int) -> None:
         super().__init__()
-        self.proj = nn.Linear(dim, 4 * SUB * SUB)
+        self.proj = nn.Linear(dim, CHANNELS * SUB * SUB)
 
     def forward(self, tokens: Tensor, grid: tuple[int, int]) -> Tensor:
         """`tokens (B, T, Hp * Wp, D)` -> `(B, T, 4, SUB Hp, SUB Wp)`."""
         b, t = tokens.shape[:2]
         hp, wp = grid
-        x = self.proj(tokens).float().view(b, t, hp, wp, 4, SUB, SUB)
-        return x.permute(0, 1, 4, 2, 5, 3, 6).reshape(b, t, 4, hp * SUB, wp * SUB)
+        x = self.proj(tokens).float().view(b, t, hp, wp, CHANNELS, SUB, SUB)
+        return x.permute(0, 1, 4, 2, 5, 3, 6).reshape(b, t, CHANNELS, hp * SUB, wp * SUB)
 
 
 def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
@@ -37,7 +41,7 @@ def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tenso
     x = encoded.float().flatten(0, 1).permute(0, 3, 1, 2)  # (B * T, 4, S, S)
     x = F.adaptive_avg_pool2d(x, size) if (s, s) != tuple(size) else x
     x = x.unflatten(0, (b, t))
-    return (x[:, :, :3] - 128.0) / 127.0, x[:, :, 3] / 255.0
+    return (x[:, :, :3] - MID) / HALF_RANGE, x[:, :, 3] / FULL
 
 
 def dense_loss(pred: Tensor, encoded: Tensor, frames: Tensor) -> Tensor:

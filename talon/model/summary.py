@@ -30,7 +30,7 @@ def parameter_table(cfg: ModelConfig | TalonConfig, num_keypoints: int = PAPER_N
     with torch.device("meta"):
         model = build_model(model_cfg, num_keypoints, load_weights=False)
     rows: list[ParamRow] = []
-    for part in PARTS:
+    for part in (*PARTS, *(["dense_head"] if model.dense_head is not None else [])):
         params = list(getattr(model, part).parameters())
         trainable = sum(p.numel() for p in params if p.requires_grad)
         total = sum(p.numel() for p in params)

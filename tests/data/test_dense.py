@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from talon.cli import main
+from talon.config import load_config
 from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
 from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense
 from talon.data.formats import DatasetError, read_dataset
@@ -21,6 +22,7 @@ from talon.data.synthetic.render import render
 from talon.data.synthetic.shading import Lighting
 from talon.geometry.crop import CropTransform
 from talon.model.dense import SUB, DenseHead, dense_loss
+from talon.model.summary import parameter_table
 
 SIZE = 64
 
@@ -54,29 +56,35 @@ def test_the_encoding_of_a_head_on_face_and_of_the_background():
 
 
 def test_a_box_seen_face_on_shows_one_normal_over_its_projected_area():
-    # Camera on the body -z axis looking along +z: only the -z face (1 x 2.5 m half extents) faces it.
+    # Body +x points at the camera (R maps it to camera -z): only the +x face (2.5 x 1 m half extents along body
+    # y and z) is seen, head-on. Its normal is (0, 0, -1) in the camera frame; (1, 0, 0) would be the body
+    # frame's, (0, 0, 1) the rotation applied the wrong way round.
     cam = SynthConfig(width=320, height=320).camera
-    R, t = np.eye(3), np.array([0.0, 0.0, 10.0])
+    R, t = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), np.array([0.0, 0.0, 10.0])
     light = Lighting(sun=np.array([0.0, 0.0, -1.0]), intensity=1.0, ambient=np.zeros(3))
     layer = render(canonical_box(), crinkle_texture(), R, t, cam, light)
     vec, coverage = decode_dense(layer.dense_labels(cam.width, cam.height))
     covered = coverage > 0.5
     np.testing.assert_allclose(vec[covered], np.tile([0.0, 0.0, -1.0], (covered.sum(), 1)), atol=1 / 127)
     np.testing.assert_allclose(vec[~covered], 0.0, atol=1 / 127)
-    f, depth = cam.K[0, 0], t[2] - CANONICAL_HALF[2]
-    area = (2 * f * CANONICAL_HALF[0] / depth) * (2 * f * CANONICAL_HALF[1] / depth)
+    f, depth = cam.K[0, 0], t[2] - CANONICAL_HALF[0]
+    area = (2 * f * CANONICAL_HALF[2] / depth) * (2 * f * CANONICAL_HALF[1] / depth)
     assert covered.sum() == pytest.approx(area, rel=0.03)
 
 
 def test_the_generator_writes_unit_normals_facing_the_camera_beside_each_frame(dense_data):
     images = sorted(dense_data.glob("*/*/images/*.jpg"))
     assert len(images) == 9
+    K = SynthConfig(width=160, height=160).camera.K
     for image in images:
         vec, coverage = decode_dense(read_dense(dense_path(image), 160, 160))
         full = coverage == 1.0
         assert full.any()
         np.testing.assert_allclose(np.linalg.norm(vec[full], axis=1), 1.0, atol=0.02)
-        assert (vec[full][:, 2] <= 1 / 127).all()  # a visible surface faces the camera (n . z <= 0)
+        # A visible surface faces the camera: its normal points against the pixel's viewing ray.
+        v, u = np.nonzero(full)
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(len(u))], axis=1)
+        assert ((vec[full] * rays).sum(axis=1) < 0.02).all()
 
 
 def test_shards_without_the_dense_labels_name_the_missing_file(dense_data, tmp_path):
@@ -113,6 +121,36 @@ def test_loaded_dense_labels_lie_where_the_crop_maps_the_frame_labels(dense_data
         _, coverage = decode_dense(batch["dense"][0, t])
         np.testing.assert_allclose(_centroid(coverage), expected, atol=0.5)
         assert coverage.sum() == pytest.approx(full.sum() * crop.scale**2, rel=0.05)
+        vec, _ = decode_dense(batch["dense"][0, t])
+        lengths = np.linalg.norm(vec, axis=-1)
+        assert (lengths[coverage == 0] < 1.5 / 127).all()  # no spacecraft, no normal
+        # A resampled pixel averages unit normals weighted by coverage: never longer than its coverage, and
+        # nearly unit inside a face (shorter only on creases between faces).
+        assert (lengths <= coverage + 2 / 127).all()
+        assert np.median(lengths[coverage > 0.99]) > 0.95
+
+
+def test_a_crop_past_the_frame_fills_in_the_background(tmp_path):
+    """A letterboxed full-frame crop of a wide frame: the rows above and below the frame hold no spacecraft
+    and no normal, `(128, 128, 128, 0)`, not black (which decodes to a normal of (-1, -1, -1))."""
+    data, shards = tmp_path / "wide", tmp_path / "shards"
+    assert main(["synth", "--out", str(data), "--craft", "random", "--sequences", "1", "--frames", "1", "--width",
+                 "160", "--height", "80", "--dense", "--workers", "1", "--quiet"]) == 0
+    assert main(["shard", "--data", str(data), "--format", "spades", "--split", "train", "--out", str(shards),
+                 "--size", str(SIZE), "--crop", "full", "--dense", "--workers", "1"]) == 0
+    batch = ClipLoader(str(shards))({k: np.array([v], dtype=object) for k, v in eval_clips(shards, 1)[0].items()})
+    dense = batch["dense"][0, 0]
+    # 160 x 80 scaled by 64 / 160 = 0.4 is 64 x 32, centred: rows 0-15 and 48-63 lie outside the frame.
+    for rows in (dense[:15], dense[49:]):
+        np.testing.assert_array_equal(rows, np.broadcast_to([128, 128, 128, 0], rows.shape))
+
+
+def test_talon_params_counts_the_dense_head():
+    cfg = load_config("pretrain_cpu", ["model.dense_head=true"])
+    rows = {r["part"]: r for r in parameter_table(cfg, num_keypoints=8)}
+    d = cfg.model.backbone.embed_dim
+    assert rows["dense_head"]["trainable"] == d * 4 * SUB * SUB + 4 * SUB * SUB
+    assert rows["total"]["total"] == sum(r["total"] for part, r in rows.items() if part != "total")
 
 
 def test_the_head_puts_each_token_in_its_own_patch_cells():
@@ -152,5 +190,5 @@ def test_the_dense_loss_is_log1p_exp_of_the_margin_plus_one_minus_the_cosine():
     assert float(dense_loss(pred, encoded, frames)) == pytest.approx(expected, rel=1e-4)
     # Frames left out do not count: wrong predictions there change nothing.
     frames[1] = False
-    pred[1, :, :3] *= -1.0
+    pred[1] *= -1.0
     assert float(dense_loss(pred, encoded, frames)) == pytest.approx(expected, rel=1e-4)

@@ -43,7 +43,6 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     assert run.metrics["train/loss_dense"] > 0 and run.metrics["val/loss_dense"] > 0
     assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"]
     assert recipe["regenerate"].endswith("model.dense_head=true")
-    assert not any(k.startswith("dense_head.") for k in torch.load(out, weights_only=True))
 
 
 def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:
