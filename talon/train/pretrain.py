@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 PRESET = "pretrain_cpu"
 EXPERIMENT = "talon-pretrain"
 STANDIN = "standin"  # `builtin:standin` in a preset names BUILTIN_DIR / standin.pth
-REPORTED = ("val/loss_hm", "val/E_R_deg", "val/E_t_norm", "val/E_P")
+REPORTED = ("val/loss_hm", "val/loss_dense", "val/E_R_deg", "val/E_t_norm", "val/E_P")  # those a run logs
 
 
 @dataclass(frozen=True)
@@ -147,7 +147,8 @@ def publish(best_checkpoint: Path, latest_checkpoint: Path, out: Path, run: Pret
         "data": {**asdict(run.data), "synth": run.data.synth_config().to_dict()},
         "epochs": len(latest.history), "steps": latest.step, "best_epoch": int(best["epoch"]),
         "best": {k: best[k] for k in REPORTED if k in best},
-        "history": [{k: row[k] for k in ("epoch", "train/loss", "train/loss_hm", *REPORTED) if k in row}
+        "history": [{k: row[k] for k in ("epoch", "train/loss", "train/loss_hm", "train/loss_dense", *REPORTED)
+                     if k in row}
                     for row in latest.history],
         "mlflow": {"tracking_uri": store.tracking_uri, "experiment": EXPERIMENT, "run_id": run_id,
                    "run_name": run.run_name},

@@ -41,7 +41,7 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     run = client.get_run(recipe["mlflow"]["run_id"]).data
     assert "optim.precision_resolved" in run.params
     assert run.metrics["train/loss_dense"] > 0 and run.metrics["val/loss_dense"] > 0
-    assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"]
+    assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"] and recipe["best"]["val/loss_dense"] > 0
     assert recipe["regenerate"].endswith("model.dense_head=true")
 
 
