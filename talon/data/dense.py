@@ -59,12 +59,17 @@ def write_dense(path: Path, encoded: np.ndarray) -> None:
     path.write_bytes(png.tobytes())
 
 
+def require_dense(path: Path) -> Path:
+    """`path`, if the dense-label file is there; else a `DatasetError` naming it."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: dense labels not found (generate the data with `talon synth --dense`)")
+    return path
+
+
 def read_dense(path: Path, width: int, height: int) -> np.ndarray:
     """The dense labels at `path` as `(height, width, 4) uint8`; missing, unreadable or of another size: a
     `DatasetError` naming the file."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: dense labels not found (generate the data with `talon synth --dense`)")
-    encoded = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    encoded = cv2.imread(str(require_dense(path)), cv2.IMREAD_UNCHANGED)
     if encoded is None or encoded.ndim != 3 or encoded.shape[2] != CHANNELS:
         raise DatasetError(f"{path}: not a 4-channel PNG of dense labels")
     if encoded.shape[:2] != (height, width):

@@ -32,7 +32,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from talon.data.dense import BACKGROUND, dense_path, read_dense
+from talon.data.dense import BACKGROUND, dense_path, read_dense, require_dense
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
 from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
@@ -129,16 +129,8 @@ def input_key(ds: Dataset, spec: ShardSpec) -> str:
         for f in seq.frames:
             h.update(f"{f.image}:{f.image.stat().st_size}:{f.q.tolist()}:{f.t.tolist()}".encode())
             if spec.dense:
-                h.update(f":{_dense_size(f.image)}".encode())
+                h.update(f":{require_dense(dense_path(f.image)).stat().st_size}".encode())
     return h.hexdigest()
-
-
-def _dense_size(image: Path) -> int:
-    """The size of the dense-label file of the frame `image`; missing: the `DatasetError` `read_dense` gives."""
-    path = dense_path(image)
-    if not path.is_file():
-        read_dense(path, 0, 0)
-    return path.stat().st_size
 
 
 def write_shards(ds: Dataset, out: Path | str, spec: ShardSpec, workers: int = 2) -> dict:

@@ -37,10 +37,9 @@ class DenseHead(nn.Module):
 def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
     """Encoded dense labels `(B, T, S, S, 4)` uint8 -> per cell `coverage * n (B, T, 3, h, w)` and coverage
     `(B, T, h, w)`, averaged over each cell (the encoding is linear, `talon.data.dense`); `size = (h, w)`."""
-    b, t, s = encoded.shape[:3]
+    b, t = encoded.shape[:2]
     x = encoded.float().flatten(0, 1).permute(0, 3, 1, 2)  # (B * T, 4, S, S)
-    x = F.adaptive_avg_pool2d(x, size) if (s, s) != tuple(size) else x
-    x = x.unflatten(0, (b, t))
+    x = F.adaptive_avg_pool2d(x, size).unflatten(0, (b, t))
     return (x[:, :, :3] - MID) / HALF_RANGE, x[:, :, 3] / FULL
 
 
@@ -55,4 +54,3 @@ def dense_loss(pred: Tensor, encoded: Tensor, frames: Tensor) -> Tensor:
     covered = weight * (coverage >= COVERED).float()
     cos = F.cosine_similarity(pred[:, :, :3], normal, dim=2, eps=1e-6)  # (B, T, h, w)
     return bce + ((1.0 - cos) * covered).sum() / covered.sum().clamp_min(1.0)
-

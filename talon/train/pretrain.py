@@ -114,9 +114,8 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
         raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
-    if cfg.model.dense_head != run.data.dense:
-        raise InputError(f"model.dense_head: {cfg.model.dense_head}, but the pretraining data is "
-                         f"{'' if run.data.dense else 'not '}rendered with dense labels")
+    # The data follows the objective: a dense head needs each frame's dense labels rendered with it.
+    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",
@@ -177,12 +176,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = list(args.overrides)
     data = PretrainData(sequences=args.sequences, frames=args.frames, image=args.image, seed=args.data_seed)
+    overrides = list(args.overrides)
     if args.smoke_test:
         data, overrides = SMOKE_DATA, [*SMOKE_OVERRIDES, *overrides]
-    # The data follows the objective: a dense head needs each frame's dense labels rendered with it.
-    data = replace(data, dense=load_config(PRESET, overrides).model.dense_head)
     pretrain_run = PretrainRun(data=data, overrides=tuple(overrides), run_name=args.run_name,
                                 stop_after_epoch=args.stop_after_epoch)
     recipe = run_pretrain(Path(args.workdir), args.out, pretrain_run)
