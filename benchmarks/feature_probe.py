@@ -1,0 +1,226 @@
+"""Linear probes of frozen backbones: how much of the target's keypoint geometry each backbone's frozen patch
+tokens carry, in minutes rather than a training run (issue 12's question whether a stand-in beats random init,
+and which pretraining objective gives better frozen features).
+
+Every labelled frame of the train, val and test splits is cut around its ground-truth box with the CPU preset's
+crop (size and margin) and goes once through the frozen backbone; its final patch tokens `(P, D)` are the
+frame's features. Two probes read them:
+
+- `ridge`: one linear map from all tokens, flattened, to the K keypoints' normalised crop coordinates (closed
+  form in its dual, `(N, N)`, since P * D exceeds the frame count; the penalty picked on val);
+- `heatmap`: what a decoder does with the least capacity: one linear map per token to K logits, a softmax over
+  the patches and the expected patch centre (DSNT at patch resolution), fitted by full-batch Adam to a Gaussian
+  of one patch around each keypoint; its step count picked on val.
+
+The test split is reported: keypoint error in crop pixels, and the poses PnP recovers from the probe's
+keypoints (`talon.model.pose.recover_poses`, the evaluation's own) as median E_R and mean E_P. The train-mean
+predictor (the same keypoints on every crop) is the floor every backbone must beat.
+
+    python benchmarks/feature_probe.py              # the embedded demo data (made under work/ if absent);
+                                                    # random init, the shipped stand-in, the dense stand-in
+    python benchmarks/feature_probe.py --data DIR --format spades --weights random builtin:standin other.pth
+    python benchmarks/feature_probe.py --smoke-test # a small generated dataset
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from talon.config import load_config
+from talon.data.embedded import DEMO, ensure_synthetic
+from talon.data.formats import read_dataset
+from talon.data.formats.base import Dataset, read_image_rgb
+from talon.data.synthetic import SynthConfig, generate
+from talon.geometry.camera import Camera
+from talon.geometry.crop import CropTransform, crop_from_bbox, normalize
+from talon.geometry.metrics import pose_errors
+from talon.model.backbone import build_backbone
+from talon.model.losses import token_prior
+from talon.model.pose import recover_poses
+from talon.model.tokens import patch_centres
+from talon.model.weights import load_backbone_weights
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_WEIGHTS = ("random", "builtin:standin", str(REPO / "results" / "dense_standin" / "standin-dense.pth"))
+RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)  # times the mean of the kernel's diagonal
+HEATMAP_STEPS, HEATMAP_EVERY, HEATMAP_LR = 600, 25, 1e-2
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class Split:
+    """One split's crops `(N, S, S, 3)` uint8, keypoint targets `(N, K, 2)` normalised in each crop, and what
+    PnP and the pose errors need per frame."""
+
+    crops: np.ndarray
+    targets: np.ndarray
+    transforms: list[CropTransform]
+    cameras: list[Camera]
+    q: np.ndarray
+    t: np.ndarray
+
+
+def load_split(ds: Dataset, size: int, margin: float) -> Split:
+    """The ground-truth crops of every frame of `ds` (the evaluation's `--crop gt`)."""
+    crops, targets, transforms, cameras, q, t = [], [], [], [], [], []
+    for seq in ds.sequences:
+        for frame in seq.frames:
+            crop = crop_from_bbox(frame.bbox, size, margin)
+            crops.append(crop.warp(read_image_rgb(frame.image)))
+            targets.append(normalize(crop.forward(frame.keypoints_2d), size))
+            transforms.append(crop)
+            cameras.append(seq.camera)
+            q.append(frame.q)
+            t.append(frame.t)
+    return Split(np.stack(crops), np.stack(targets), transforms, cameras, np.stack(q), np.stack(t))
+
+
+@torch.no_grad()
+def token_features(backbone: torch.nn.Module, crops: np.ndarray, batch: int = 64) -> tuple[np.ndarray, tuple[int, int]]:
+    """`crops (N, S, S, 3)` uint8 -> the final patch tokens `(N, P, D)` float32 and their grid `(Hp, Wp)`."""
+    out = []
+    for start in range(0, len(crops), batch):
+        x = torch.from_numpy(crops[start:start + batch]).permute(0, 3, 1, 2).float() / 255.0  # (n, 3, S, S)
+        out.append(backbone(x)[:, backbone.n_prefix:].numpy())  # (n, P, D): the prefix tokens left out
+    side = crops.shape[1] // backbone.patch_size
+    return np.concatenate(out), (side, side)
+
+
+def ridge(train_x: np.ndarray, train_y: np.ndarray, query_x: list[np.ndarray], scale: float) -> list[np.ndarray]:
+    """Ridge regression `y ~ x` fitted on centred `train_x (N, F)`, `train_y (N, M)` in its dual form,
+    `alpha = (X X^T + lam I)^-1 Y` with `lam = scale * mean(diag(X X^T))`; predictions for each `(n, F)` query."""
+    x_mean, y_mean = train_x.mean(0), train_y.mean(0)
+    x = train_x - x_mean
+    gram = x @ x.T  # (N, N)
+    lam = scale * float(np.mean(np.diag(gram)))
+    alpha = np.linalg.solve(gram + lam * np.eye(len(x)), train_y - y_mean)  # (N, M)
+    return [(q - x_mean) @ (x.T @ alpha) + y_mean for q in query_x]
+
+
+def ridge_probe(features: dict[str, np.ndarray], splits: dict[str, Split], size: int) -> dict[str, np.ndarray]:
+    """The flattened tokens' ridge map, its penalty picked on val -> train and test keypoints `(N, K, 2)`."""
+    flat = {s: f.reshape(len(f), -1).astype(np.float64) for s, f in features.items()}
+    k = splits["train"].targets.shape[1]
+    y = splits["train"].targets.reshape(len(splits["train"].targets), -1)
+    best = None
+    for scale in RIDGE_GRID:
+        train, val, test = (p.reshape(-1, k, 2) for p in ridge(flat["train"], y, [flat[s] for s in SPLITS], scale))
+        err = keypoint_error_px(val, splits["val"].targets, size)
+        if best is None or err < best[0]:
+            best = (err, {"train": train, "test": test})
+    return best[1]
+
+
+def patch_softargmax(head: torch.nn.Linear, tokens: torch.Tensor, centres: torch.Tensor) -> tuple[torch.Tensor,
+                                                                                                    torch.Tensor]:
+    """Per-token logits `head(tokens (N, P, D))` -> log-probabilities over patches `(N, K, P)` and the expected
+    patch centre `(N, K, 2)` from `centres (P, 2)`."""
+    log_p = torch.log_softmax(head(tokens).transpose(1, 2), dim=-1)
+    return log_p, log_p.exp() @ centres
+
+
+def heatmap_probe(features: dict[str, np.ndarray], grid: tuple[int, int], splits: dict[str, Split], size: int,
+                  steps: int = HEATMAP_STEPS) -> dict[str, np.ndarray]:
+    """Per-token linear logits, a softmax over patches and the expected centre, fitted on train by full-batch
+    Adam (KL to a one-patch Gaussian around each keypoint, `talon.model.losses.token_prior`); the step count
+    picked on val (checked every `HEATMAP_EVERY`) -> train and test keypoints `(N, K, 2)`."""
+    mean = features["train"].mean(axis=(0, 1))
+    std = features["train"].std(axis=(0, 1)) + 1e-6
+    tokens = {s: torch.from_numpy((f - mean) / std).float() for s, f in features.items()}  # (N, P, D) standardised
+    targets = torch.from_numpy(splits["train"].targets).float()  # (N, K, 2)
+    log_q = token_prior(targets, grid, sigma=2.0 / grid[1])  # (N, K, P)
+    centres = patch_centres(*grid)
+    generator = torch.Generator().manual_seed(0)
+    head = torch.nn.Linear(tokens["train"].shape[-1], targets.shape[1])
+    with torch.no_grad():
+        head.weight.normal_(0.0, 0.01, generator=generator)
+        head.bias.zero_()
+    optimizer = torch.optim.Adam(head.parameters(), lr=HEATMAP_LR)
+    best = None
+    for step in range(1, steps + 1):
+        log_p, _ = patch_softargmax(head, tokens["train"], centres)
+        loss = torch.nn.functional.kl_div(log_p, log_q, reduction="batchmean", log_target=True)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if step % HEATMAP_EVERY == 0 or step == steps:
+            with torch.no_grad():
+                val = patch_softargmax(head, tokens["val"], centres)[1].numpy()
+                err = keypoint_error_px(val, splits["val"].targets, size)
+                if best is None or err < best[0]:
+                    best = (err, {s: patch_softargmax(head, tokens[s], centres)[1].numpy() for s in ("train", "test")})
+    return best[1]
+
+
+def keypoint_error_px(pred: np.ndarray, target: np.ndarray, size: int) -> float:
+    """Mean distance in crop pixels between normalised keypoints `(N, K, 2)`."""
+    return float(np.linalg.norm(pred - target, axis=-1).mean() * size / 2.0)
+
+
+def pose_figures(pred: np.ndarray, split: Split, points: np.ndarray) -> tuple[float, float]:
+    """Median E_R (deg) and mean E_P of the poses PnP recovers from normalised keypoints `pred (N, K, 2)`; a
+    failed PnP counts as the worst pose, as in the evaluation."""
+    poses = recover_poses(pred, split.transforms, split.cameras, points)
+    errors = pose_errors(split.q, split.t, np.stack([p.q for p in poses]), np.stack([p.t for p in poses]),
+                         ok=np.array([p.ok for p in poses]))
+    return float(np.median(errors["E_R_deg"])), float(np.mean(errors["E_P"]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, help="a labelled dataset (default: the embedded demo data)")
+    parser.add_argument("--format", default="spades")
+    parser.add_argument("--workdir", type=Path, default=Path("work"), help="where the embedded data is made")
+    parser.add_argument("--config", default="tiny_cpu", help="the preset whose backbone and crops are probed")
+    parser.add_argument("--weights", nargs="+", default=list(DEFAULT_WEIGHTS),
+                        help="backbones to probe: 'random', builtin:NAME, or a .pth / Hugging Face folder")
+    parser.add_argument("--smoke-test", action="store_true", help="a small generated dataset, for tests")
+    args = parser.parse_args()
+    cfg = load_config(args.config)
+    size, margin = cfg.data.image_size, cfg.data.crop_margin
+    steps = 50 if args.smoke_test else HEATMAP_STEPS
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.smoke_test:
+            data = Path(tmp) / "data"
+            generate(data, SynthConfig(format="spades", sequences=10, frames=3, width=320, height=180, seed=5))
+        else:
+            data = args.data or ensure_synthetic(args.workdir, DEMO, fmt=args.format)
+        datasets = {s: read_dataset(data, args.format, s) for s in SPLITS}
+        splits = {s: load_split(ds, size, margin) for s, ds in datasets.items()}
+    points = datasets["train"].keypoints.points
+    counts = ", ".join(f"{s} {len(splits[s].targets)}" for s in SPLITS)
+    print(f"linear probes of frozen {cfg.model.backbone.embed_dim}-wide, {cfg.model.backbone.depth}-block backbones "
+          f"(patch {cfg.model.backbone.patch_size}) on {data}: {counts} frames, {size}-px gt crops; "
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads; test split")
+
+    def row(name: str, probe: str, pred: dict[str, np.ndarray], seconds: float) -> str:
+        e_r, e_p = pose_figures(pred["test"], splits["test"], points)
+        train, test = (keypoint_error_px(pred[s], splits[s].targets, size) for s in ("train", "test"))
+        return f"{name:<28} {probe:<8} {train:11.2f} {test:11.2f} {e_r:15.1f} {e_p:9.3f} {seconds:6.1f}"
+
+    print(f"{'backbone':<28} {'probe':<8} {'train kp px':>11} {'test kp px':>11} {'median E_R deg':>15} "
+          f"{'mean E_P':>9} {'fit s':>6}")
+    mean = splits["train"].targets.mean(0)
+    print(row("(none)", "mean", {s: np.broadcast_to(mean, splits[s].targets.shape) for s in ("train", "test")}, 0.0))
+    for weights in args.weights:
+        backbone = build_backbone(cfg.model.backbone).eval()
+        if weights != "random":
+            load_backbone_weights(backbone, weights, cfg.model.backbone)
+        extracted = {s: token_features(backbone, splits[s].crops) for s in SPLITS}
+        tokens, grid = {s: f for s, (f, _) in extracted.items()}, extracted["train"][1]
+        for probe in ("ridge", "heatmap"):
+            start = time.perf_counter()
+            pred = (ridge_probe(tokens, splits, size) if probe == "ridge"
+                    else heatmap_probe(tokens, grid, splits, size, steps))
+            print(row(Path(weights).name, probe, pred, time.perf_counter() - start), flush=True)
+
+
+if __name__ == "__main__":
+    main()
