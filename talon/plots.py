@@ -26,7 +26,7 @@ def save_figure(fig: plt.Figure, path: Path) -> Path:
 
 def training_curves(history: Sequence[dict[str, float]], path: Path, title: str = "") -> Path:
     """One panel per quantity of `CURVES`, metric against epoch."""
-    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.2 * len(CURVES), 3.4))
+    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.2 * len(CURVES), 3.4), layout="constrained")
     epochs = [row["epoch"] for row in history]
     for ax, (label, keys) in zip(axes, CURVES, strict=True):
         for key in keys:
