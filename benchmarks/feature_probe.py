@@ -42,9 +42,9 @@ from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, normalize
 from talon.geometry.metrics import pose_errors
 from talon.model.backbone import build_backbone
-from talon.model.losses import token_prior
+from talon.model.dsnt import dsnt
+from talon.model.losses import heatmap_loss
 from talon.model.pose import recover_poses
-from talon.model.tokens import patch_centres
 from talon.model.weights import load_backbone_weights
 
 REPO = Path(__file__).resolve().parents[1]
@@ -83,14 +83,13 @@ def load_split(ds: Dataset, size: int, margin: float) -> Split:
 
 
 @torch.no_grad()
-def token_features(backbone: torch.nn.Module, crops: np.ndarray, batch: int = 64) -> tuple[np.ndarray, tuple[int, int]]:
-    """`crops (N, S, S, 3)` uint8 -> the final patch tokens `(N, P, D)` float32 and their grid `(Hp, Wp)`."""
+def token_features(backbone: torch.nn.Module, crops: np.ndarray, batch: int = 64) -> np.ndarray:
+    """`crops (N, S, S, 3)` uint8 -> the final patch tokens `(N, P, D)` float32, row-major over the patch grid."""
     out = []
     for start in range(0, len(crops), batch):
         x = torch.from_numpy(crops[start:start + batch]).permute(0, 3, 1, 2).float() / 255.0  # (n, 3, S, S)
         out.append(backbone(x)[:, backbone.n_prefix:].numpy())  # (n, P, D): the prefix tokens left out
-    side = crops.shape[1] // backbone.patch_size
-    return np.concatenate(out), (side, side)
+    return np.concatenate(out)
 
 
 def ridge(train_x: np.ndarray, train_y: np.ndarray, query_x: list[np.ndarray], scale: float) -> list[np.ndarray]:
@@ -118,44 +117,40 @@ def ridge_probe(features: dict[str, np.ndarray], splits: dict[str, Split], size:
     return best[1]
 
 
-def patch_softargmax(head: torch.nn.Linear, tokens: torch.Tensor, centres: torch.Tensor) -> tuple[torch.Tensor,
-                                                                                                    torch.Tensor]:
-    """Per-token logits `head(tokens (N, P, D))` -> log-probabilities over patches `(N, K, P)` and the expected
-    patch centre `(N, K, 2)` from `centres (P, 2)`."""
-    log_p = torch.log_softmax(head(tokens).transpose(1, 2), dim=-1)
-    return log_p, log_p.exp() @ centres
+def patch_heatmaps(head: torch.nn.Linear, tokens: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+    """Per-token logits `head(tokens (N, P, D))` as heatmaps over the patch grid `(N, K, Hp, Wp)`."""
+    return head(tokens).transpose(1, 2).unflatten(-1, grid)
 
 
 def heatmap_probe(features: dict[str, np.ndarray], grid: tuple[int, int], splits: dict[str, Split], size: int,
                   steps: int = HEATMAP_STEPS) -> dict[str, np.ndarray]:
-    """Per-token linear logits, a softmax over patches and the expected centre, fitted on train by full-batch
-    Adam (KL to a one-patch Gaussian around each keypoint, `talon.model.losses.token_prior`); the step count
-    picked on val (checked every `HEATMAP_EVERY`) -> train and test keypoints `(N, K, 2)`."""
+    """Per-token linear logits read out by DSNT over the patch grid (`talon.model.dsnt`), fitted on train by
+    full-batch Adam to the training heatmap loss with a one-patch Gaussian (`talon.model.losses.heatmap_loss`);
+    the step count picked on val (checked every `HEATMAP_EVERY`) -> train and test keypoints `(N, K, 2)`."""
     mean = features["train"].mean(axis=(0, 1))
     std = features["train"].std(axis=(0, 1)) + 1e-6
     tokens = {s: torch.from_numpy((f - mean) / std).float() for s, f in features.items()}  # (N, P, D) standardised
-    targets = torch.from_numpy(splits["train"].targets).float()  # (N, K, 2)
-    log_q = token_prior(targets, grid, sigma=2.0 / grid[1])  # (N, K, P)
-    centres = patch_centres(*grid)
+    targets = torch.from_numpy(splits["train"].targets).float()[:, None]  # (N, 1, K, 2): one frame per clip
+    visible = torch.ones(targets.shape[:-1])
     generator = torch.Generator().manual_seed(0)
-    head = torch.nn.Linear(tokens["train"].shape[-1], targets.shape[1])
+    head = torch.nn.Linear(tokens["train"].shape[-1], targets.shape[2])
     with torch.no_grad():
         head.weight.normal_(0.0, 0.01, generator=generator)
         head.bias.zero_()
     optimizer = torch.optim.Adam(head.parameters(), lr=HEATMAP_LR)
     best = None
     for step in range(1, steps + 1):
-        log_p, _ = patch_softargmax(head, tokens["train"], centres)
-        loss = torch.nn.functional.kl_div(log_p, log_q, reduction="batchmean", log_target=True)
+        logits = patch_heatmaps(head, tokens["train"], grid)[:, None]  # (N, 1, K, Hp, Wp)
+        loss = heatmap_loss(logits, targets, visible, sigma_px=1.0, sharpen=1.0)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         if step % HEATMAP_EVERY == 0 or step == steps:
             with torch.no_grad():
-                val = patch_softargmax(head, tokens["val"], centres)[1].numpy()
-                err = keypoint_error_px(val, splits["val"].targets, size)
+                coords = {s: dsnt(patch_heatmaps(head, tokens[s], grid))[1].numpy() for s in SPLITS}
+                err = keypoint_error_px(coords["val"], splits["val"].targets, size)
                 if best is None or err < best[0]:
-                    best = (err, {s: patch_softargmax(head, tokens[s], centres)[1].numpy() for s in ("train", "test")})
+                    best = (err, coords)
     return best[1]
 
 
@@ -186,6 +181,7 @@ def main() -> None:
     cfg = load_config(args.config)
     size, margin = cfg.data.image_size, cfg.data.crop_margin
     steps = 50 if args.smoke_test else HEATMAP_STEPS
+    grid = (size // cfg.model.backbone.patch_size,) * 2
     with tempfile.TemporaryDirectory() as tmp:
         if args.smoke_test:
             data = Path(tmp) / "data"
@@ -213,8 +209,7 @@ def main() -> None:
         backbone = build_backbone(cfg.model.backbone).eval()
         if weights != "random":
             load_backbone_weights(backbone, weights, cfg.model.backbone)
-        extracted = {s: token_features(backbone, splits[s].crops) for s in SPLITS}
-        tokens, grid = {s: f for s, (f, _) in extracted.items()}, extracted["train"][1]
+        tokens = {s: token_features(backbone, splits[s].crops) for s in SPLITS}
         for probe in ("ridge", "heatmap"):
             start = time.perf_counter()
             pred = (ridge_probe(tokens, splits, size) if probe == "ridge"
