@@ -17,6 +17,14 @@ then tracked; a random model loses the track and detects every frame again, whic
     python benchmarks/stream_load.py --cache-presets tiny --track    # tracking and re-detection under load
     python benchmarks/stream_load.py --smoke-test       # small frames, a few seconds of load
 
+Replica overhead, two references: the in-process cost (prefix + suffix + PnP, timed in this process after Serve
+starts, so under the same Ray background), and the replica's own passes of the same frames (`/healthz`
+`model_calls.pass_ms`: prefix and suffix timed around the network call on the model thread, plus the frames' PnP),
+which sets the stream's stages against the compute they wrap at the same moment. The first also holds how fast
+the same passes run in the replica's process and how fast this shared machine is at another minute (idle gaps
+between frames slow a pass: in process, 150 ms of sleep before each frame made the suffix about a quarter
+slower); the second is the hand-off, crop and bookkeeping alone (and, under load, the wait behind other passes).
+
 Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds 127.0.0.1 on a free port.
 """
 
@@ -152,10 +160,10 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     torch.set_num_threads(int(args.cpus))
     estimator = PoseEstimator.from_checkpoint(folder)
     images = [decode_image(f, "frame", seq.camera) for f in frames]
-    cost = frame_cost(estimator, images, seq.camera, np.asarray(seq.frames[0].bbox), args.repeats)
-    reference = cost["prefix"] + cost["suffix"] + cost["pnp"]
     options = ServeOptions(model=str(folder), cpus_per_replica=args.cpus, stream_max_sessions=max(8, args.streams))
     serve.run(pose_app(options), name="stream", route_prefix="/")
+    cost = frame_cost(estimator, images, seq.camera, np.asarray(seq.frames[0].bbox), args.repeats)
+    reference = cost["prefix"] + cost["suffix"] + cost["pnp"]
     url = f"http://127.0.0.1:{port}"
     camera = _camera_json(seq.camera)
     boxes = [list(map(float, f.bbox)) for f in seq.frames]
@@ -184,6 +192,11 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
           f"{inference / 1000 / reference:.2f} and {whole / 1000 / reference:.2f} (target <= 1.2)", flush=True)
     print(f"  model calls on the replica's shared network: {calls['served']} from the sessions in {calls['batches']} "
           f"batched passes ({calls['served'] / max(1, calls['batches']):.2f} per pass)", flush=True)
+    passes = calls["pass_ms"]
+    own = passes.get("prefix", 0.0) + passes.get("suffix", 0.0) + stages["pnp"]
+    print("  the replica's own passes, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in passes.items())
+          + f"; per frame without decoding against its own prefix + suffix passes + PnP ({own:.1f} ms): "
+          f"{inference / own:.2f}", flush=True)
 
 
 def main() -> None:

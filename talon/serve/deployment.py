@@ -206,10 +206,11 @@ class PoseService:
     async def healthz(self) -> dict:
         """Liveness and readiness (open without a token): the replica is up and its model ran at start-up;
         `streams` counts the stream sessions it holds now, `model_calls` the model's batched calls and the
-        callers' calls they served since start-up."""
+        callers' calls they served since start-up, and the median milliseconds of its recent passes by kind."""
         return {"status": "ok", "model": self.model_ref, "replica": serve.get_replica_context().replica_id.unique_id,
                 "streams": len(self.streams.sessions),
-                "model_calls": {"batches": self.network.batches, "served": self.network.served}}
+                "model_calls": {"batches": self.network.batches, "served": self.network.served,
+                                "pass_ms": self.network.pass_ms()}}
 
 
 def pose_app(options: ServeOptions, runtime_env: dict[str, Any] | None = None) -> Application:

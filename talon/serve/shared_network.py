@@ -18,7 +18,10 @@ process), which this queue serves without making it async.
 from __future__ import annotations
 
 import queue
+import statistics
 import threading
+import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -30,6 +33,7 @@ import torch
 from talon.inference import ModelOutput, Network
 
 MAX_BATCH = 16  # calls of one kind and shape run together at most (bounds one call's memory and latency)
+PASS_HISTORY = 1000  # recent passes of each kind whose seconds `pass_ms` summarises
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,7 @@ class SharedNetwork:
         self.calls: queue.Queue[_Call] = queue.Queue()
         self.batches = 0  # model calls run, and the caller calls they served (the batching ratio)
         self.served = 0
+        self.pass_seconds: dict[str, deque[float]] = {}  # kind -> seconds of its recent passes on the model thread
         self._thread = threading.Thread(target=self._serve, name="talon-shared-network", daemon=True)
         self._thread.start()
 
@@ -99,12 +104,22 @@ class SharedNetwork:
         """One batched pass; whatever it raises goes to its callers, and the model thread serves on."""
         try:  # prefix and suffix come only from callers that saw `splits`; another backend raises AttributeError
             fn: Callable[[Any], Any] = self.network if kind == "network" else getattr(self.network, kind)
-            parts = _split(fn(_concat([c.x for c in calls])), [len(c.x) for c in calls])
+            x = _concat([c.x for c in calls])
+            start = time.perf_counter()
+            out = fn(x)
+            seconds = time.perf_counter() - start
+            parts = _split(out, [len(c.x) for c in calls])
         except Exception as err:  # noqa: BLE001 - the error belongs to the callers, not to the model thread
             for call in calls:
                 call.result.set_exception(err)
             return
         self.batches += 1
         self.served += len(calls)
+        self.pass_seconds.setdefault(kind, deque(maxlen=PASS_HISTORY)).append(seconds)
         for call, part in zip(calls, parts, strict=True):
             call.result.set_result(part)
+
+    def pass_ms(self) -> dict[str, float]:
+        """Median milliseconds of the recent passes of each kind, the network's own time without the queue: what a
+        caller's stage took beyond it is the hand-off to and from the model thread, or waiting behind other passes."""
+        return {kind: 1000.0 * statistics.median(list(times)) for kind, times in self.pass_seconds.items() if times}

@@ -17,6 +17,8 @@ from talon.inference import PoseEstimator, TorchNetwork
 from talon.online import OnlineSession
 from talon.serve.shared_network import SharedNetwork
 
+HOLD_S = 0.2  # how long the gated first pass is held after the others queue behind it
+
 
 class GatedNetwork(TorchNetwork):
     """The real network, whose first prefix call waits for `release`: calls submitted meanwhile queue up."""
@@ -55,10 +57,14 @@ def test_waiting_calls_run_as_one_batch_and_each_caller_gets_its_own_rows(estima
         tail = [pool.submit(shared.prefix, x) for x in rest]
         while shared.calls.qsize() < len(rest):  # all six are queued behind the gated call
             time.sleep(0.01)
+        time.sleep(HOLD_S)
         gated.release.set()
         got = [head.result(30)] + [f.result(30) for f in tail]
     assert gated.prefix_rows == [1, 6]  # the gated call alone, then the six that waited, together
     assert (shared.batches, shared.served) == (2, 7)
+    assert len(shared.pass_seconds["prefix"]) == 2  # one time per pass, not per caller
+    assert shared.pass_seconds["prefix"][0] >= HOLD_S  # the gated pass, timed around the network's own call
+    assert set(shared.pass_ms()) == {"prefix"}  # only the kinds that ran
     for x, tokens in zip([first, *rest], got, strict=True):
         torch.testing.assert_close(tokens, estimator.network.prefix(x), atol=1e-5, rtol=1e-5)
         out = shared.suffix(tokens)
