@@ -7,6 +7,12 @@
 `ADD < 0.1 * diameter`, with WDR-6D's near/medium/far split: three equal-width bins of ground-truth depth
 (`t_z`) between the set's minimum and maximum + 1e-5.
 
+A keypoint model with rotational symmetries (`talon.geometry.symmetry`, the pretraining's boxes) fixes a pose
+only up to them; given those rotations, `frame_metrics` measures each frame against the nearest of the
+ground-truth's equivalent poses `R_gt R_g` (least `E_R`), as BOP's errors take the minimum over an object's
+symmetries. The target spacecraft's asymmetric keypoints have only the identity, which leaves the metrics as
+above.
+
 A failed pose (PnP found none) is never left out, so a model cannot improve its score by failing: it counts as
 the worst plausible pose, `E_R = 180 deg` and `E_t_norm = 1` (`E_t = ||t||`, `E_P = pi + 1`), and as a miss for
 `ADD_0.1d`; its `ADD` is NaN and the `ADD` mean covers successful frames. Summaries also count failures.
@@ -19,7 +25,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from talon.geometry.camera import transform
-from talon.geometry.rotations import quat_angle, quat_to_matrix
+from talon.geometry.rotations import matrix_to_quat, quat_angle, quat_to_matrix, rotation_angle
 
 SPEEDPLUS_ROT_THRESHOLD_DEG = 0.169
 SPEEDPLUS_POS_THRESHOLD = 2.173e-3
@@ -86,13 +92,24 @@ def add_accuracy(add: np.ndarray, diameter: float, depth: np.ndarray, ok: np.nda
     return out
 
 
+def nearest_symmetric(q_gt: np.ndarray, q: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """Per frame, the ground-truth rotation's equivalent `R_gt R_g` over `rotations (G, 3, 3)` nearest to the
+    prediction `q`, as `(N, 4)` xyzw (`q_gt (N, 4)`, `q (N, 4)`)."""
+    candidates = quat_to_matrix(np.atleast_2d(q_gt))[:, None] @ np.asarray(rotations, np.float64)[None]  # (N, G, 3, 3)
+    angles = rotation_angle(quat_to_matrix(np.atleast_2d(q))[:, None], candidates)  # (N, G)
+    return matrix_to_quat(candidates[np.arange(len(candidates)), angles.argmin(axis=1)])
+
+
 def frame_metrics(points: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray,
-                  ok: np.ndarray) -> dict[str, np.ndarray]:
+                  ok: np.ndarray, symmetries: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """All per-frame metrics of `POSE_METRICS` (failed frames: the worst-pose values, `ADD` NaN). A failed
-    frame's `q`, `t` may be anything, NaN included (they are replaced before any arithmetic)."""
+    frame's `q`, `t` may be anything, NaN included (they are replaced before any arithmetic). `symmetries`
+    `(G, 3, 3)` (`symmetry_rotations` of the keypoint model): measure against the nearest equivalent pose."""
     ok = np.atleast_1d(np.asarray(ok, bool))
     q = np.where(ok[:, None], np.atleast_2d(q), [0.0, 0.0, 0.0, 1.0])
     t = np.where(ok[:, None], np.atleast_2d(t), np.atleast_2d(t_gt))
+    if symmetries is not None:
+        q_gt = nearest_symmetric(q_gt, q, symmetries)
     out = pose_errors(q_gt, t_gt, q, t, ok)
     out["ADD"] = np.where(ok, add_error(points, q_gt, t_gt, q, t), np.nan)
     return out

@@ -26,18 +26,31 @@ def axis_rotations() -> np.ndarray:
     return np.stack(sorted(out, key=lambda m: -np.trace(m)))
 
 
-def keypoint_symmetries(points: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
-    """The permutations `(G, K)` of keypoints `points (K, 3)` (body frame) under the axis rotations that map
-    the set onto itself: row `g` lists, for each keypoint `k`, the keypoint that `R_g` carries `k` onto, so a
-    target relabelled as `keypoints[..., perm, :]` is the same set seen as the rotated model. Row 0 is the
-    identity; an asymmetric model gives only that row. `tolerance` is relative to the model's extent."""
+def _symmetric_axis_rotations(points: np.ndarray, tolerance: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The axis rotations `R (3, 3)` that map `points (K, 3)` onto themselves, each with its permutation `(K,)`
+    (`R p_k = p_perm[k]`), the identity first; `tolerance` is relative to the model's extent."""
     points = np.asarray(points, np.float64)
     scale = max(float(np.abs(points).max()), 1e-12)
-    perms = []
+    out = []
     for rotation in axis_rotations():
         moved = points @ rotation.T  # (K, 3)
         dist = np.linalg.norm(moved[:, None, :] - points[None, :, :], axis=-1) / scale  # (K, K)
         match = dist.argmin(axis=1)
         if np.all(dist[np.arange(len(points)), match] <= tolerance) and len(set(match)) == len(points):
-            perms.append(match)
-    return np.stack(perms)  # (G, K); distinct rotations of a set that spans 3D permute it differently
+            out.append((rotation, match))
+    return out
+
+
+def keypoint_symmetries(points: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
+    """The permutations `(G, K)` of keypoints `points (K, 3)` (body frame) under the axis rotations that map
+    the set onto itself: row `g` lists, for each keypoint `k`, the keypoint that `R_g` carries `k` onto, so a
+    target relabelled as `keypoints[..., perm, :]` is the same set seen as the rotated model. Row 0 is the
+    identity; an asymmetric model gives only that row. `tolerance` is relative to the model's extent."""
+    # (G, K); distinct rotations of a set that spans 3D permute it differently
+    return np.stack([perm for _, perm in _symmetric_axis_rotations(points, tolerance)])
+
+
+def symmetry_rotations(points: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
+    """The rotations `R_g (G, 3, 3)` of `keypoint_symmetries`, identity first: a pose `(R, t)` and `(R R_g, t)`
+    put the keypoints in the same places, so a pose is only known up to them."""
+    return np.stack([rotation for rotation, _ in _symmetric_axis_rotations(points, tolerance)])

@@ -2,6 +2,8 @@
 
 Every rank trains on its fixed share of this epoch's clips (`talon.data.clips`), validates its share of the
 validation clips, and the per-frame results are gathered so every rank computes and reports the same metrics.
+With `loss.symmetric` (the pretraining's boxes) the pose metrics are taken up to the keypoint model's
+symmetries, as the loss is (`talon.geometry.metrics`).
 Rank 0 writes the checkpoint; every rank calls `ray.train.report` once per epoch (it is a barrier). Metrics
 reach MLflow from the driver side (`MlflowReportCallback`), once per committed report, so an epoch redone
 after a worker failure is never logged twice.
@@ -29,7 +31,7 @@ from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform
 from talon.geometry.metrics import frame_metrics, summarize
-from talon.geometry.symmetry import keypoint_symmetries
+from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
 from talon.model.losses import talon_loss, token_weight
 from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
@@ -110,7 +112,9 @@ class Worker:
             say(describe(self.cfg.optim.precision, self.device))
         self.keypoints = keypoint_model(read_manifest(self.train_dir))
         self.symmetries = (torch.from_numpy(keypoint_symmetries(self.keypoints.points)).to(self.device)
-                           if self.cfg.loss.symmetric else None)
+                           if self.cfg.loss.symmetric else None)  # (G, K): the loss's relabellings
+        self.pose_symmetries = (symmetry_rotations(self.keypoints.points)
+                                if self.cfg.loss.symmetric else None)  # (G, 3, 3): the val metrics' equivalent poses
         self.size = read_manifest(self.train_dir)["size"]
         torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
         model = build_model(self.cfg.model, len(self.keypoints.names), seed=self.cfg.train.seed)
@@ -232,7 +236,8 @@ class Worker:
         if not rows:
             return losses
         stack = {k: np.stack([r[k] for r in rows]) for k in ("q_gt", "t_gt", "q", "t", "ok")}
-        per = frame_metrics(self.keypoints.points, stack["q_gt"], stack["t_gt"], stack["q"], stack["t"], stack["ok"])
+        per = frame_metrics(self.keypoints.points, stack["q_gt"], stack["t_gt"], stack["q"], stack["t"], stack["ok"],
+                            self.pose_symmetries)
         s = summarize(per, stack["ok"], self.keypoints.diameter, stack["t_gt"][:, 2])
         metrics = {f"val/{k}": s[k] for k in ("E_t_norm", "E_R_deg", "E_P", "E_P_speedplus", "ADD_0.1d", "failures")}
         return {**losses, **metrics, "val/frames": len(rows)}

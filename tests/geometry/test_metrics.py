@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from talon.geometry.metrics import add_accuracy, add_error, depth_bins, frame_metrics, pose_errors, summarize
+from talon.geometry.symmetry import symmetry_rotations
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -61,3 +63,38 @@ def test_failed_frames_count_as_the_worst_pose_in_means():
     assert s["per_sequence"]["b"]["E_R_deg"] == pytest.approx(92.0)
     assert s["per_sequence"]["b"]["failures"] == 1 and s["per_sequence"]["a"]["failures"] == 0
     assert s["ADD"] == pytest.approx(np.mean(per["ADD"][:3]))
+
+
+def _z_turn(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_a_symmetric_model_is_measured_against_the_nearest_equivalent_pose():
+    # A general box: D2 (identity, half-turns about x, y, z). The prediction is the truth turned 180 deg about
+    # the body x axis (the same corners), then 10 deg about the camera z axis.
+    corners = np.array([[x, y, z] for x in (1.0, -1.0) for y in (2.0, -2.0) for z in (3.0, -3.0)])
+    r_gt = Rotation.from_euler("xyz", [20.0, -35.0, 50.0], degrees=True).as_matrix()
+    half_x = np.diag([1.0, -1.0, -1.0])
+    q_gt = Rotation.from_matrix(r_gt).as_quat()[None]
+    t = np.array([[0.5, -0.2, 12.0]])
+    same = Rotation.from_matrix(r_gt @ half_x).as_quat()[None]
+    off = Rotation.from_matrix(_z_turn(10.0) @ r_gt @ half_x).as_quat()[None]
+    ok = np.array([True])
+    plain = frame_metrics(corners, q_gt, t, same, t, ok)
+    np.testing.assert_allclose(plain["E_R_deg"], 180.0, atol=1e-6)
+    assert plain["ADD"][0] > 1.0
+    sym = frame_metrics(corners, q_gt, t, same, t, ok, symmetry_rotations(corners))
+    np.testing.assert_allclose(sym["E_R_deg"], 0.0, atol=1e-5)
+    np.testing.assert_allclose(sym["ADD"], 0.0, atol=1e-9)
+    np.testing.assert_allclose(frame_metrics(corners, q_gt, t, off, t, ok, symmetry_rotations(corners))["E_R_deg"],
+                               10.0, atol=1e-6)
+
+
+def test_an_asymmetric_model_keeps_the_labelled_pose():
+    points = np.array([[1.0, 2.0, 3.0], [-1.0, 2.0, 3.0], [1.0, -2.0, 3.0], [1.0, 2.0, -3.0], [0.3, 0.0, 3.5]])
+    q_gt = np.array([[0.0, 0.0, 0.0, 1.0]])
+    flipped = Rotation.from_matrix(np.diag([1.0, -1.0, -1.0])).as_quat()[None]
+    t = np.array([[0.0, 0.0, 10.0]])
+    got = frame_metrics(points, q_gt, t, flipped, t, np.array([True]), symmetry_rotations(points))
+    np.testing.assert_allclose(got["E_R_deg"], 180.0, atol=1e-6)

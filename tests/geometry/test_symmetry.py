@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from talon.geometry.symmetry import axis_rotations, keypoint_symmetries
+from talon.geometry.symmetry import axis_rotations, keypoint_symmetries, symmetry_rotations
 
 
 def _box(half: tuple[float, float, float]) -> np.ndarray:
@@ -44,3 +44,12 @@ def test_each_permutation_is_the_rotated_model() -> None:
 def test_an_asymmetric_model_has_only_the_identity() -> None:
     points = np.vstack([_box((1.0, 2.0, 3.0)), [[0.3, 0.0, 3.5]]])  # a boom off one face breaks D2
     np.testing.assert_array_equal(keypoint_symmetries(points), [np.arange(9)])
+
+
+def test_a_general_box_has_the_three_half_turns_about_its_axes() -> None:
+    # D2 as matrices: the identity and the 180-degree turns about x, y and z.
+    rotations = symmetry_rotations(_box((1.0, 2.0, 3.0)))
+    want = [np.diag(d) for d in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))]
+    assert rotations.shape == (4, 3, 3)
+    np.testing.assert_allclose(rotations[0], np.eye(3))
+    assert {r.astype(int).tobytes() for r in rotations} == {w.astype(int).tobytes() for w in want}
