@@ -122,4 +122,5 @@ class SharedNetwork:
     def pass_ms(self) -> dict[str, float]:
         """Median milliseconds of the recent passes of each kind, the network's own time without the queue: what a
         caller's stage took beyond it is the hand-off to and from the model thread, or waiting behind other passes."""
-        return {kind: 1000.0 * statistics.median(list(times)) for kind, times in self.pass_seconds.items() if times}
+        recent = list(self.pass_seconds.items())  # one copy: the model thread may add a kind meanwhile
+        return {kind: 1000.0 * statistics.median(list(times)) for kind, times in recent if times}
