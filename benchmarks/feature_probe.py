@@ -40,7 +40,7 @@ from talon.data.formats.base import Dataset, read_image_rgb
 from talon.data.synthetic import SynthConfig, generate
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, normalize
-from talon.geometry.metrics import pose_errors
+from talon.geometry.metrics import frame_metrics
 from talon.model.backbone import build_backbone
 from talon.model.dsnt import dsnt
 from talon.model.losses import heatmap_loss
@@ -163,8 +163,8 @@ def pose_figures(pred: np.ndarray, split: Split, points: np.ndarray) -> tuple[fl
     """Median E_R (deg) and mean E_P of the poses PnP recovers from normalised keypoints `pred (N, K, 2)`; a
     failed PnP counts as the worst pose, as in the evaluation."""
     poses = recover_poses(pred, split.transforms, split.cameras, points)
-    errors = pose_errors(split.q, split.t, np.stack([p.q for p in poses]), np.stack([p.t for p in poses]),
-                         ok=np.array([p.ok for p in poses]))
+    errors = frame_metrics(points, split.q, split.t, np.stack([p.q for p in poses]), np.stack([p.t for p in poses]),
+                           np.array([p.ok for p in poses]))
     return float(np.median(errors["E_R_deg"])), float(np.mean(errors["E_P"]))
 
 
