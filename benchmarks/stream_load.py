@@ -4,8 +4,12 @@ p50 / p99, frames late, errors, and the replica's own per-frame time against the
 
 Cache speed-up: per frame, the uncached session runs all `n` blocks on `T` frames and the cached one the first
 `n - L` blocks on one frame plus the last `L` on `T`, so the ideal ratio in block-frames is
-`T n / ((n - L) + T L)`; the decoder, DSNT and PnP are outside it. Measured on `talon.online.OnlineSession`, the
-code the stream runs, as the median seconds per frame in steady state (the window full).
+`T n / ((n - L) + T L)`; the decoder, DSNT and PnP are outside it. Both sessions decode only the window's last
+position and run the last block's attention and MLP on it and its temporal neighbour (`TalonModel.suffix`'s
+`tail`), which the ideal does not count either. Measured on `talon.online.OnlineSession`, the code the stream
+runs, as the median seconds per frame in steady state (the window full), the two sessions pushed in turns: the
+whole frame, and its network stages alone (`prefix` + `model`: the forward units the ideal counts, without the
+crop's resampling and PnP that both sessions pay alike); "of ideal" is the network stages' speed-up.
 
 Models have RANDOM weights (the architecture sets the cost); frames are synthetic JPEGs (procedural spacecraft),
 each sent with its true box so the replica does the reference's work per frame (`--track`: only the first box,
@@ -32,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import base64
-import itertools
 import json
 import statistics
 import tempfile
@@ -67,19 +70,24 @@ def _camera_json(camera) -> dict:
 
 def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: np.ndarray, repeats: int
                ) -> dict[str, float]:
-    """Median seconds of one steady-state frame, in process: the session with and without the cache, and the
-    cached frame's parts (one frame's prefix, the window's suffix, PnP)."""
-    out = {}
-    for cache in (True, False):
-        session = OnlineSession(estimator, camera, cache=cache, track=False)
-        for image in images[: estimator.clip_len]:  # fill the window
+    """Median seconds of one steady-state frame, in process: the session with and without the cache (whole push,
+    and its network stages `prefix` + `model` alone, the forward units the ideal counts), pushed in turns so that
+    the machine's drift falls on both alike, and the cached frame's parts (one frame's prefix, the window's
+    suffix, PnP)."""
+    sessions = {name: OnlineSession(estimator, camera, cache=name == "cached", track=False)
+                for name in ("cached", "uncached")}
+    for session in sessions.values():
+        for image in images[: estimator.clip_len + 1]:  # fill the window, then one untimed steady-state frame
             session.push(image, box)
-        frames = itertools.count()
-        out["cached" if cache else "uncached"] = median_seconds(
-            lambda s=session, f=frames: s.push(images[next(f) % len(images)], box), repeats, 1)
-    session = OnlineSession(estimator, camera, track=False)
-    for image in images[: estimator.clip_len]:
-        session.push(image, box)
+    times: dict[str, list[float]] = {}
+    for i in range(repeats):
+        for name, session in sessions.items():
+            start = time.perf_counter()
+            frame = session.push(images[i % len(images)], box)
+            times.setdefault(name, []).append(time.perf_counter() - start)
+            times.setdefault(f"{name} network", []).append(frame.timings.get("prefix", 0.0) + frame.timings["model"])
+    out = {name: statistics.median(values) for name, values in times.items()}
+    session = sessions["cached"]
     seen = list(session.window)
     x = estimator.model_input(seen[-1].crop.warp(images[0])[None, None])
     split = session.split
@@ -99,8 +107,10 @@ def cache_table(names: list[str], root: Path, work: Path, vits_size: int, repeat
     seq = ds.sequences[0]
     images = [decode_image(f.image.read_bytes(), "frame", seq.camera) for f in seq.frames]
     box = np.asarray(seq.frames[0].bbox)
-    print(f"{'cell':<11}{'S':>5}{'T':>3}{'n':>4}{'L':>3}  {'uncached':>9}{'cached':>9}{'speed-up':>9}{'ideal':>7}"
-          f"{'of ideal':>9}  {'prefix':>8}{'suffix':>8}{'pnp':>7}  (s per frame, median of {repeats})")
+    print(f"{'cell':<11}{'S':>5}{'T':>3}{'n':>4}{'L':>3}  {'uncached':>9}{'cached':>9}{'speed-up':>9}"
+          f"{'network':>9}{'ideal':>7}{'of ideal':>9}  {'prefix':>8}{'suffix':>8}{'pnp':>7}"
+          f"  (s per frame, median of {repeats}; speed-up of the whole frame and of its network stages, which the "
+          "ideal counts)")
     for name in names:
         preset, overrides = CACHE_CELLS[name]
         overrides = {**overrides, **({"data.image_size": vits_size} if preset == "vits16_paper" else {})}
@@ -111,9 +121,10 @@ def cache_table(names: list[str], root: Path, work: Path, vits_size: int, repeat
         t, n, depth = cfg.data.clip_len, cfg.model.backbone.depth, cfg.model.adapter.depth
         ideal = t * n / ((n - depth) + t * depth)
         speedup = cost["uncached"] / cost["cached"]
+        network = cost["uncached network"] / cost["cached network"]
         print(f"{name:<11}{cfg.data.image_size:>5}{t:>3}{n:>4}{depth:>3}  {cost['uncached']:>9.4f}"
-              f"{cost['cached']:>9.4f}{speedup:>8.2f}x{ideal:>6.2f}x{speedup / ideal:>8.0%}  {cost['prefix']:>8.4f}"
-              f"{cost['suffix']:>8.4f}{cost['pnp']:>7.4f}", flush=True)
+              f"{cost['cached']:>9.4f}{speedup:>8.2f}x{network:>8.2f}x{ideal:>6.2f}x{network / ideal:>8.0%}"
+              f"  {cost['prefix']:>8.4f}{cost['suffix']:>8.4f}{cost['pnp']:>7.4f}", flush=True)
 
 
 def one_stream(url: str, camera: dict, frames: list[bytes], boxes: list[list[float]], track: bool, fps: float,

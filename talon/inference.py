@@ -76,13 +76,15 @@ class Network(Protocol):
 
 class SplitNetwork(Network, Protocol):
     """A backend whose `splits` is true: it also runs the model in its two parts (`TalonModel.prefix` /
-    `suffix`, split at the first adapted block), so a stream computes each frame's prefix once (`talon.online`)."""
+    `suffix`, split at the first adapted block), so a stream computes each frame's prefix once and decodes only its
+    window's last position (`talon.online`)."""
 
     def prefix(self, x: np.ndarray) -> torch.Tensor:
         """`x (N, T, 3, S, S)` float32 in [0, 1] -> tokens `(N, T, L, D)` entering the first adapted block."""
 
     def suffix(self, tokens: torch.Tensor) -> ModelOutput:
-        """Tokens `(N, T, L, D)` -> normalised keypoints and confidences."""
+        """Tokens `(N, T, L, D)` -> normalised keypoints `(N, 1, K, 2)` and confidences `(N, 1, K)` of each
+        window's last position, the only one decoded (`TalonModel.suffix(tail=1)`)."""
 
 
 class TorchNetwork:
@@ -118,7 +120,7 @@ class TorchNetwork:
     @torch.no_grad()
     def suffix(self, tokens: torch.Tensor) -> ModelOutput:
         with autocast(self.precision, self.device):
-            return self._output(cast(TalonModel, self.model).suffix(tokens))
+            return self._output(cast(TalonModel, self.model).suffix(tokens, tail=1))
 
 
 def add_time(timings: dict[str, float], key: str, since: float) -> float:

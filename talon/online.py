@@ -13,9 +13,11 @@ detected again at once; a model trained on full frames always sees the letterbox
 
 Token cache: with a backend that splits (`SplitNetwork`: torch), the blocks before the first adapted one run
 once per frame and their tokens are kept for the `T - 1` windows that follow, so a frame costs one frame's
-prefix plus one window's suffix. Without it (`cache=False`, or an ONNX export, which is one graph) the crops are
-kept and the whole network runs on every window. Both run `PoseEstimator`'s network and crops; they agree to
-float rounding (the tests hold them to 1e-4 normalised in fp32; bf16 tokens are rounded once more).
+prefix plus one window's suffix. Without it (`cache=False`) the crops are kept and the prefix runs on the whole
+window each time. Either way a splitting backend decodes only the window's last position (the decoder's
+up-stages are per frame). An ONNX export is one graph: the whole network runs on every window and the last
+position is taken from its outputs. All run `PoseEstimator`'s network and crops; they agree to float rounding
+(the tests hold them to 1e-4 normalised in fp32; bf16 tokens are rounded once more).
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ CROP_SOURCES = ("box", "track", "detect", "full")
 @dataclass(frozen=True)
 class OnlineFrame:
     """One answered frame: its `index` in the stream, its pose, the crop it was seen through and how that crop
-    was chosen (one of `CROP_SOURCES`), and seconds per stage (`crop`, `prefix`, `model`, `pnp`)."""
+    was chosen (one of `CROP_SOURCES`), and seconds per stage (`crop`, `prefix`: the new frame's, with the cache;
+    `model`: the rest of the network, the whole window's without it; `pnp`)."""
 
     index: int
     pose: FramePose
@@ -66,7 +69,8 @@ class OnlineSession:
                  min_confidence: float = MIN_CONFIDENCE) -> None:
         self.estimator, self.camera = estimator, camera
         network = estimator.network
-        self.split = cast(SplitNetwork, network) if cache and network.splits else None
+        self.split = cast(SplitNetwork, network) if network.splits else None
+        self.cache = cache and self.split is not None
         self.track_enabled, self.min_confidence = track, min_confidence
         self.full_frames = estimator.cfg.data.crop == "full"
         self.window: deque[_Seen] = deque(maxlen=estimator.clip_len)
@@ -121,17 +125,22 @@ class OnlineSession:
         """Add the frame seen through `crop` to the window and return the pose of the window's last position."""
         start = time.perf_counter()
         pixels = crop.warp(image)  # (S, S, 3)
-        if self.split is not None:
-            tokens = self.split.prefix(self.estimator.model_input(pixels[None, None]))  # (1, 1, L, D)
+        split = self.split
+        if split is not None and self.cache:
+            tokens = split.prefix(self.estimator.model_input(pixels[None, None]))  # (1, 1, L, D)
             self.window.append(_Seen(crop=crop, tokens=tokens, pixels=None))
             start = add_time(timings, "prefix", start)
         else:
             self.window.append(_Seen(crop=crop, tokens=None, pixels=pixels))
         seen = [self.window[0]] * (self.window.maxlen - len(self.window)) + list(self.window)  # T frames, oldest first
-        if self.split is not None:
-            out = self.split.suffix(torch.cat([s.tokens for s in seen], dim=1))  # (1, T, L, D) in
-        else:
+        if split is None:
             out = self.estimator.predict(np.stack([s.pixels for s in seen])[None])  # (1, T, S, S, 3) in
+        else:
+            if self.cache:
+                tokens = torch.cat([s.tokens for s in seen], dim=1)  # (1, T, L, D)
+            else:
+                tokens = split.prefix(self.estimator.model_input(np.stack([s.pixels for s in seen])[None]))
+            out = split.suffix(tokens)  # (1, 1, K, 2): the window's last position only
         start = add_time(timings, "model", start)
         last = ModelOutput(coords=out.coords[0, -1:], confidence=out.confidence[0, -1:])  # (1, K, 2), (1, K)
         pose = recover_poses(last.coords, [crop], self.camera, self.estimator.keypoints.points, last.confidence)[0]

@@ -125,8 +125,16 @@ class Block(nn.Module):
         self.ls2 = LayerScale(dim, cfg.layerscale_init)
 
     def forward(self, x: Tensor, rope: Rope, pre_attn: TokenHook = _identity,
-                post_attn: TokenHook = _identity) -> Tensor:
-        x = x + self.ls1(post_attn(self.attn(pre_attn(self.norm1(x)), rope)))
+                post_attn: TokenHook = _identity, keep: Tensor | None = None) -> Tensor:
+        """`x (N, L, D)` -> `(N, L, D)`, or `(N', L, D)`: only the rows `keep (N',)` indexes, which are cut as soon
+        as the filled adapter slot has seen every row (attention and MLP are per row)."""
+        h = pre_attn(self.norm1(x))
+        if keep is not None and post_attn is _identity:  # nothing after attention needs the other rows
+            x, h, keep = x[keep], h[keep], None
+        h = post_attn(self.attn(h, rope))
+        if keep is not None:
+            x, h = x[keep], h[keep]
+        x = x + self.ls1(h)
         return x + self.ls2(self.mlp(self.norm2(x)))
 
 

@@ -5,6 +5,9 @@
     -> [2x up -> conv3x3 + GELU] x 2                                                            (8 Hp)
     -> 1x1 conv -> logits (B, T, K, 8 Hp, 8 Wp)
 Upsampling is bilinear (no parameters). Temporal convolutions zero-pad at the clip ends so frames stay aligned.
+Everything after the temporal refinement is per frame, so the last `tail` positions alone (a stream needs only its
+window's last) are decoded exactly as in the whole clip's decode, and the up-stages, most of the decoder's work
+(two 3 x 3 convolutions at 4 Hp and 8 Hp), run on those frames only.
 """
 
 from __future__ import annotations
@@ -59,10 +62,14 @@ class HeatmapDecoder(nn.Module):
         self.up = nn.Sequential(_up_stage(c), _up_stage(c))
         self.head = nn.Conv2d(c, num_keypoints, 1)
 
-    def forward(self, tokens: Tensor, grid: tuple[int, int]) -> Tensor:
-        """`tokens (B, T, Hp * Wp, D)` patch tokens -> heatmap logits `(B, T, K, 8 Hp, 8 Wp)`."""
+    def forward(self, tokens: Tensor, grid: tuple[int, int], tail: int | None = None) -> Tensor:
+        """`tokens (B, T, Hp * Wp, D)` patch tokens -> heatmap logits `(B, T', K, 8 Hp, 8 Wp)` of the last
+        `T' = tail` positions (all `T` when None)."""
         frames = tokens.shape[1]
+        kept = frames if tail is None else tail
+        if not 1 <= kept <= frames:
+            raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
         x = fold_time(self.proj(tokens))  # (B * T, P, C_m)
         x = x.transpose(1, 2).unflatten(2, grid)  # (B * T, C_m, Hp, Wp)
-        x = self.temporal(self.stem(x), frames)  # (B * T, C_m, 2 Hp, 2 Wp)
-        return unfold_time(self.head(self.up(x)), frames)  # (B, T, K, 8 Hp, 8 Wp)
+        x = unfold_time(self.temporal(self.stem(x), frames), frames)[:, frames - kept:]  # (B, T', C_m, 2 Hp, 2 Wp)
+        return unfold_time(self.head(self.up(fold_time(x))), kept)  # (B, T', K, 8 Hp, 8 Wp)

@@ -85,9 +85,10 @@ class TalonModel(nn.Module):
                 x = block(x, rope)
         return unfold_time(x, clip.shape[1])
 
-    def suffix(self, tokens: Tensor, grid: tuple[int, int] | None = None) -> TalonOutput:
+    def suffix(self, tokens: Tensor, grid: tuple[int, int] | None = None, tail: int | None = None) -> TalonOutput:
         """Prefix tokens `(B, T, n_prefix + P, D)` (any float dtype) -> outputs. `grid (Hp, Wp)` defaults to a
-        square grid."""
+        square grid. `tail`: decode only the last `tail` positions (the stream's window needs its last), whose
+        logits, heatmaps, coords, confidence and dense maps are then `(B, tail, ...)`; adapter tokens stay `T`."""
         batch, frames, length, _ = tokens.shape
         grid = grid or self._square_grid(length)
         layout = self.backbone.token_grid(frames, grid)
@@ -95,14 +96,21 @@ class TalonModel(nn.Module):
         adapter_tokens: list[Tensor] = []
         # A cache may hold bf16 tokens; the frozen weights' dtype keeps LayerNorm and residual adds consistent.
         x = fold_time(tokens).to(self.backbone.norm.weight.dtype)  # (B * T, n_prefix + P, D)
-        for block, adapter in zip(self.backbone.blocks[self.first_adapted :], self.adapters, strict=True):
+        if tail is not None and not 1 <= tail <= frames:
+            raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
+        # With a tail the last block keeps the frames the decoder reads: the tail and its temporal neighbours.
+        seen = frames if tail is None else min(frames, tail + self.cfg.decoder.temporal_kernel // 2)
+        blocks = list(zip(self.backbone.blocks[self.first_adapted :], self.adapters, strict=True))
+        for i, (block, adapter) in enumerate(blocks):
             hook = partial(self._adapt, adapter, layout, adapter_tokens)
-            x = block(x, rope, **{self.slot: hook})
+            keep = last_rows(batch, frames, seen, x.device) if i == len(blocks) - 1 and seen < frames else None
+            x = block(x, rope, keep=keep, **{self.slot: hook})
         x = self.backbone.norm(x)
-        patches = unfold_time(x[:, layout.n_prefix :], frames)  # (B, T, P, D)
-        logits = self.decoder(patches, grid)  # (B, T, K, 8 Hp, 8 Wp)
+        patches = unfold_time(x[:, layout.n_prefix :], x.shape[0] // batch)  # (B, T or seen, P, D)
+        logits = self.decoder(patches, grid, tail)  # (B, T', K, 8 Hp, 8 Wp)
         heatmaps, coords = dsnt(logits)
-        dense = self.dense_head(patches, grid) if self.dense_head is not None else None
+        kept = patches[:, patches.shape[1] - logits.shape[1] :]  # (B, T', P, D)
+        dense = self.dense_head(kept, grid) if self.dense_head is not None else None
         return TalonOutput(logits=logits, heatmaps=heatmaps, coords=coords, confidence=mass_near(heatmaps, coords),
                            adapter_tokens=adapter_tokens, grid=grid, dense=dense)
 
@@ -148,6 +156,12 @@ class TalonModel(nn.Module):
             return {"weights": None, "sha256": None, "random_seed": self.backbone_seed}
         return {"weights": str(resolve_weights(weights).resolve()), "sha256": weights_sha256(weights),
                 "random_seed": None}
+
+
+def last_rows(batch: int, frames: int, last: int, device: torch.device) -> Tensor:
+    """Row indices `(B * last,)` of the last `last` frames of each clip in a time-folded `(B * T, ...)` tensor."""
+    return (torch.arange(frames - last, frames, device=device) + frames * torch.arange(batch, device=device)[:, None]
+            ).flatten()
 
 
 def build_model(cfg: ModelConfig, num_keypoints: int, *, load_weights: bool = True, seed: int = 0) -> TalonModel:

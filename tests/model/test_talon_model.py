@@ -106,6 +106,30 @@ def test_prefix_then_suffix_equals_forward_and_prefix_has_no_graph(make_cfg) -> 
     assert cached.coords.dtype == torch.float32 and (cached.coords - a.coords).abs().max() < 1e-2
 
 
+@pytest.mark.parametrize("placement", PLACEMENTS)
+def test_tail_decodes_the_last_positions_as_the_whole_clip_does(make_cfg, placement: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(make_cfg(placement, 2), K).eval()
+    clip, _, _ = _clip_and_labels()
+    tokens = model.prefix(clip)
+    with torch.no_grad():
+        whole = model.suffix(tokens)
+        last = model.suffix(tokens, tail=1)
+        two = model.suffix(tokens, tail=2)
+        alone = model.suffix(tokens[:, -1:])  # the last frame without its neighbours in the temporal layers
+    assert last.logits.shape == (B, 1, K, 16, 16) and last.coords.shape == (B, 1, K, 2)
+    assert len(last.adapter_tokens) == len(model.adapters) and all(a.shape[1] == T for a in last.adapter_tokens)
+    torch.testing.assert_close(last.logits, whole.logits[:, -1:], atol=1e-5, rtol=0)
+    torch.testing.assert_close(last.coords, whole.coords[:, -1:], atol=1e-6, rtol=0)
+    torch.testing.assert_close(last.confidence, whole.confidence[:, -1:], atol=1e-6, rtol=0)
+    torch.testing.assert_close(two.logits, whole.logits[:, -2:], atol=1e-5, rtol=0)
+    # the last frame decoded without its neighbours differs by 10x the tolerance: slicing too early would fail
+    assert (alone.logits - whole.logits[:, -1:]).abs().max() > 1e-4
+    for tail in (0, T + 1):
+        with pytest.raises(ValueError, match=f"tail: {tail} positions of a {T}-frame clip"):
+            model.suffix(tokens, tail=tail)
+
+
 def test_non_square_grid_needs_an_explicit_grid(make_cfg) -> None:
     model = build_model(make_cfg(), K).eval()
     clip = torch.rand(1, 2, 3, 32, 48)

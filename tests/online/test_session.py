@@ -57,13 +57,14 @@ def test_the_token_cache_gives_the_uncached_keypoints(estimator, frames, tiny_da
     images, boxes = frames
     camera = read_dataset(tiny_dataset, "spades", "train").sequences[0].camera
     cached, uncached = OnlineSession(estimator, camera), OnlineSession(estimator, camera, cache=False)
-    assert cached.split is not None and uncached.split is None
+    assert cached.cache and not uncached.cache and uncached.split is not None  # both decode the last position only
     for image, box in zip(images, boxes, strict=True):
         a, b = cached.push(image, box), uncached.push(image, box)
         # Normalised coordinates within 1e-4 (fp32): pixels scale by side / S.
         tolerance = 1e-4 * a.crop.size / 2 / a.crop.scale
         np.testing.assert_allclose(a.pose.keypoints_px, b.pose.keypoints_px, atol=tolerance)
-        assert "prefix" in a.timings and "prefix" not in b.timings
+        assert cached.window[-1].tokens is not None and uncached.window[-1].tokens is None
+        assert "prefix" in a.timings and "prefix" not in b.timings  # the uncached window's prefix is in "model"
 
 
 def _blob_frames(n: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
