@@ -5,11 +5,14 @@ p50 / p99, frames late, errors, and the replica's own per-frame time against the
 Cache speed-up: per frame, the uncached session runs all `n` blocks on `T` frames and the cached one the first
 `n - L` blocks on one frame plus the last `L` on `T`, so the ideal ratio in block-frames is
 `T n / ((n - L) + T L)`; the decoder, DSNT and PnP are outside it. Both sessions decode only the window's last
-position and run the last block's attention and MLP on it and its temporal neighbour (`TalonModel.suffix`'s
-`tail`), which the ideal does not count either. Measured on `talon.online.OnlineSession`, the code the stream
+position and run the last block's attention and MLP (the cells are pre-MHSA) on it and the `k // 2` frames the
+decoder's temporal convolution reads (`TalonModel.suffix`'s `tail`), so each skips `c = T - 1 - k // 2` of the
+last block's frames; "ideal, cut" counts that as whole block-frames, `(T n - c) / ((n - L) + T L - c)`, which is
+the larger ratio. Measured on `talon.online.OnlineSession`, the code the stream
 runs, as the median seconds per frame in steady state (the window full), the two sessions pushed in turns: the
 whole frame, and its network stages alone (`prefix` + `model`: the forward units the ideal counts, without the
-crop's resampling and PnP that both sessions pay alike); "of ideal" is the network stages' speed-up.
+crop's resampling and PnP that both sessions pay alike); "of ideal" and "of it" are the network stages'
+speed-up over each ideal.
 
 Models have RANDOM weights (the architecture sets the cost); frames are synthetic JPEGs (procedural spacecraft),
 each sent with its true box so the replica does the reference's work per frame (`--track`: only the first box,
@@ -108,7 +111,8 @@ def cache_table(names: list[str], root: Path, work: Path, vits_size: int, repeat
     images = [decode_image(f.image.read_bytes(), "frame", seq.camera) for f in seq.frames]
     box = np.asarray(seq.frames[0].bbox)
     print(f"{'cell':<11}{'S':>5}{'T':>3}{'n':>4}{'L':>3}  {'uncached':>9}{'cached':>9}{'speed-up':>9}"
-          f"{'network':>9}{'ideal':>7}{'of ideal':>9}  {'prefix':>8}{'suffix':>8}{'pnp':>7}"
+          f"{'network':>9}{'ideal':>7}{'of ideal':>9}{'ideal, cut':>11}{'of it':>7}  {'prefix':>8}{'suffix':>8}"
+          f"{'pnp':>7}"
           f"  (s per frame, median of {repeats}; speed-up of the whole frame and of its network stages, which the "
           "ideal counts)")
     for name in names:
@@ -120,11 +124,14 @@ def cache_table(names: list[str], root: Path, work: Path, vits_size: int, repeat
         cost = frame_cost(estimator, images, seq.camera, box, repeats)
         t, n, depth = cfg.data.clip_len, cfg.model.backbone.depth, cfg.model.adapter.depth
         ideal = t * n / ((n - depth) + t * depth)
+        cut = t - min(t, 1 + cfg.model.decoder.temporal_kernel // 2)
+        ideal_cut = (t * n - cut) / ((n - depth) + t * depth - cut)
         speedup = cost["uncached"] / cost["cached"]
         network = cost["uncached network"] / cost["cached network"]
         print(f"{name:<11}{cfg.data.image_size:>5}{t:>3}{n:>4}{depth:>3}  {cost['uncached']:>9.4f}"
               f"{cost['cached']:>9.4f}{speedup:>8.2f}x{network:>8.2f}x{ideal:>6.2f}x{network / ideal:>8.0%}"
-              f"  {cost['prefix']:>8.4f}{cost['suffix']:>8.4f}{cost['pnp']:>7.4f}", flush=True)
+              f"{ideal_cut:>10.2f}x{network / ideal_cut:>6.0%}  {cost['prefix']:>8.4f}{cost['suffix']:>8.4f}"
+              f"{cost['pnp']:>7.4f}", flush=True)
 
 
 def one_stream(url: str, camera: dict, frames: list[bytes], boxes: list[list[float]], track: bool, fps: float,

@@ -128,7 +128,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", required=True, type=Path, help="camera JSON: K, dist, width, height")
     p.add_argument("--box", type=float, nargs=4, metavar=("X0", "Y0", "X1", "Y1"), help="box in the first frame")
     p.add_argument("--fps", type=float, default=0.0, help="send at this rate (0: as fast as answers come)")
-    p.add_argument("--no-cache", action="store_true", help="run the whole network on every window")
+    p.add_argument("--no-cache", action="store_true", help="run the prefix blocks on the whole window each time")
     p.add_argument("--json", action="store_true", help="print each answer as a JSON line")
 
 

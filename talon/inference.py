@@ -44,7 +44,8 @@ CHECK_SIZE = 32  # side of the tiny input `self_check` runs in torch (2 x 2 patc
 
 @dataclass(frozen=True)
 class ModelOutput:
-    """`coords (N, T, K, 2)` DSNT-normalised crop coordinates and `confidence (N, T, K)`, float32."""
+    """`coords (N, T, K, 2)` DSNT-normalised crop coordinates and `confidence (N, T, K)`, float32 (one position,
+    not `T`, from `SplitNetwork.suffix`)."""
 
     coords: np.ndarray
     confidence: np.ndarray

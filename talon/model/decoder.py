@@ -59,6 +59,7 @@ class HeatmapDecoder(nn.Module):
         self.stem = nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.GELU(),
                                   nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False))
         self.temporal = GatedTemporalRefine(c, cfg.temporal_kernel, cfg.gamma_init)
+        self.reach = cfg.temporal_kernel // 2  # frames on each side an output position reads
         self.up = nn.Sequential(_up_stage(c), _up_stage(c))
         self.head = nn.Conv2d(c, num_keypoints, 1)
 

@@ -32,7 +32,8 @@ FINE_TUNE_PREFIXES = ("backbone.", *TRAINABLE_PREFIXES)
 class TalonOutput:
     """Model outputs for a clip of `B x T` frames with `K` keypoints and a `Hp x Wp` patch grid.
 
-    logits `(B, T, K, 8 Hp, 8 Wp)` (compute dtype), heatmaps: their spatial softmax (float32), coords
+    logits `(B, T, K, 8 Hp, 8 Wp)` (compute dtype; `T` is `tail` for `suffix(tail=...)`, here and in the
+    heatmaps, coords, confidence and dense maps), heatmaps: their spatial softmax (float32), coords
     `(B, T, K, 2)` DSNT `(x, y)` in [-1, 1] (float32), confidence `(B, T, K)` heatmap mass within 3 heatmap
     pixels of `coords` (no gradient), adapter_tokens: the patch tokens `(B, T, P, D)` each adapter outputs,
     in block order (empty without adapters), grid `(Hp, Wp)`, dense: the dense head's `(B, T, 4, 4 Hp, 4 Wp)`
@@ -90,16 +91,16 @@ class TalonModel(nn.Module):
         square grid. `tail`: decode only the last `tail` positions (the stream's window needs its last), whose
         logits, heatmaps, coords, confidence and dense maps are then `(B, tail, ...)`; adapter tokens stay `T`."""
         batch, frames, length, _ = tokens.shape
+        if tail is not None and not 1 <= tail <= frames:
+            raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
         grid = grid or self._square_grid(length)
         layout = self.backbone.token_grid(frames, grid)
         rope = self.backbone.rope_embed(*grid)
         adapter_tokens: list[Tensor] = []
         # A cache may hold bf16 tokens; the frozen weights' dtype keeps LayerNorm and residual adds consistent.
         x = fold_time(tokens).to(self.backbone.norm.weight.dtype)  # (B * T, n_prefix + P, D)
-        if tail is not None and not 1 <= tail <= frames:
-            raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
         # With a tail the last block keeps the frames the decoder reads: the tail and its temporal neighbours.
-        seen = frames if tail is None else min(frames, tail + self.cfg.decoder.temporal_kernel // 2)
+        seen = frames if tail is None else min(frames, tail + self.decoder.reach)
         blocks = list(zip(self.backbone.blocks[self.first_adapted :], self.adapters, strict=True))
         for i, (block, adapter) in enumerate(blocks):
             hook = partial(self._adapt, adapter, layout, adapter_tokens)

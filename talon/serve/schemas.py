@@ -126,7 +126,7 @@ class StreamOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     cache: bool = Field(default=True, description="reuse each frame's prefix tokens in the next T - 1 windows "
-                        "(same poses to float rounding; off runs the whole network on every window)")
+                        "(same poses to float rounding; off runs the prefix blocks on the whole window each time)")
     track: bool = Field(default=True, description="crop each frame around the previous poses' reprojected box; "
                         "off detects every frame on the full frame")
     min_confidence: float = Field(default=MIN_CONFIDENCE, ge=0.0, le=1.0, description="mean keypoint confidence "

@@ -75,7 +75,7 @@ class StreamHub:
             session = OnlineSession(self.estimator, opening.camera.camera, cache=opening.options.cache,
                                     track=opening.options.track, min_confidence=opening.options.min_confidence)
             await websocket.send_json({"type": "ready", "session": session_id, "model": self.model,
-                                       "clip_len": self.estimator.clip_len, "cache": session.split is not None,
+                                       "clip_len": self.estimator.clip_len, "cache": session.cache,
                                        "limits": {"max_frame_bytes": self.limits.max_frame_bytes,
                                                   "max_frames": self.limits.max_frames,
                                                   "idle_s": self.limits.idle_s}})

@@ -130,6 +130,18 @@ def test_tail_decodes_the_last_positions_as_the_whole_clip_does(make_cfg, placem
             model.suffix(tokens, tail=tail)
 
 
+def test_a_wider_decoder_kernel_keeps_all_the_frames_its_tail_reads(make_cfg) -> None:
+    torch.manual_seed(0)
+    cfg = make_cfg("pre_mhsa", 2)
+    model = build_model(cfg.model_copy(update={"decoder": cfg.decoder.model_copy(update={"temporal_kernel": 5})}),
+                        K).eval()
+    assert model.decoder.reach == 2
+    tokens = model.prefix(torch.rand(1, 6, 3, S, S, generator=torch.Generator().manual_seed(1)))
+    with torch.no_grad():
+        whole, last = model.suffix(tokens), model.suffix(tokens, tail=1)  # the last block keeps 3 of 6 frames
+    torch.testing.assert_close(last.logits, whole.logits[:, -1:], atol=1e-5, rtol=0)
+
+
 def test_non_square_grid_needs_an_explicit_grid(make_cfg) -> None:
     model = build_model(make_cfg(), K).eval()
     clip = torch.rand(1, 2, 3, 32, 48)

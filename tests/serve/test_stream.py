@@ -53,6 +53,8 @@ def test_the_cache_off_gives_the_cached_keypoints(service, clip):
     boxes = clip.boxes.tolist()
     cached = _stream(service.url, clip, 8, box=boxes[0], options={"track": False, "min_confidence": 0.0})
     plain = _stream(service.url, clip, 8, box=boxes[0], options={"track": False, "cache": False})
+    with StreamClient(service.url, clip.camera_json(), options={"cache": False}) as stream:
+        assert stream.ready["cache"] is False
     for a, b in zip(cached, plain, strict=True):
         assert a["crop"] == b["crop"]
         # 1e-4 normalised, in original pixels: side / S per normalised unit / 2.
