@@ -17,3 +17,18 @@ def median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float
         fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def medians_in_turns(fns: dict[str, Callable[[], object]], repeats: int, warmup: int) -> dict[str, float]:
+    """`median_seconds` of each of `fns`, their calls in turns (one call of each per round) so that the machine's
+    drift over the run falls on all of them alike and their ratios hold."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}

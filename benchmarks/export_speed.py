@@ -3,24 +3,32 @@
 Every cell runs the network object the service itself uses (`talon.inference.TorchNetwork`,
 `talon.export.runtime.OnnxNetwork`) on one float32 clip `(B, T, 3, S, S)`. The backbones have RANDOM weights (the
 architecture sets the cost); the INT8 file is calibrated on random clips, which changes its activation ranges,
-not its speed. The same run measures the CPU's GEMM peaks (fp32 2048^2, bf16 1024^2), and each cell is reported
-against the peak of the precision it computes in (INT8 against fp32's: there is no INT8 peak measured here).
+not its speed. The cells' repeats run in turns (one call of each backend per round), so that the machine's drift
+falls on all of them alike. The same run measures the CPU's GEMM peaks (fp32 2048^2, bf16 1024^2), and each cell
+is reported against the peak of the precision it computes in (INT8 against fp32's: no INT8 peak is measured).
 
     python benchmarks/export_speed.py                     # CPU preset (128 px, T = 4) and ViT-S/16 (512 px, T = 8)
     python benchmarks/export_speed.py --presets tiny --repeats 9
     python benchmarks/export_speed.py --presets vits16 --backends "torch fp32" "onnxruntime fp32" "onnxruntime int8"
-    python benchmarks/export_speed.py --smoke-test        # tiny config at 32 px, seconds
+    python benchmarks/export_speed.py --presets vits16 --profile   # and where each onnxruntime cell's time goes
+    python benchmarks/export_speed.py --smoke-test        # tiny config at 32 px, seconds (profile included)
+
+`--profile` runs each onnxruntime file once more with onnxruntime's profiler and prints its kernel seconds per
+operator type (`QLinearConv` is an INT8 `Conv`, `FusedMatMul` the attention's scaled `Q K^T`): the INT8 speed-up
+of each kind of product, and the share of the time that stays in fp32.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import json
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
-from _timing import median_seconds
+from _timing import median_seconds, medians_in_turns
 from torch.utils.flop_counter import FlopCounterMode
 
 from talon.config import TalonConfig, load_config
@@ -81,6 +89,34 @@ def networks(cfg: TalonConfig, folder: Path, clip: np.ndarray, threads: int) -> 
             "onnxruntime int8": load_export(export, int8=True, threads=threads)[0]}
 
 
+def kernel_seconds(path: Path, x: np.ndarray, threads: int, top: int = 8) -> list[tuple[str, float, float]]:
+    """`(operator type, seconds per clip, share of the kernels' time)` of the `top` costliest operator types in
+    the second of two profiled runs of the file at `path` on `x` (the first pays the allocations), costliest
+    first."""
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as tmp:
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.enable_profiling = True
+        options.profile_file_prefix = str(Path(tmp) / "profile")
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        feed = {session.get_inputs()[0].name: np.ascontiguousarray(x, np.float32)}
+        session.run(None, feed)
+        session.run(None, feed)
+        events = json.loads(Path(session.end_profiling()).read_text())
+    # Chrome-trace events: one "model_run" per run, and per node a "<node>_kernel_time" with its operator type,
+    # both with start and duration in microseconds.
+    last = max((e for e in events if e.get("name") == "model_run"), key=lambda e: e["ts"])
+    micros: collections.Counter[str] = collections.Counter()
+    for event in events:
+        if (event.get("cat") == "Node" and event["name"].endswith("_kernel_time")
+                and last["ts"] <= event["ts"] <= last["ts"] + last["dur"]):
+            micros[event["args"]["op_name"]] += event["dur"]
+    total = sum(micros.values())
+    return [(op, us / 1e6 / len(x), us / total) for op, us in micros.most_common(top)]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["tiny", "vits16"], choices=sorted(PRESETS))
@@ -89,18 +125,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (median reported)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell")
-    parser.add_argument("--smoke-test", action="store_true", help="tiny config at 32 x 32, T = 2, one repeat")
+    parser.add_argument("--profile", action="store_true",
+                        help="print each onnxruntime cell's kernel seconds per operator type")
+    parser.add_argument("--smoke-test", action="store_true",
+                        help="tiny config at 32 x 32, T = 2, one repeat, with --profile")
     args = parser.parse_args(argv)
     threads = torch.get_num_threads()
     overrides: dict = {"model.backbone.weights": None}
     if args.smoke_test:
-        args.presets, args.repeats, args.warmup = ["tiny"], 1, 0
+        args.presets, args.repeats, args.warmup, args.profile = ["tiny"], 1, 0, True
         overrides |= {"data.image_size": 32, "data.clip_len": 2}
     print(describe("auto", torch.device("cpu")))
     peaks = {"fp32": gemm_peak(torch.float32, 2048), "bf16": gemm_peak(torch.bfloat16, 1024)}
     print(f"GEMM peak, this run: fp32 {peaks['fp32']:.3f} TFLOP/s (2048^2), bf16 {peaks['bf16']:.3f} TFLOP/s "
           f"(1024^2); torch {torch.__version__}, {threads} threads (onnxruntime too); median of {args.repeats}, "
-          f"{args.warmup} warm-up; RANDOM weights")
+          f"{args.warmup} warm-up, the backends in turns; RANDOM weights")
     header = (f"{'preset':<8}{'S':>5}{'T':>3}  {'backend':<18}{'s/clip':>9}{'TFLOP/s':>9}{'of peak':>9}"
               f"{'vs torch fp32':>15}")
     print(header)
@@ -113,14 +152,20 @@ def main(argv: list[str] | None = None) -> None:
         flops = forward_flops(cfg, clip) / args.batch
         x = clip.numpy()
         with tempfile.TemporaryDirectory() as tmp:
-            cells = {name: median_seconds(lambda n=net, x=x: n(x), args.repeats, args.warmup) / args.batch
-                     for name, net in networks(cfg, Path(tmp), x, threads).items()
+            timed = {name: net for name, net in networks(cfg, Path(tmp), x, threads).items()
                      if name in args.backends or name == "torch fp32"}
+            cells = {name: seconds / args.batch for name, seconds in medians_in_turns(
+                {name: lambda n=net, x=x: n(x) for name, net in timed.items()}, args.repeats, args.warmup).items()}
+            profiles = {name: kernel_seconds(net.path, x, threads) for name, net in timed.items()
+                        if args.profile and name.startswith("onnxruntime")}
         for name, seconds in cells.items():
             peak = peaks["bf16" if "bf16" in name else "fp32"]
             tflops = flops / seconds / 1e12
             print(f"{preset:<8}{size:>5}{frames:>3}  {name:<18}{seconds:>9.4f}{tflops:>9.3f}{tflops / peak:>8.1%}"
                   f"{cells['torch fp32'] / seconds:>14.2f}x", flush=True)
+        for name, rows in profiles.items():
+            print(f"  {preset} {name}, kernel seconds per clip by operator (profiled run): "
+                  + ", ".join(f"{op} {sec:.4f} ({share:.0%})" for op, sec, share in rows), flush=True)
 
 
 if __name__ == "__main__":
