@@ -19,15 +19,18 @@ def median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float
     return statistics.median(times)
 
 
-def medians_in_turns(fns: dict[str, Callable[[], object]], repeats: int, warmup: int) -> dict[str, float]:
+def medians_in_turns(fns: dict[str, Callable[[], object]], repeats: int, warmup: int, pause: float = 0.2
+                     ) -> dict[str, float]:
     """`median_seconds` of each of `fns`, their calls in turns (one call of each per round) so that the machine's
-    drift over the run falls on all of them alike and their ratios hold."""
+    drift over the run falls on all of them alike and their ratios hold; `pause` seconds before each timed call,
+    so that the previous one's idle threads (onnxruntime's spin, torch's OpenMP) have stopped competing."""
     for _ in range(warmup):
         for fn in fns.values():
             fn()
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
+            time.sleep(pause)
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
