@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 
 def median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float:
@@ -19,11 +19,12 @@ def median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float
     return statistics.median(times)
 
 
-def medians_in_turns(fns: dict[str, Callable[[], object]], repeats: int, warmup: int, pause: float = 0.2
+def medians_in_turns(fns: Mapping[str, Callable[[], object]], repeats: int, warmup: int, pause: float = 0.2
                      ) -> dict[str, float]:
-    """`median_seconds` of each of `fns`, their calls in turns (one call of each per round) so that the machine's
-    drift over the run falls on all of them alike and their ratios hold; `pause` seconds before each timed call,
-    so that the previous one's idle threads (onnxruntime's spin, torch's OpenMP) have stopped competing."""
+    """Median seconds per call of each of `fns`: `warmup` untimed rounds, then `repeats` timed ones, each round
+    one call of every function in turn, so that the machine's drift over the run falls on all of them alike and
+    their ratios hold; `pause` seconds before each timed call, so that the previous one's idle threads
+    (onnxruntime's spin, torch's OpenMP) have stopped competing for the cores."""
     for _ in range(warmup):
         for fn in fns.values():
             fn()

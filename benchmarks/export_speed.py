@@ -13,9 +13,10 @@ is reported against the peak of the precision it computes in (INT8 against fp32'
     python benchmarks/export_speed.py --presets vits16 --profile   # and where each onnxruntime cell's time goes
     python benchmarks/export_speed.py --smoke-test        # tiny config at 32 px, seconds (profile included)
 
-`--profile` runs each onnxruntime file once more with onnxruntime's profiler and prints its kernel seconds per
-operator type (`QLinearConv` is an INT8 `Conv`, `FusedMatMul` the attention's scaled `Q K^T`): the INT8 speed-up
-of each kind of product, and the share of the time that stays in fp32.
+`--profile` runs each onnxruntime file in a fresh session under onnxruntime's profiler (a warm-up run, then
+`--repeats` runs) and prints its kernel seconds per operator type, each the median over the runs (`QLinearConv` is
+an INT8 `Conv`, `FusedMatMul` the attention's scaled `Q K^T`): the INT8 speed-up of each kind of product, and the
+share of the time that stays in fp32.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import statistics
 import tempfile
 from pathlib import Path
 
@@ -35,7 +37,7 @@ from talon.config import TalonConfig, load_config
 from talon.data.formats.base import KeypointModel
 from talon.export.onnx import export_onnx
 from talon.export.quantize import add_int8
-from talon.export.runtime import load_export
+from talon.export.runtime import OnnxNetwork, load_export
 from talon.inference import Network, TorchNetwork
 from talon.model.talon import build_model
 from talon.model_source import ModelSource, random_init_checkpoint
@@ -89,10 +91,12 @@ def networks(cfg: TalonConfig, folder: Path, clip: np.ndarray, threads: int) -> 
             "onnxruntime int8": load_export(export, int8=True, threads=threads)[0]}
 
 
-def kernel_seconds(path: Path, x: np.ndarray, threads: int, top: int = 8) -> list[tuple[str, float, float]]:
-    """`(operator type, seconds per clip, share of the kernels' time)` of the `top` costliest operator types in
-    the second of two profiled runs of the file at `path` on `x` (the first pays the allocations), costliest
-    first."""
+def kernel_seconds(path: Path, x: np.ndarray, threads: int, repeats: int, top: int = 8
+                   ) -> list[tuple[str, float, float]]:
+    """`(operator type, seconds per clip, share of the kernels' time)` of the `top` costliest operator types of
+    the file at `path` on `x (B, T, 3, S, S)` float32, costliest first: in a fresh session under onnxruntime's
+    profiler, one warm-up run (it pays the allocations), then `repeats` runs; each operator type's seconds are
+    the median of its per-run sums, divided by B."""
     import onnxruntime as ort
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -102,19 +106,27 @@ def kernel_seconds(path: Path, x: np.ndarray, threads: int, top: int = 8) -> lis
         options.profile_file_prefix = str(Path(tmp) / "profile")
         session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         feed = {session.get_inputs()[0].name: np.ascontiguousarray(x, np.float32)}
-        session.run(None, feed)
-        session.run(None, feed)
+        for _ in range(1 + repeats):
+            session.run(None, feed)
         events = json.loads(Path(session.end_profiling()).read_text())
-    # Chrome-trace events: one "model_run" per run, and per node a "<node>_kernel_time" with its operator type,
-    # both with start and duration in microseconds.
-    last = max((e for e in events if e.get("name") == "model_run"), key=lambda e: e["ts"])
-    micros: collections.Counter[str] = collections.Counter()
-    for event in events:
-        if (event.get("cat") == "Node" and event["name"].endswith("_kernel_time")
-                and last["ts"] <= event["ts"] <= last["ts"] + last["dur"]):
-            micros[event["args"]["op_name"]] += event["dur"]
-    total = sum(micros.values())
-    return [(op, us / 1e6 / len(x), us / total) for op, us in micros.most_common(top)]
+    # Chrome-trace events: a "Session" event "model_run" per run, and per node a "Node" event
+    # "<node>_kernel_time" with its operator type; both with start "ts" and "dur" in microseconds.
+    runs = sorted((e for e in events if e.get("cat") == "Session" and e.get("name") == "model_run"),
+                  key=lambda e: e["ts"])
+    if len(runs) != 1 + repeats:
+        raise RuntimeError(f"{path}: onnxruntime's profile holds {len(runs)} model runs, {1 + repeats} expected")
+    per_run: list[collections.Counter[str]] = []
+    for run in runs[1:]:
+        micros: collections.Counter[str] = collections.Counter()
+        for e in events:
+            if (e.get("cat") == "Node" and e["name"].endswith("_kernel_time")
+                    and run["ts"] <= e["ts"] <= run["ts"] + run["dur"]):
+                micros[e["args"]["op_name"]] += e["dur"]
+        per_run.append(micros)
+    medians = {op: statistics.median(m[op] for m in per_run) for op in set().union(*per_run)}
+    total = sum(medians.values())
+    ranked = sorted(medians.items(), key=lambda item: -item[1])[:top]
+    return [(op, us / 1e6 / len(x), us / total) for op, us in ranked]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -156,15 +168,15 @@ def main(argv: list[str] | None = None) -> None:
                      if name in args.backends or name == "torch fp32"}
             cells = {name: seconds / args.batch for name, seconds in medians_in_turns(
                 {name: lambda n=net, x=x: n(x) for name, net in timed.items()}, args.repeats, args.warmup).items()}
-            profiles = {name: kernel_seconds(net.path, x, threads) for name, net in timed.items()
-                        if args.profile and name.startswith("onnxruntime")}
+            profiles = {name: kernel_seconds(net.path, x, threads, args.repeats) for name, net in timed.items()
+                        if isinstance(net, OnnxNetwork)} if args.profile else {}
         for name, seconds in cells.items():
             peak = peaks["bf16" if "bf16" in name else "fp32"]
             tflops = flops / seconds / 1e12
             print(f"{preset:<8}{size:>5}{frames:>3}  {name:<18}{seconds:>9.4f}{tflops:>9.3f}{tflops / peak:>8.1%}"
                   f"{cells['torch fp32'] / seconds:>14.2f}x", flush=True)
         for name, rows in profiles.items():
-            print(f"  {preset} {name}, kernel seconds per clip by operator (profiled run): "
+            print(f"  {preset} {name}, kernel seconds per clip by operator (median of profiled runs): "
                   + ", ".join(f"{op} {sec:.4f} ({share:.0%})" for op, sec, share in rows), flush=True)
 
 
