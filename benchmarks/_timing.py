@@ -9,14 +9,7 @@ from collections.abc import Callable, Mapping
 
 def median_seconds(fn: Callable[[], object], repeats: int, warmup: int) -> float:
     """Seconds per call of `fn`: `warmup` untimed calls, then the median of `repeats` timed ones."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return medians_in_turns({"fn": fn}, repeats, warmup, pause=0.0)["fn"]
 
 
 def medians_in_turns(fns: Mapping[str, Callable[[], object]], repeats: int, warmup: int, pause: float = 0.2
@@ -31,7 +24,8 @@ def medians_in_turns(fns: Mapping[str, Callable[[], object]], repeats: int, warm
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            time.sleep(pause)
+            if pause:
+                time.sleep(pause)
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
