@@ -51,6 +51,16 @@ def _up_stage(channels: int) -> nn.Sequential:
                          nn.Conv2d(channels, channels, 3, padding=1), nn.GELU())
 
 
+def decoded_positions(tail: int | None, frames: int) -> int:
+    """How many of a `frames`-frame clip's last positions a decode with `tail` yields (all when None); a tail
+    outside 1..frames is refused."""
+    if tail is None:
+        return frames
+    if not 1 <= tail <= frames:
+        raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
+    return tail
+
+
 class HeatmapDecoder(nn.Module):
     def __init__(self, dim: int, num_keypoints: int, cfg: DecoderConfig) -> None:
         super().__init__()
@@ -67,9 +77,7 @@ class HeatmapDecoder(nn.Module):
         """`tokens (B, T, Hp * Wp, D)` patch tokens -> heatmap logits `(B, T', K, 8 Hp, 8 Wp)` of the last
         `T' = tail` positions (all `T` when None)."""
         frames = tokens.shape[1]
-        kept = frames if tail is None else tail
-        if not 1 <= kept <= frames:
-            raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
+        kept = decoded_positions(tail, frames)
         x = fold_time(self.proj(tokens))  # (B * T, P, C_m)
         x = x.transpose(1, 2).unflatten(2, grid)  # (B * T, C_m, Hp, Wp)
         x = unfold_time(self.temporal(self.stem(x), frames), frames)[:, frames - kept:]  # (B, T', C_m, 2 Hp, 2 Wp)

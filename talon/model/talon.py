@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from talon.config import ModelConfig
 from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks, build_adapters
 from talon.model.backbone import DinoV3ViT, build_backbone
-from talon.model.decoder import HeatmapDecoder
+from talon.model.decoder import HeatmapDecoder, decoded_positions
 from talon.model.dense import DenseHead
 from talon.model.dsnt import dsnt, mass_near
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
@@ -91,8 +91,7 @@ class TalonModel(nn.Module):
         square grid. `tail`: decode only the last `tail` positions (the stream's window needs its last), whose
         logits, heatmaps, coords, confidence and dense maps are then `(B, tail, ...)`; adapter tokens stay `T`."""
         batch, frames, length, _ = tokens.shape
-        if tail is not None and not 1 <= tail <= frames:
-            raise ValueError(f"tail: {tail} positions of a {frames}-frame clip")
+        kept = decoded_positions(tail, frames)  # checked before any block runs
         grid = grid or self._square_grid(length)
         layout = self.backbone.token_grid(frames, grid)
         rope = self.backbone.rope_embed(*grid)
@@ -100,7 +99,7 @@ class TalonModel(nn.Module):
         # A cache may hold bf16 tokens; the frozen weights' dtype keeps LayerNorm and residual adds consistent.
         x = fold_time(tokens).to(self.backbone.norm.weight.dtype)  # (B * T, n_prefix + P, D)
         # With a tail the last block keeps the frames the decoder reads: the tail and its temporal neighbours.
-        seen = frames if tail is None else min(frames, tail + self.decoder.reach)
+        seen = min(frames, kept + self.decoder.reach)
         blocks = list(zip(self.backbone.blocks[self.first_adapted :], self.adapters, strict=True))
         for i, (block, adapter) in enumerate(blocks):
             hook = partial(self._adapt, adapter, layout, adapter_tokens)
@@ -110,8 +109,8 @@ class TalonModel(nn.Module):
         patches = unfold_time(x[:, layout.n_prefix :], x.shape[0] // batch)  # (B, T or seen, P, D)
         logits = self.decoder(patches, grid, tail)  # (B, T', K, 8 Hp, 8 Wp)
         heatmaps, coords = dsnt(logits)
-        kept = patches[:, patches.shape[1] - logits.shape[1] :]  # (B, T', P, D)
-        dense = self.dense_head(kept, grid) if self.dense_head is not None else None
+        decoded = patches[:, patches.shape[1] - kept :]  # (B, T', P, D)
+        dense = self.dense_head(decoded, grid) if self.dense_head is not None else None
         return TalonOutput(logits=logits, heatmaps=heatmaps, coords=coords, confidence=mass_near(heatmaps, coords),
                            adapter_tokens=adapter_tokens, grid=grid, dense=dense)
 
