@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +56,8 @@ class TrainJob:
     """One training run. `cpus_per_worker` below 1 leaves CPU for Ray Data on small machines;
     `gpus_per_worker` applies when `cfg.train.use_gpu`. `storage`: Ray storage (a local folder or an object-store
     URI; default `<workdir>/ray_results`). `tracking_wait_s`: how long the end of the run waits for an
-    unreachable tracking server."""
+    unreachable tracking server. `stopped`: true once whatever runs this job has stopped it (a Tune scheduler
+    stopping its trial), so an error that follows is the stop's doing and the run ends KILLED, not FAILED."""
 
     cfg: TalonConfig
     workdir: Path
@@ -78,6 +79,7 @@ class TrainJob:
     storage: str | None = None
     tracking_wait_s: float = 600.0
     store: Store | None = None  # default: `Store.for_workdir(workdir)`, which reads this process's environment
+    stopped: Callable[[], bool] = lambda: False  # nothing outside stops a plain run
 
     def __post_init__(self) -> None:
         # Absolute paths: Ray workers and Tune trials run in other folders than the driver.
@@ -218,7 +220,7 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     try:
         result = interruptibly(trainer.fit)  # Train V2 raises TrainingFailedError when the run fails
     except BaseException as stop:
-        status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) else "FAILED"
+        status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) or job.stopped() else "FAILED"
         try:
             end_run(store, run_id, status)
         except UNREACHABLE as err:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ray import tune
+from ray.train._internal.session import get_session
 from ray.tune.integration.ray_train import TuneReportCallback
 from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 
@@ -90,6 +91,14 @@ def _data_root(sweep: Sweep) -> Path:
     return ensure_synthetic(sweep.workdir, SYNTHETIC_SIZES[ds.synthetic], fmt=ds.format)
 
 
+def _trial_stopped() -> bool:
+    """Whether Tune has stopped this trial. Its stop ends the trial's session (`get_session()` is None after it,
+    the session `TuneReportCallback` also reads) and only then terminates the trial's actor, so the trial's
+    `TorchTrainer` can fail in between, and that failure must not mark the run FAILED after the sweep's driver
+    has closed it KILLED."""
+    return get_session() is None
+
+
 def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: str, store: Store) -> None:
     """The Tune function trainable: build this trial's config, its MLflow child run (in the sweep's own store: a
     trial runs in a Ray worker, whose environment need not name the driver's tracking server) and its
@@ -102,7 +111,7 @@ def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: s
     job = TrainJob(cfg=cfg, workdir=sweep.workdir, data=Path(data), format=space.dataset.format,
                    run_name=f"{space.name}-{name}", experiment=sweep.experiment, cpus_per_worker=res.cpus_per_worker,
                    gpus_per_worker=res.gpus_per_worker, metric=space.metric, mode=space.mode,
-                   callbacks=(TuneReportCallback(),), storage=sweep.storage, store=store)
+                   callbacks=(TuneReportCallback(),), storage=sweep.storage, store=store, stopped=_trial_stopped)
     store, run_id = start_tracking(job, parent_run_id=parent_run_id)
     set_tags(store, run_id, {TRIAL_TAG: tune.get_context().get_trial_id()})
     log_params(store, run_id, {f"sampled.{k}": v for k, v in space.trial_overrides(sampled).items()})
@@ -118,9 +127,10 @@ def _scheduler(space: SearchSpace):
 
 
 def _close_stopped_runs(store: Store, experiment_id: str, parent: str, results: tune.ResultGrid) -> None:
-    """A trial the scheduler stopped is interrupted inside `fit`, which may leave its run RUNNING or mark it
-    FAILED. Tune's own trial states decide: a trial in state ERROR failed; any other ended without error (the
-    scheduler stopped it), so its run is KILLED. Runs are matched to trials by the `TRIAL_TAG` tag."""
+    """A trial the scheduler stopped is interrupted inside `fit`: its actor may end before `fit` marks the run
+    (left RUNNING), or `fit` marks it KILLED (`_trial_stopped`), possibly after this has run. Tune's own trial
+    states decide the runs still RUNNING or FAILED: a trial in state ERROR failed; any other ended without error
+    (the scheduler stopped it), so its run is KILLED. Runs are matched to trials by the `TRIAL_TAG` tag."""
     analysis = tune.ExperimentAnalysis(results.experiment_path, storage_filesystem=results.filesystem)
     errored = {trial.trial_id for trial in analysis.trials if trial.status == "ERROR"}
     for run in children(store, experiment_id, parent):

@@ -111,6 +111,22 @@ def test_a_killed_worker_is_replaced_and_every_epoch_is_reported_once(ray_head, 
     assert [row["epoch"] for row in outcome.history] == [0, 1]
 
 
+@pytest.mark.parametrize(("stopped", "status"), [(False, "FAILED"), (True, "KILLED")])
+def test_a_failed_run_ends_failed_unless_it_was_stopped_from_outside(ray_head, tiny_dataset, tmp_path, stopped,
+                                                                     status):
+    """The only worker dies in epoch 0 and no retry is allowed, so training fails. When whatever runs the job
+    (a Tune scheduler) has stopped it before, the failure is the stop's doing and the run is KILLED."""
+    from ray.train import TrainingFailedError
+
+    job = reference_job(tmp_path, tiny_dataset, f"fails-{status}", max_failures=0, stopped=lambda: stopped,
+                        fault={"epoch": 0, "rank": 0, "marker": str(tmp_path / "killed")})
+    store, run_id = start_tracking(job)
+    with pytest.raises(TrainingFailedError):
+        fit(job, store, run_id)
+    assert (tmp_path / "killed").exists()
+    assert store.client().get_run(run_id).info.status == status
+
+
 def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path, capfd):
     status = submit(ray_head.dashboard, REPO, ["python", "ray_jobs/train.py", "--smoke-test", "--workdir",
                                                str(tmp_path / "work")])
