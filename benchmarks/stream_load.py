@@ -24,13 +24,14 @@ then tracked; a random model loses the track and detects every frame again, whic
     python benchmarks/stream_load.py --cache-presets tiny --track    # tracking and re-detection under load
     python benchmarks/stream_load.py --smoke-test       # small frames, a few seconds of load
 
-Replica overhead, two references: the in-process cost (prefix + suffix + PnP, timed in this process after Serve
-starts, so under the same Ray background), and the replica's own passes of the same frames (`/healthz`
-`model_calls.pass_ms`: prefix and suffix timed around the network call on the model thread, plus the frames' PnP),
-which sets the stream's stages against the compute they wrap at the same moment. The first also holds how fast
-the same passes run in the replica's process and how fast this shared machine is at another minute (idle gaps
-between frames slow a pass: in process, 150 ms of sleep before each frame made the suffix about a quarter
-slower); the second is the hand-off, crop and bookkeeping alone (and, under load, the wait behind other passes).
+Replica overhead, two references. First the in-process cost (prefix + suffix + PnP), timed in this process after
+the streams, while the replica still runs (the same Ray background): back to back, and paced, each frame after the
+replica's median idle time between two frames, since idle gaps slow a pass (in process, 150 ms of sleep before
+each frame made the suffix about a quarter slower). It also holds how fast the same passes run in the replica's
+process and how fast this shared machine is at another minute. Second the replica's own passes of the same frames
+(`/healthz` `model_calls.pass_ms`: prefix and suffix timed around the network call on the model thread, plus the
+frames' PnP), which sets the stream's stages against the compute they wrap at the same moment: what remains is
+the hand-off, crop and bookkeeping (and, under load, the wait behind other passes).
 
 Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds 127.0.0.1 on a free port.
 """
@@ -49,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _timing import median_seconds
+from _timing import median_seconds, medians_in_turns
 
 from talon.client import StreamClient
 from talon.config import load_config
@@ -71,12 +72,13 @@ def _camera_json(camera) -> dict:
     return {"K": camera.K.tolist(), "dist": camera.dist.tolist(), "width": camera.width, "height": camera.height}
 
 
-def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: np.ndarray, repeats: int
-               ) -> dict[str, float]:
+def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: np.ndarray, repeats: int,
+               gap: float | None = None) -> dict[str, float]:
     """Median seconds of one steady-state frame, in process: the session with and without the cache (whole push,
     and its network stages `prefix` + `model` alone, the forward units the ideal counts), pushed in turns so that
     the machine's drift falls on both alike, and the cached frame's parts (one frame's prefix, the window's
-    suffix, PnP)."""
+    suffix, PnP). With `gap`, also `paced`: those three parts run as one frame after `gap` idle seconds each
+    time, as a stream's frames arrive."""
     sessions = {name: OnlineSession(estimator, camera, cache=name == "cached", track=False)
                 for name in ("cached", "uncached")}
     for session in sessions.values():
@@ -99,9 +101,14 @@ def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: 
     window = split.suffix(tokens)
     out["prefix"] = median_seconds(lambda: split.prefix(x), repeats, 1)
     out["suffix"] = median_seconds(lambda: split.suffix(tokens), repeats, 1)
-    out["pnp"] = median_seconds(lambda: recover_poses(window.coords[0, -1:], [seen[-1].crop], camera,
-                                                      estimator.keypoints.points, window.confidence[0, -1:]),
-                                repeats, 1)
+    def pnp() -> object:
+        return recover_poses(window.coords[0, -1:], [seen[-1].crop], camera, estimator.keypoints.points,
+                             window.confidence[0, -1:])
+
+    out["pnp"] = median_seconds(pnp, repeats, 1)
+    if gap is not None:
+        out["paced"] = medians_in_turns({"frame": lambda: (split.prefix(x), split.suffix(tokens), pnp())}, repeats,
+                                        1, pause=gap)["frame"]
     return out
 
 
@@ -180,8 +187,6 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     images = [decode_image(f, "frame", seq.camera) for f in frames]
     options = ServeOptions(model=str(folder), cpus_per_replica=args.cpus, stream_max_sessions=max(8, args.streams))
     serve.run(pose_app(options), name="stream", route_prefix="/")
-    cost = frame_cost(estimator, images, seq.camera, np.asarray(seq.frames[0].bbox), args.repeats)
-    reference = cost["prefix"] + cost["suffix"] + cost["pnp"]
     url = f"http://127.0.0.1:{port}"
     camera = _camera_json(seq.camera)
     boxes = [list(map(float, f.bbox)) for f in seq.frames]
@@ -191,9 +196,13 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
                               range(args.streams)))
     with urllib.request.urlopen(f"{url}/healthz", timeout=30) as reply:
         calls = json.load(reply)["model_calls"]
-    serve.delete("stream")
     latencies = np.array([x for p in parts for x in p["latencies"]]) * 1000
     server = [x for p in parts for x in p["server"]]
+    whole = statistics.median(sum(t.values()) for t in server)
+    gap = max(0.0, 1 / (args.streams * args.fps) - whole / 1000)  # the replica's idle time between two frames
+    cost = frame_cost(estimator, images, seq.camera, np.asarray(seq.frames[0].bbox), args.repeats, gap=gap)
+    serve.delete("stream")
+    reference, paced = cost["prefix"] + cost["suffix"] + cost["pnp"], cost["paced"]
     errors = [e for p in parts for e in p["errors"]]
     p50, p99 = np.percentile(latencies, [50, 99])
     print(f"load: {args.streams} streams x {args.fps:g} fps for {args.seconds:g} s, tiny preset (RANDOM weights), "
@@ -202,12 +211,15 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     print(f"  {len(latencies)} frames answered, {len(errors)} errors, {sum(p['late'][0] for p in parts)} sent late "
           f"(their slot had passed); per-frame latency p50 {p50:.1f} ms, p99 {p99:.1f} ms", flush=True)
     stages = {k: statistics.median(t.get(k, 0.0) for t in server) for k in ("decode", "crop", "prefix", "model", "pnp")}
-    whole = statistics.median(sum(t.values()) for t in server)
     inference = statistics.median(sum(v for k, v in t.items() if k != "decode") for t in server)
     print("  replica per frame, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()), flush=True)
     print(f"  replica per frame without decoding (crop + prefix + model + pnp) {inference:.1f} ms, with it "
-          f"{whole:.1f} ms; in-process one frame's prefix + suffix + PnP {1000 * reference:.1f} ms; ratios "
-          f"{inference / 1000 / reference:.2f} and {whole / 1000 / reference:.2f} (target <= 1.2)", flush=True)
+          f"{whole:.1f} ms", flush=True)
+    for label, ref in ((f"back to back {1000 * reference:.1f} ms", reference),
+                       (f"after {1000 * gap:.0f} ms idle each, as the replica's frames come, {1000 * paced:.1f} ms",
+                        paced)):
+        print(f"  in-process one frame's prefix + suffix + PnP {label}: ratios without decoding "
+              f"{inference / 1000 / ref:.2f}, with it {whole / 1000 / ref:.2f} (target <= 1.2)", flush=True)
     print(f"  model calls on the replica's shared network: {calls['served']} from the sessions in {calls['batches']} "
           f"batched passes ({calls['served'] / max(1, calls['batches']):.2f} per pass)", flush=True)
     passes = calls["pass_ms"]
