@@ -25,13 +25,15 @@ then tracked; a random model loses the track and detects every frame again, whic
     python benchmarks/stream_load.py --smoke-test       # small frames, a few seconds of load
 
 Replica overhead, two references. First the in-process cost (prefix + suffix + PnP), timed in this process after
-the streams, while the replica still runs (the same Ray background): back to back, and paced, each frame after the
-replica's median idle time between two frames, since idle gaps slow a pass (in process, 150 ms of sleep before
-each frame made the suffix about a quarter slower). It also holds how fast the same passes run in the replica's
-process and how fast this shared machine is at another minute. Second the replica's own passes of the same frames
-(`/healthz` `model_calls.pass_ms`: prefix and suffix timed around the network call on the model thread, plus the
-frames' PnP), which sets the stream's stages against the compute they wrap at the same moment: what remains is
-the hand-off, crop and bookkeeping (and, under load, the wait behind other passes).
+the streams, while the replica still runs (the same Ray background). With one stream, the replica idles between
+its frames for about `1 / fps` less its median time per frame, and idle gaps slow a pass here (waking the second
+core), so the whole frame is also timed after that gap, in turns with it back to back; with several streams,
+whose frames come in bursts and share passes, no such gap is defined and only the parts back to back are. It also
+holds how fast the same passes run in the replica's process and how fast this shared machine is at another
+minute. Second the replica's own passes of the same frames (`/healthz` `model_calls.pass_ms`: prefix and suffix
+timed around the network call on the model thread, plus the frames' PnP), which sets the stream's stages against
+the compute they wrap at the same moment: what remains is the hand-off, crop and bookkeeping (and, under load,
+the wait behind other passes).
 
 Joins the Ray of `RAY_ADDRESS` when set, else starts one in-process; Serve binds 127.0.0.1 on a free port.
 """
@@ -77,8 +79,8 @@ def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: 
     """Median seconds of one steady-state frame, in process: the session with and without the cache (whole push,
     and its network stages `prefix` + `model` alone, the forward units the ideal counts), pushed in turns so that
     the machine's drift falls on both alike, and the cached frame's parts (one frame's prefix, the window's
-    suffix, PnP). With `gap`, also `paced`: those three parts run as one frame after `gap` idle seconds each
-    time, as a stream's frames arrive."""
+    suffix, PnP). With `gap`, also those three parts as one frame, in turns: right after the previous frame
+    (`frame`) and after `gap` idle seconds (`paced`)."""
     sessions = {name: OnlineSession(estimator, camera, cache=name == "cached", track=False)
                 for name in ("cached", "uncached")}
     for session in sessions.values():
@@ -101,14 +103,18 @@ def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: 
     window = split.suffix(tokens)
     out["prefix"] = median_seconds(lambda: split.prefix(x), repeats, 1)
     out["suffix"] = median_seconds(lambda: split.suffix(tokens), repeats, 1)
+
     def pnp() -> object:
         return recover_poses(window.coords[0, -1:], [seen[-1].crop], camera, estimator.keypoints.points,
                              window.confidence[0, -1:])
 
+    def one_frame() -> object:
+        return split.prefix(x), split.suffix(tokens), pnp()
+
     out["pnp"] = median_seconds(pnp, repeats, 1)
     if gap is not None:
-        out["paced"] = medians_in_turns({"frame": lambda: (split.prefix(x), split.suffix(tokens), pnp())}, repeats,
-                                        1, pause=gap)["frame"]
+        out |= medians_in_turns({"frame": one_frame, "paced": one_frame}, repeats, 1,
+                                pause={"frame": 0.0, "paced": gap})
     return out
 
 
@@ -199,10 +205,10 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     latencies = np.array([x for p in parts for x in p["latencies"]]) * 1000
     server = [x for p in parts for x in p["server"]]
     whole = statistics.median(sum(t.values()) for t in server)
-    gap = max(0.0, 1 / (args.streams * args.fps) - whole / 1000)  # the replica's idle time between two frames
+    idle = 1 / args.fps - whole / 1000  # one stream: the replica's idle time between frames (module docstring)
+    gap = idle if args.streams == 1 and idle > 0 else None
     cost = frame_cost(estimator, images, seq.camera, np.asarray(seq.frames[0].bbox), args.repeats, gap=gap)
     serve.delete("stream")
-    reference, paced = cost["prefix"] + cost["suffix"] + cost["pnp"], cost["paced"]
     errors = [e for p in parts for e in p["errors"]]
     p50, p99 = np.percentile(latencies, [50, 99])
     print(f"load: {args.streams} streams x {args.fps:g} fps for {args.seconds:g} s, tiny preset (RANDOM weights), "
@@ -215,11 +221,14 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     print("  replica per frame, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()), flush=True)
     print(f"  replica per frame without decoding (crop + prefix + model + pnp) {inference:.1f} ms, with it "
           f"{whole:.1f} ms", flush=True)
-    for label, ref in ((f"back to back {1000 * reference:.1f} ms", reference),
-                       (f"after {1000 * gap:.0f} ms idle each, as the replica's frames come, {1000 * paced:.1f} ms",
-                        paced)):
-        print(f"  in-process one frame's prefix + suffix + PnP {label}: ratios without decoding "
-              f"{inference / 1000 / ref:.2f}, with it {whole / 1000 / ref:.2f} (target <= 1.2)", flush=True)
+    references = {"back to back": cost["prefix"] + cost["suffix"] + cost["pnp"]}
+    if "paced" in cost:
+        references = {"back to back": cost["frame"], f"after {1000 * gap:.1f} ms idle": cost["paced"]}
+    print("  the replica's per frame over the in-process one frame's prefix + suffix + PnP (target <= 1.2):",
+          flush=True)
+    for label, ref in references.items():
+        print(f"    {label} {1000 * ref:.1f} ms: without decoding {inference / 1000 / ref:.2f}, with it "
+              f"{whole / 1000 / ref:.2f}", flush=True)
     print(f"  model calls on the replica's shared network: {calls['served']} from the sessions in {calls['batches']} "
           f"batched passes ({calls['served'] / max(1, calls['batches']):.2f} per pass)", flush=True)
     passes = calls["pass_ms"]

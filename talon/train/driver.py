@@ -56,8 +56,8 @@ class TrainJob:
     """One training run. `cpus_per_worker` below 1 leaves CPU for Ray Data on small machines;
     `gpus_per_worker` applies when `cfg.train.use_gpu`. `storage`: Ray storage (a local folder or an object-store
     URI; default `<workdir>/ray_results`). `tracking_wait_s`: how long the end of the run waits for an
-    unreachable tracking server. `stopped`: true once whatever runs this job has stopped it (a Tune scheduler
-    stopping its trial), so an error that follows is the stop's doing and the run ends KILLED, not FAILED."""
+    unreachable tracking server. `stopped`: true once whatever runs this job has stopped it (Tune stopping
+    its trial); an error that follows is the stop's doing, and the run's status is left to the stopper."""
 
     cfg: TalonConfig
     workdir: Path
@@ -220,7 +220,9 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     try:
         result = interruptibly(trainer.fit)  # Train V2 raises TrainingFailedError when the run fails
     except BaseException as stop:
-        status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) or job.stopped() else "FAILED"
+        if job.stopped():
+            raise
+        status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) else "FAILED"
         try:
             end_run(store, run_id, status)
         except UNREACHABLE as err:

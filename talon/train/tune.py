@@ -92,10 +92,10 @@ def _data_root(sweep: Sweep) -> Path:
 
 
 def _trial_stopped() -> bool:
-    """Whether Tune has stopped this trial. Its stop ends the trial's session (`get_session()` is None after it,
-    the session `TuneReportCallback` also reads) and only then terminates the trial's actor, so the trial's
-    `TorchTrainer` can fail in between, and that failure must not mark the run FAILED after the sweep's driver
-    has closed it KILLED."""
+    """Whether Tune has stopped this trial: its stop ends the trial's session (`get_session()` is None after it)
+    and only then lets the trial's actor end, so the trial's `TorchTrainer` can fail in between. `fit` then leaves
+    the run's status to `_close_stopped_runs`, the one writer after a stop. (With `reuse_actors`, which sweeps
+    leave off, Tune would reset the session instead of ending it.)"""
     return get_session() is None
 
 
@@ -127,10 +127,11 @@ def _scheduler(space: SearchSpace):
 
 
 def _close_stopped_runs(store: Store, experiment_id: str, parent: str, results: tune.ResultGrid) -> None:
-    """A trial the scheduler stopped is interrupted inside `fit`: its actor may end before `fit` marks the run
-    (left RUNNING), or `fit` marks it KILLED (`_trial_stopped`), possibly after this has run. Tune's own trial
-    states decide the runs still RUNNING or FAILED: a trial in state ERROR failed; any other ended without error
-    (the scheduler stopped it), so its run is KILLED. Runs are matched to trials by the `TRIAL_TAG` tag."""
+    """Close the runs of the trials Tune stopped. A stopped trial is interrupted inside `fit`: its actor may end
+    before `fit` returns (the run is left RUNNING), and `fit` writes nothing once the trial is stopped
+    (`_trial_stopped`); a run is FAILED only when its trainer failed just before the stop reached the trial. Tune's
+    own trial states decide: a trial in state ERROR failed, any other was stopped without error (by the scheduler
+    or the experiment's end), so its run is KILLED. Runs are matched to trials by the `TRIAL_TAG` tag."""
     analysis = tune.ExperimentAnalysis(results.experiment_path, storage_filesystem=results.filesystem)
     errored = {trial.trial_id for trial in analysis.trials if trial.status == "ERROR"}
     for run in children(store, experiment_id, parent):

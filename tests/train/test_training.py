@@ -111,11 +111,11 @@ def test_a_killed_worker_is_replaced_and_every_epoch_is_reported_once(ray_head, 
     assert [row["epoch"] for row in outcome.history] == [0, 1]
 
 
-@pytest.mark.parametrize(("stopped", "status"), [(False, "FAILED"), (True, "KILLED")])
+@pytest.mark.parametrize(("stopped", "status"), [(False, "FAILED"), (True, "RUNNING")])
 def test_a_failed_run_ends_failed_unless_it_was_stopped_from_outside(ray_head, tiny_dataset, tmp_path, stopped,
                                                                      status):
     """The only worker dies in epoch 0 and no retry is allowed, so training fails. When whatever runs the job
-    (a Tune scheduler) has stopped it before, the failure is the stop's doing and the run is KILLED."""
+    (Tune) has stopped it before, the failure is the stop's doing and the run's status is the stopper's to write."""
     from ray.train import TrainingFailedError
 
     job = reference_job(tmp_path, tiny_dataset, f"fails-{status}", max_failures=0, stopped=lambda: stopped,
