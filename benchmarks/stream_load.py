@@ -221,9 +221,8 @@ def load(root: Path, work: Path, args: argparse.Namespace, port: int) -> None:
     print("  replica per frame, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()), flush=True)
     print(f"  replica per frame without decoding (crop + prefix + model + pnp) {inference:.1f} ms, with it "
           f"{whole:.1f} ms", flush=True)
-    references = {"back to back": cost["prefix"] + cost["suffix"] + cost["pnp"]}
-    if "paced" in cost:
-        references = {"back to back": cost["frame"], f"after {1000 * gap:.1f} ms idle": cost["paced"]}
+    references = ({"back to back": cost["frame"], f"after {1000 * gap:.1f} ms idle": cost["paced"]} if gap is not None
+                  else {"back to back": cost["prefix"] + cost["suffix"] + cost["pnp"]})
     print("  the replica's per frame over the in-process one frame's prefix + suffix + PnP (target <= 1.2):",
           flush=True)
     for label, ref in references.items():
