@@ -61,6 +61,14 @@ class PoseEstimate:
 
 
 Predict = Callable[[np.ndarray], Awaitable[ModelOutput]]
+Tokens = torch.Tensor | Sequence[torch.Tensor]  # a window's tokens `(N, T, L, D)`, or its T frames' `(N, 1, L, D)`
+
+
+def join_tokens(tokens: Tokens) -> torch.Tensor:
+    """A window's tokens `(N, T, L, D)`: as given, or its frames' joined in order along T. A stream's session
+    hands over its cached frames unjoined, so that the network's own thread does the join
+    (`talon.serve.shared_network`: every torch operation of a replica on one thread)."""
+    return tokens if isinstance(tokens, torch.Tensor) else torch.cat(list(tokens), dim=1)
 
 
 class Network(Protocol):
@@ -83,9 +91,9 @@ class SplitNetwork(Network, Protocol):
     def prefix(self, x: np.ndarray) -> torch.Tensor:
         """`x (N, T, 3, S, S)` float32 in [0, 1] -> tokens `(N, T, L, D)` entering the first adapted block."""
 
-    def suffix(self, tokens: torch.Tensor) -> ModelOutput:
-        """Tokens `(N, T, L, D)` -> normalised keypoints `(N, 1, K, 2)` and confidences `(N, 1, K)` of each
-        window's last position, the only one decoded (`TalonModel.suffix(tail=1)`)."""
+    def suffix(self, tokens: Tokens) -> ModelOutput:
+        """Tokens `(N, T, L, D)` (or their T frames, `join_tokens`) -> normalised keypoints `(N, 1, K, 2)` and
+        confidences `(N, 1, K)` of each window's last position, the only one decoded (`TalonModel.suffix(tail=1)`)."""
 
 
 class TorchNetwork:
@@ -119,9 +127,9 @@ class TorchNetwork:
             return cast(TalonModel, self.model).prefix(self._input(x))
 
     @torch.no_grad()
-    def suffix(self, tokens: torch.Tensor) -> ModelOutput:
+    def suffix(self, tokens: Tokens) -> ModelOutput:
         with autocast(self.precision, self.device):
-            return self._output(cast(TalonModel, self.model).suffix(tokens, tail=1))
+            return self._output(cast(TalonModel, self.model).suffix(join_tokens(tokens), tail=1))
 
 
 def add_time(timings: dict[str, float], key: str, since: float) -> float:

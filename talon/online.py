@@ -32,7 +32,7 @@ import torch
 
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, extrapolate_boxes, full_frame_crop, reprojected_box
-from talon.inference import ModelOutput, PoseEstimator, SplitNetwork, add_time
+from talon.inference import ModelOutput, PoseEstimator, SplitNetwork, Tokens, add_time
 from talon.model.pose import FramePose, recover_poses
 
 MIN_CONFIDENCE = 0.05  # mean keypoint confidence (heatmap mass near the keypoint) below which a track is lost
@@ -136,8 +136,8 @@ class OnlineSession:
         if split is None:
             out = self.estimator.predict(np.stack([s.pixels for s in seen])[None])  # (1, T, S, S, 3) in
         else:
-            if self.cache:
-                tokens = torch.cat([s.tokens for s in seen], dim=1)  # (1, T, L, D)
+            if self.cache:  # T frames' (1, 1, L, D), joined by the network (`talon.inference.join_tokens`)
+                tokens: Tokens = [cast(torch.Tensor, s.tokens) for s in seen]
             else:
                 tokens = split.prefix(self.estimator.model_input(np.stack([s.pixels for s in seen])[None]))
             out = split.suffix(tokens)  # (1, 1, K, 2): the window's last position only

@@ -119,10 +119,12 @@ class PoseService:
         self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir,
                                     self.options.backend)
         overrides = {"model.backbone.weights": self.options.backbone_weights} if self.options.backbone_weights else {}
-        loaded = PoseEstimator.load(self.source.folder, self.options.backend, overrides, self.options.threads,
-                                    replica_device(self.options))
-        self.network = SharedNetwork(loaded.network)  # one model thread for /v1/pose and every stream
-        self.estimator = PoseEstimator(self.network, loaded.cfg, loaded.keypoints)
+        device = replica_device(self.options)
+        # One model thread for /v1/pose and every stream, which loads the model too: all of the replica's torch work
+        # on one thread (`talon.serve.shared_network`).
+        self.network = SharedNetwork(lambda: PoseEstimator.load(self.source.folder, self.options.backend, overrides,
+                                                                self.options.threads, device))
+        self.estimator = self.network.estimator
         windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
         if windows > self.options.max_batch_clips:
             raise InputError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "

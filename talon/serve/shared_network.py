@@ -13,6 +13,14 @@ statistics), so a caller gets what its own call would give, to float rounding.
 Written here rather than with `@serve.batch`: that batches coroutines on the replica's event loop, while a
 session's `OnlineSession.push` is synchronous code running in a thread (the same code evaluates online in
 process), which this queue serves without making it async.
+
+Every torch operation of the replica runs on the model thread: the model is loaded there, and a session hands
+over its window's per-frame tokens for the model thread to join (`talon.inference.join_tokens`). torch's
+OpenMP gives each thread that runs a parallel operation a team of worker threads of its own, kept for that
+thread's life. With more of them than cores, libgomp stops spinning between parallel regions, so every region
+after an idle moment waits for its workers to wake: measured on 2 cores (tiny preset, frames 100 ms apart), a
+stream's prefix + suffix took 25-26 ms on a thread while another live thread had run one parallel matmul, and
+16-19 ms otherwise; back to back, both took 15-17 ms.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from talon.inference import ModelOutput, Network
+from talon.inference import ModelOutput, PoseEstimator, Tokens, join_tokens
 
 MAX_BATCH = 16  # calls of one kind and shape run together at most (bounds one call's memory and latency)
 PASS_HISTORY = 1000  # recent passes of each kind whose seconds `pass_ms` summarises
@@ -39,7 +47,7 @@ PASS_HISTORY = 1000  # recent passes of each kind whose seconds `pass_ms` summar
 @dataclass(frozen=True)
 class _Call:
     kind: str  # "prefix", "suffix" or "network"
-    x: Any  # np.ndarray (prefix, network) or torch.Tensor (suffix), batch axis first
+    x: Any  # np.ndarray (prefix, network) or `talon.inference.Tokens` (suffix), batch axis first
     result: Future
 
 
@@ -58,17 +66,24 @@ def _split(out: torch.Tensor | ModelOutput, sizes: list[int]) -> list[Any]:
 
 class SharedNetwork:
     """A `talon.inference.SplitNetwork` (or a plain `Network`: `splits` says which) whose calls, from any thread,
-    run on one model thread, batched with the calls of the same kind and shape that are waiting."""
+    run on one model thread, batched with the calls of the same kind and shape that are waiting. `load()` runs
+    first, on the model thread; what it raises, the constructor raises. `estimator` is the loaded estimator with
+    its calls on the model thread."""
 
-    def __init__(self, network: Network, max_batch: int = MAX_BATCH) -> None:
-        self.network, self.max_batch = network, max_batch
-        self.backend, self.precision, self.splits = network.backend, network.precision, network.splits
+    def __init__(self, load: Callable[[], PoseEstimator], max_batch: int = MAX_BATCH) -> None:
+        self.max_batch = max_batch
         self.calls: queue.Queue[_Call] = queue.Queue()
         self.batches = 0  # model calls run, and the caller calls they served (the batching ratio)
         self.served = 0
         self.pass_seconds: dict[str, deque[float]] = {}  # kind -> seconds of its recent passes on the model thread
-        self._thread = threading.Thread(target=self._serve, name="talon-shared-network", daemon=True)
+        loaded: Future[PoseEstimator] = Future()
+        self._thread = threading.Thread(target=self._serve, args=(load, loaded), name="talon-shared-network",
+                                        daemon=True)
         self._thread.start()
+        bare = loaded.result()
+        self.network = bare.network
+        self.backend, self.precision, self.splits = self.network.backend, self.network.precision, self.network.splits
+        self.estimator = PoseEstimator(self, bare.cfg, bare.keypoints)
 
     def __call__(self, x: np.ndarray) -> ModelOutput:
         return self._submit("network", x)
@@ -76,7 +91,7 @@ class SharedNetwork:
     def prefix(self, x: np.ndarray) -> torch.Tensor:
         return self._submit("prefix", x)
 
-    def suffix(self, tokens: torch.Tensor) -> ModelOutput:
+    def suffix(self, tokens: Tokens) -> ModelOutput:
         return self._submit("suffix", tokens)
 
     def _submit(self, kind: str, x: Any) -> Any:
@@ -84,8 +99,14 @@ class SharedNetwork:
         self.calls.put(call)
         return call.result.result()
 
-    def _serve(self) -> None:
-        """The model thread: block for one call, take every call waiting behind it, run them in groups."""
+    def _serve(self, load: Callable[[], PoseEstimator], loaded: Future[PoseEstimator]) -> None:
+        """The model thread: load, then block for one call, take every call waiting behind it, run them in groups
+        (a suffix call's frames joined here first)."""
+        try:
+            loaded.set_result(load())
+        except BaseException as err:  # noqa: BLE001 - the constructor raises it
+            loaded.set_exception(err)
+            return
         while True:
             waiting = [self.calls.get()]
             while True:
@@ -93,30 +114,37 @@ class SharedNetwork:
                     waiting.append(self.calls.get_nowait())
                 except queue.Empty:
                     break
-            groups: dict[tuple, list[_Call]] = {}
+            groups: dict[tuple, list[tuple[_Call, Any]]] = {}
             for call in waiting:
-                groups.setdefault((call.kind, tuple(call.x.shape[1:])), []).append(call)
+                try:
+                    x = join_tokens(call.x) if call.kind == "suffix" else call.x
+                    key = (call.kind, tuple(x.shape[1:]))
+                except Exception as err:  # noqa: BLE001 - not an input of the network: its caller's error
+                    call.result.set_exception(err)
+                    continue
+                groups.setdefault(key, []).append((call, x))
             for (kind, _), calls in groups.items():
                 for start in range(0, len(calls), self.max_batch):
                     self._run(kind, calls[start:start + self.max_batch])
 
-    def _run(self, kind: str, calls: list[_Call]) -> None:
-        """One batched pass; whatever it raises goes to its callers, and the model thread serves on."""
+    def _run(self, kind: str, calls: list[tuple[_Call, Any]]) -> None:
+        """One batched pass over `(call, its input)` pairs; whatever it raises goes to its callers, and the model
+        thread serves on."""
         try:  # prefix and suffix come only from callers that saw `splits`; another backend raises AttributeError
             fn: Callable[[Any], Any] = self.network if kind == "network" else getattr(self.network, kind)
-            x = _concat([c.x for c in calls])
+            x = _concat([x for _, x in calls])
             start = time.perf_counter()
             out = fn(x)
             seconds = time.perf_counter() - start
-            parts = _split(out, [len(c.x) for c in calls])
+            parts = _split(out, [len(x) for _, x in calls])
         except Exception as err:  # noqa: BLE001 - the error belongs to the callers, not to the model thread
-            for call in calls:
+            for call, _ in calls:
                 call.result.set_exception(err)
             return
         self.batches += 1
         self.served += len(calls)
         self.pass_seconds.setdefault(kind, deque(maxlen=PASS_HISTORY)).append(seconds)
-        for call, part in zip(calls, parts, strict=True):
+        for (call, _), part in zip(calls, parts, strict=True):
             call.result.set_result(part)
 
     def pass_ms(self) -> dict[str, float]:

@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from talon.data.formats import read_dataset
 from talon.data.formats.base import read_image_rgb
@@ -49,7 +50,7 @@ def _clips(n: int, estimator: PoseEstimator, seed: int) -> list[np.ndarray]:
 
 def test_waiting_calls_run_as_one_batch_and_each_caller_gets_its_own_rows(estimator):
     gated = GatedNetwork(estimator.network)
-    shared = SharedNetwork(gated)
+    shared = SharedNetwork(lambda: PoseEstimator(gated, estimator.cfg, estimator.keypoints))
     first, *rest = _clips(7, estimator, seed=0)
     with ThreadPoolExecutor(7) as pool:
         head = pool.submit(shared.prefix, first)
@@ -74,11 +75,63 @@ def test_waiting_calls_run_as_one_batch_and_each_caller_gets_its_own_rows(estima
 
 
 def test_a_failing_call_raises_in_its_caller_and_the_thread_serves_on(estimator):
-    shared = SharedNetwork(estimator.network)
+    shared = SharedNetwork(lambda: estimator)
     with pytest.raises(ValueError, match=r"clip: expected \(B, T, 3, H, W\)"):
         shared.prefix(np.zeros((1, 2, 3, 5), np.float32))  # not a clip: the model's own error, in the caller
+    tokens = shared.prefix(_clips(1, estimator, seed=3)[0][:, :1])  # (1, 1, L, D)
+    with pytest.raises(RuntimeError, match="Sizes of tensors must match"):
+        shared.suffix([tokens, tokens[:, :, :-1]])  # frames that cannot be joined: the caller's error too
     x = _clips(1, estimator, seed=1)[0]
     np.testing.assert_allclose(shared(x).coords, estimator.network(x).coords, atol=1e-5)
+
+
+class RecordOps(TorchDispatchMode):
+    """Every torch operation dispatched on the thread that entered it (torch's dispatch modes are per thread)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
+def test_the_model_loads_on_the_model_thread_and_a_failed_load_raises_in_the_constructor(sharp_checkpoint):
+    loaded_on: list[str] = []
+
+    def load() -> PoseEstimator:
+        loaded_on.append(threading.current_thread().name)
+        return PoseEstimator.from_checkpoint(sharp_checkpoint)
+
+    with RecordOps() as here:
+        shared = SharedNetwork(load)
+    assert loaded_on == ["talon-shared-network"]
+    assert here.ops == []  # loading the checkpoint ran its torch operations on the model thread, none here
+    assert shared.estimator.network is shared and shared.splits
+
+    def broken() -> PoseEstimator:
+        raise FileNotFoundError("no checkpoint here")
+
+    with pytest.raises(FileNotFoundError, match="no checkpoint here"):
+        SharedNetwork(broken)
+
+
+def test_a_session_pushing_through_the_shared_network_runs_no_torch_operation_of_its_own(estimator, tiny_dataset):
+    """All of a stream's tensor work runs on the model thread (the cached frames' tokens are joined there): a
+    second thread with parallel torch work of its own slows the model thread's passes (shared_network's
+    docstring)."""
+    seq = read_dataset(tiny_dataset, "spades", "train").sequences[0]
+    images = [read_image_rgb(f.image, seq.camera) for f in seq.frames[:6]]
+    boxes = [np.array(f.bbox) for f in seq.frames[:6]]
+    shared = SharedNetwork(lambda: estimator)
+    session, alone = OnlineSession(shared.estimator, seq.camera), OnlineSession(estimator, seq.camera)
+    for image, box in zip(images, boxes, strict=True):  # past T frames: the cached window is full
+        with RecordOps() as here:
+            got = session.push(image, box).pose.keypoints_px
+        assert here.ops == []
+        np.testing.assert_allclose(got, alone.push(image, box).pose.keypoints_px, atol=1e-3)
+    assert shared.served == 2 * len(images)  # a prefix and a suffix per frame, all on the model thread
 
 
 class WholeOnly:
@@ -94,7 +147,7 @@ class WholeOnly:
 
 
 def test_a_backend_that_does_not_split_serves_whole_calls_and_refuses_parts(estimator):
-    shared = SharedNetwork(WholeOnly(estimator.network))
+    shared = SharedNetwork(lambda: PoseEstimator(WholeOnly(estimator.network), estimator.cfg, estimator.keypoints))
     x = _clips(1, estimator, seed=2)[0]
     with pytest.raises(AttributeError, match="prefix"):
         shared.prefix(x)
@@ -106,7 +159,7 @@ def test_concurrent_sessions_on_the_shared_network_answer_as_alone(estimator, ti
     seq = read_dataset(tiny_dataset, "spades", "train").sequences[0]
     images = [read_image_rgb(f.image, seq.camera) for f in seq.frames[:6]]
     boxes = [np.array(f.bbox) for f in seq.frames[:6]]
-    shared = PoseEstimator(SharedNetwork(estimator.network), estimator.cfg, estimator.keypoints)
+    shared = SharedNetwork(lambda: estimator).estimator
 
     def run(on: PoseEstimator) -> np.ndarray:
         session = OnlineSession(on, seq.camera)
