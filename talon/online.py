@@ -127,8 +127,8 @@ class OnlineSession:
         pixels = crop.warp(image)  # (S, S, 3)
         split = self.split
         if split is not None and self.cache:
-            tokens = split.prefix(self.estimator.model_input(pixels[None, None]))  # (1, 1, L, D)
-            self.window.append(_Seen(crop=crop, tokens=tokens, pixels=None))
+            frame_tokens = split.prefix(self.estimator.model_input(pixels[None, None]))  # (1, 1, L, D)
+            self.window.append(_Seen(crop=crop, tokens=frame_tokens, pixels=None))
             start = add_time(timings, "prefix", start)
         else:
             self.window.append(_Seen(crop=crop, tokens=None, pixels=pixels))

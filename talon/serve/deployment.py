@@ -108,6 +108,14 @@ def replica_device(options: ServeOptions) -> torch.device:
     return torch.device("cuda", 0)
 
 
+def replica_network(options: ServeOptions, folder: Path) -> SharedNetwork:
+    """The model in `folder` as `options` say, loaded on the replica's one model thread, which then runs every
+    torch operation of the replica (`talon.serve.shared_network`)."""
+    overrides = {"model.backbone.weights": options.backbone_weights} if options.backbone_weights else {}
+    device = replica_device(options)
+    return SharedNetwork(lambda: PoseEstimator.load(folder, options.backend, overrides, options.threads, device))
+
+
 @serve.deployment
 @serve.ingress(app)
 class PoseService:
@@ -118,12 +126,7 @@ class PoseService:
         torch.set_num_threads(self.options.threads)
         self.source = resolve_model(self.options.model, self.options.tracking_uri, self.options.cache_dir,
                                     self.options.backend)
-        overrides = {"model.backbone.weights": self.options.backbone_weights} if self.options.backbone_weights else {}
-        device = replica_device(self.options)
-        # One model thread for /v1/pose and every stream, which loads the model too: all of the replica's torch work
-        # on one thread (`talon.serve.shared_network`).
-        self.network = SharedNetwork(lambda: PoseEstimator.load(self.source.folder, self.options.backend, overrides,
-                                                                self.options.threads, device))
+        self.network = replica_network(self.options, self.source.folder)  # for /v1/pose and every stream
         self.estimator = self.network.estimator
         windows = math.ceil(self.options.max_frames / self.estimator.clip_len)
         if windows > self.options.max_batch_clips:

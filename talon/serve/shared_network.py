@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from talon.inference import ModelOutput, PoseEstimator, Tokens, join_tokens
+from talon.inference import ModelOutput, Network, PoseEstimator, Tokens, join_tokens
 
 MAX_BATCH = 16  # calls of one kind and shape run together at most (bounds one call's memory and latency)
 PASS_HISTORY = 1000  # recent passes of each kind whose seconds `pass_ms` summarises
@@ -76,12 +76,15 @@ class SharedNetwork:
         self.batches = 0  # model calls run, and the caller calls they served (the batching ratio)
         self.served = 0
         self.pass_seconds: dict[str, deque[float]] = {}  # kind -> seconds of its recent passes on the model thread
-        loaded: Future[PoseEstimator] = Future()
-        self._thread = threading.Thread(target=self._serve, args=(load, loaded), name="talon-shared-network",
+        ready: Future[None] = Future()
+        self._thread = threading.Thread(target=self._serve, args=(load, ready), name="talon-shared-network",
                                         daemon=True)
         self._thread.start()
-        bare = loaded.result()
-        self.network = bare.network
+        ready.result()
+
+    def _load(self, load: Callable[[], PoseEstimator]) -> None:
+        bare = load()
+        self.network: Network = bare.network
         self.backend, self.precision, self.splits = self.network.backend, self.network.precision, self.network.splits
         self.estimator = PoseEstimator(self, bare.cfg, bare.keypoints)
 
@@ -99,14 +102,16 @@ class SharedNetwork:
         self.calls.put(call)
         return call.result.result()
 
-    def _serve(self, load: Callable[[], PoseEstimator], loaded: Future[PoseEstimator]) -> None:
-        """The model thread: load, then block for one call, take every call waiting behind it, run them in groups
-        (a suffix call's frames joined here first)."""
+    def _serve(self, load: Callable[[], PoseEstimator], ready: Future[None]) -> None:
+        """The model thread: load (a failed load ends the thread, and the constructor raises its error), then block
+        for one call, take every call waiting behind it, run them in groups (a suffix call's frames joined here
+        first)."""
         try:
-            loaded.set_result(load())
+            self._load(load)
         except BaseException as err:  # noqa: BLE001 - the constructor raises it
-            loaded.set_exception(err)
+            ready.set_exception(err)
             return
+        ready.set_result(None)
         while True:
             waiting = [self.calls.get()]
             while True:
@@ -132,9 +137,9 @@ class SharedNetwork:
         thread serves on."""
         try:  # prefix and suffix come only from callers that saw `splits`; another backend raises AttributeError
             fn: Callable[[Any], Any] = self.network if kind == "network" else getattr(self.network, kind)
-            x = _concat([x for _, x in calls])
+            batch = _concat([x for _, x in calls])
             start = time.perf_counter()
-            out = fn(x)
+            out = fn(batch)
             seconds = time.perf_counter() - start
             parts = _split(out, [len(x) for _, x in calls])
         except Exception as err:  # noqa: BLE001 - the error belongs to the callers, not to the model thread
@@ -149,6 +154,7 @@ class SharedNetwork:
 
     def pass_ms(self) -> dict[str, float]:
         """Median milliseconds of the recent passes of each kind, the network's own time without the queue: what a
-        caller's stage took beyond it is the hand-off to and from the model thread, or waiting behind other passes."""
+        caller's stage took beyond it is the hand-off to and from the model thread (with the join of a suffix
+        call's frames, microseconds), or waiting behind other passes."""
         recent = list(self.pass_seconds.items())  # one copy: the model thread may add a kind meanwhile
         return {kind: 1000.0 * statistics.median(list(times)) for kind, times in recent if times}

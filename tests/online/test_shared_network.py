@@ -16,6 +16,8 @@ from talon.data.formats import read_dataset
 from talon.data.formats.base import read_image_rgb
 from talon.inference import PoseEstimator, TorchNetwork
 from talon.online import OnlineSession
+from talon.serve.deployment import replica_network
+from talon.serve.options import ServeOptions
 from talon.serve.shared_network import SharedNetwork
 
 HOLD_S = 0.2  # how long the gated first pass is held after the others queue behind it
@@ -78,11 +80,31 @@ def test_a_failing_call_raises_in_its_caller_and_the_thread_serves_on(estimator)
     shared = SharedNetwork(lambda: estimator)
     with pytest.raises(ValueError, match=r"clip: expected \(B, T, 3, H, W\)"):
         shared.prefix(np.zeros((1, 2, 3, 5), np.float32))  # not a clip: the model's own error, in the caller
-    tokens = shared.prefix(_clips(1, estimator, seed=3)[0][:, :1])  # (1, 1, L, D)
-    with pytest.raises(RuntimeError, match="Sizes of tensors must match"):
-        shared.suffix([tokens, tokens[:, :, :-1]])  # frames that cannot be joined: the caller's error too
     x = _clips(1, estimator, seed=1)[0]
     np.testing.assert_allclose(shared(x).coords, estimator.network(x).coords, atol=1e-5)
+
+
+def test_a_bad_call_fails_alone_among_the_calls_waiting_with_it(estimator):
+    gated = GatedNetwork(estimator.network)
+    shared = SharedNetwork(lambda: PoseEstimator(gated, estimator.cfg, estimator.keypoints))
+    x = _clips(1, estimator, seed=3)[0]
+    frame = estimator.network.prefix(x[:, :1])  # (1, 1, L, D)
+    window = [frame] * estimator.clip_len
+    with ThreadPoolExecutor(3) as pool:
+        head = pool.submit(shared.prefix, x)
+        assert gated.started.wait(30)
+        good = pool.submit(shared.suffix, window)
+        bad = pool.submit(shared.suffix, [frame, frame[:, :, :-1]])  # frames that cannot be joined
+        while shared.calls.qsize() < 2:  # both wait behind the gated call, to be taken together
+            time.sleep(0.01)
+        gated.release.set()
+        head.result(30)
+        with pytest.raises(RuntimeError, match="Sizes of tensors must match"):
+            bad.result(30)
+        out = good.result(30)
+    want = estimator.network.suffix(torch.cat(window, dim=1))
+    np.testing.assert_allclose(out.coords, want.coords, atol=1e-5)
+    assert shared.served == 2 and shared._thread.is_alive()  # the gated prefix and the good suffix
 
 
 class RecordOps(TorchDispatchMode):
@@ -115,6 +137,13 @@ def test_the_model_loads_on_the_model_thread_and_a_failed_load_raises_in_the_con
 
     with pytest.raises(FileNotFoundError, match="no checkpoint here"):
         SharedNetwork(broken)
+
+
+def test_a_replica_loads_its_model_on_its_model_thread(sharp_checkpoint):
+    with RecordOps() as here:
+        shared = replica_network(ServeOptions(model=str(sharp_checkpoint)), sharp_checkpoint)
+    assert here.ops == []
+    assert shared.estimator.network is shared and shared.backend == "torch"
 
 
 def test_a_session_pushing_through_the_shared_network_runs_no_torch_operation_of_its_own(estimator, tiny_dataset):
