@@ -58,7 +58,7 @@ from talon.client import StreamClient
 from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
-from talon.inference import PoseEstimator
+from talon.inference import PoseEstimator, join_tokens
 from talon.model.pose import recover_poses
 from talon.model_source import random_init_checkpoint
 from talon.online import OnlineSession
@@ -99,7 +99,7 @@ def frame_cost(estimator: PoseEstimator, images: list[np.ndarray], camera, box: 
     x = estimator.model_input(seen[-1].crop.warp(images[0])[None, None])
     split = session.split
     assert split is not None
-    tokens = torch.cat([s.tokens for s in seen], dim=1)  # (1, T, L, D)
+    tokens = join_tokens([s.tokens for s in seen])  # (1, T, L, D), joined once: the timed suffix gets it whole
     window = split.suffix(tokens)
     out["prefix"] = median_seconds(lambda: split.prefix(x), repeats, 1)
     out["suffix"] = median_seconds(lambda: split.suffix(tokens), repeats, 1)
