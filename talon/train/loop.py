@@ -11,6 +11,7 @@ after a worker failure is never logged twice.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -37,11 +38,12 @@ from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
 from talon.precision import autocast, describe, resolve_precision
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
-from talon.train.optim import build_optimizer, build_scheduler
+from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
 
 RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 PROGRESS_LINES = 10  # progress lines per training epoch (rank 0), besides the epoch's own line, ...
 PROGRESS_EPOCH_S = 120.0  # ... in epochs expected to take longer than this
+NONFINITE_LIMIT = 25  # skipped steps in a row that stop the run (`talon.train.optim.NonFiniteSteps`)
 REPORTED = ("val/E_t_norm", "val/E_R_deg", "val/E_P", "val/E_P_speedplus", "val/ADD_0.1d", "val/failures")
 
 
@@ -125,6 +127,7 @@ class Worker:
                                          len(self._train_clips(0)) // self.cfg.train.batch_size)
         torch.manual_seed(self.cfg.train.seed + 1000 * (self.rank + 1))  # per-rank dropout streams
         self.state = TrainState()
+        self.nonfinite = NonFiniteSteps(NONFINITE_LIMIT)
         checkpoint = ray.train.get_checkpoint()
         if checkpoint is not None:
             with checkpoint.as_directory() as folder:
@@ -166,7 +169,7 @@ class Worker:
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.ddp.train()
         sums: dict[str, float] = {}
-        waited, started = 0.0, time.perf_counter()
+        waited, started, applied_steps = 0.0, time.perf_counter(), 0
         steps = len(clips) // self.cfg.train.batch_size
         for step in range(1, steps + 1):
             before = time.perf_counter()
@@ -180,24 +183,28 @@ class Worker:
                                _dense(batch, self.device))
             self.optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
-            if self.cfg.optim.grad_clip:
-                torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.optim.grad_clip)
-            self.optimizer.step()
+            applied = apply_gradients(self.model, self.optimizer, self.cfg.optim.grad_clip)
+            self.nonfinite.record(applied, f"epoch {epoch}, step {step}", self.precision)
             if self.cfg.optim.lr_step == "step":
                 self.scheduler.step()
-            self.state.step += 1
-            for k, v in terms.as_dict().items():
-                sums[k] = sums.get(k, 0.0) + v
+            if applied:
+                self.state.step += 1
+                applied_steps += 1
+                for k, v in terms.as_dict().items():
+                    sums[k] = sums.get(k, 0.0) + v
             seconds = time.perf_counter() - started
             if (self.rank == 0 and step % max(1, steps // PROGRESS_LINES) == 0 and step < steps
                     and seconds * steps / step > PROGRESS_EPOCH_S):
-                say(f"epoch {epoch}: step {step}/{steps}, train/loss={sums['loss'] / step:.4g}, "
-                    f"{seconds / step:.3f} s/step, {seconds * (steps - step) / step / 60:.1f} min left in the epoch")
+                loss = sums.get("loss", math.nan) / max(1, applied_steps)
+                say(f"epoch {epoch}: step {step}/{steps}, train/loss={loss:.4g}, {step - applied_steps} non-finite "
+                    f"steps skipped, {seconds / step:.3f} s/step, {seconds * (steps - step) / step / 60:.1f} min left "
+                    "in the epoch")
         elapsed = time.perf_counter() - started
         lr = self.optimizer.param_groups[0]["lr"]  # the last step's
         if self.cfg.optim.lr_step == "epoch":
             self.scheduler.step()
-        means = {f"train/{k}": v / max(1, steps) for k, v in sums.items()}
+        means = {f"train/{k}": v / max(1, applied_steps) for k, v in sums.items()}
+        means["train/nonfinite_steps"] = float(steps - applied_steps)
         # Throughput of this rank (summed over ranks below) and the share of the epoch spent waiting for data.
         means.update({"train/clips_per_s": len(clips) / elapsed, "train/data_wait_frac": waited / elapsed})
         means = _mean_across_ranks(means, self.device)

@@ -9,9 +9,15 @@ Weight decay: `optim.decay: matrices` (the default) exempts every parameter with
 (biases, norm scales, the adapters' `alpha` and the decoder's gate `gamma`) from decay, the usual practice for
 AdamW on transformers: decaying `alpha` towards 0 would fight the adapters' learnt contribution. `all` decays
 everything, as `AdamW(model.parameters())` does.
+
+Non-finite steps: a batch whose loss or gradient is not finite (a NaN or an inf anywhere) is not applied
+(`apply_gradients`); `NonFiniteSteps` counts them and stops the run with a message once `limit` come in a row,
+where the weights are no longer the problem's but the run's (a learning rate or a precision that diverges).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -40,3 +46,42 @@ def build_scheduler(optimizer: torch.optim.Optimizer, cfg: OptimConfig, steps_pe
         return cosine
     ramp = LinearLR(optimizer, start_factor=1.0 / warmup, end_factor=1.0, total_iters=warmup - 1)
     return SequentialLR(optimizer, [ramp, cosine], milestones=[warmup])
+
+
+def apply_gradients(model: nn.Module, optimizer: torch.optim.Optimizer, grad_clip: float) -> bool:
+    """Clip the gradients of the last backward pass to norm `grad_clip` (0: no clipping) and take the optimizer
+    step, unless their total norm is not finite: then the step is skipped and the gradients cleared. Under DDP
+    the gradients are all-reduced before this, so every rank takes the same decision. Returns whether the step
+    was taken."""
+    params = [p for p in model.parameters() if p.grad is not None]
+    norm = torch.nn.utils.clip_grad_norm_(params, grad_clip or math.inf)
+    if not torch.isfinite(norm):
+        optimizer.zero_grad(set_to_none=True)
+        return False
+    optimizer.step()
+    return True
+
+
+class NonFiniteSteps:
+    """Counts the training steps skipped for a non-finite loss or gradient; `limit` in a row is an error."""
+
+    def __init__(self, limit: int) -> None:
+        if limit < 1:
+            raise ValueError(f"limit: {limit} must be >= 1")
+        self.limit = limit
+        self.total = 0
+        self.in_a_row = 0
+
+    def record(self, applied: bool, where: str, precision: str) -> None:
+        """Note one step's outcome (`where`: the epoch and step, for the message); raises `FloatingPointError`
+        at the `limit`-th skipped step in a row."""
+        if applied:
+            self.in_a_row = 0
+            return
+        self.total += 1
+        self.in_a_row += 1
+        if self.in_a_row >= self.limit:
+            raise FloatingPointError(
+                f"{where}: the loss or its gradient was not finite in {self.in_a_row} steps in a row ({self.total} "
+                f"skipped in all) with precision {precision}: the run diverges; lower optim.lr, or set "
+                f"optim.precision=fp32")

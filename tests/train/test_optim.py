@@ -1,4 +1,5 @@
-"""The learning-rate schedule and the weight-decay groups against closed-form values."""
+"""The learning-rate schedule and the weight-decay groups against closed-form values, and the skipping of
+non-finite steps."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import torch
 from torch import nn
 
 from talon.config import OptimConfig
-from talon.train.optim import build_optimizer, build_scheduler
+from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
 
 
 def _lrs(cfg: OptimConfig, steps_per_epoch: int, units: int) -> list[float]:
@@ -58,3 +59,40 @@ def test_decay_groups_exempt_vectors_and_scalars() -> None:
     assert undecayed == {id(model.linear.bias), id(model.norm.weight), id(model.norm.bias), id(model.alpha)}
     (single,) = build_optimizer(model, OptimConfig(weight_decay=0.05, decay="all")).param_groups
     assert single["weight_decay"] == 0.05 and len(single["params"]) == 5
+
+
+def _sgd_step(loss_scale: float, grad_clip: float) -> tuple[bool, torch.Tensor, nn.Parameter]:
+    """One SGD step (lr 1) of the loss `loss_scale * (w . [3, 4])` from w = 0: its gradient is `loss_scale * [3, 4]`,
+    norm `5 * |loss_scale|`."""
+    w = nn.Parameter(torch.zeros(2))
+    model = nn.Module()
+    model.w = w
+    opt = torch.optim.SGD([w], lr=1.0)
+    (loss_scale * (w * torch.tensor([3.0, 4.0])).sum()).backward()
+    return apply_gradients(model, opt, grad_clip), w.detach().clone(), w
+
+
+def test_a_finite_gradient_is_clipped_and_applied() -> None:
+    applied, after, _ = _sgd_step(loss_scale=2.0, grad_clip=1.0)  # gradient [6, 8], norm 10, clipped to norm 1
+    assert applied
+    assert after.tolist() == pytest.approx([-0.6, -0.8], abs=1e-6)
+    applied, after, _ = _sgd_step(loss_scale=2.0, grad_clip=0.0)  # no clipping
+    assert applied and after.tolist() == pytest.approx([-6.0, -8.0], abs=1e-6)
+
+
+@pytest.mark.parametrize("scale", [math.nan, math.inf])
+def test_a_non_finite_gradient_is_not_applied_and_is_cleared(scale: float) -> None:
+    applied, after, w = _sgd_step(loss_scale=scale, grad_clip=1.0)
+    assert not applied
+    assert after.tolist() == [0.0, 0.0]
+    assert w.grad is None
+
+
+def test_non_finite_steps_in_a_row_stop_the_run_with_a_message() -> None:
+    steps = NonFiniteSteps(limit=3)
+    for outcome in (False, False, True, False, False):  # a step that is applied resets the run of skips
+        steps.record(outcome, "epoch 0, step 1", "bf16")
+    assert (steps.total, steps.in_a_row) == (4, 2)
+    with pytest.raises(FloatingPointError, match=r"epoch 2, step 7: the loss or its gradient was not finite in 3 "
+                                                 r"steps in a row \(5 skipped in all\) with precision bf16"):
+        steps.record(False, "epoch 2, step 7", "bf16")
