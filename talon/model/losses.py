@@ -144,11 +144,12 @@ class LossTerms:
     smooth: Tensor
     dense: Tensor
 
+    NAMES = ("loss", "loss_kp", "loss_hm", "loss_tok", "loss_smooth", "loss_dense")  # the keys of `as_dict`
+
     def as_dict(self) -> dict[str, float]:
-        """`{'loss': ..., 'loss_kp': ..., ...}` as floats for logging."""
-        terms = {"loss": self.total, "loss_kp": self.kp, "loss_hm": self.hm, "loss_tok": self.tok,
-                 "loss_smooth": self.smooth, "loss_dense": self.dense}
-        return {k: float(v.detach()) for k, v in terms.items()}
+        """`{'loss': ..., 'loss_kp': ..., ...}` (`NAMES`) as floats for logging."""
+        terms = (self.total, self.kp, self.hm, self.tok, self.smooth, self.dense)
+        return {k: float(v.detach()) for k, v in zip(self.NAMES, terms, strict=True)}
 
 
 def adapter_token_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: TokenLossConfig) -> Tensor:

@@ -33,7 +33,7 @@ from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
-from talon.model.losses import talon_loss, token_weight
+from talon.model.losses import LossTerms, talon_loss, token_weight
 from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
 from talon.precision import autocast, describe, resolve_precision
@@ -168,7 +168,7 @@ class Worker:
         clips = self._train_clips(epoch)
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.ddp.train()
-        sums: dict[str, float] = {}
+        sums = dict.fromkeys(LossTerms.NAMES, 0.0)
         waited, started, applied_steps = 0.0, time.perf_counter(), 0
         steps = len(clips) // self.cfg.train.batch_size
         for step in range(1, steps + 1):
@@ -191,11 +191,11 @@ class Worker:
                 self.state.step += 1
                 applied_steps += 1
                 for k, v in terms.as_dict().items():
-                    sums[k] = sums.get(k, 0.0) + v
+                    sums[k] += v
             seconds = time.perf_counter() - started
             if (self.rank == 0 and step % max(1, steps // PROGRESS_LINES) == 0 and step < steps
                     and seconds * steps / step > PROGRESS_EPOCH_S):
-                loss = sums.get("loss", math.nan) / max(1, applied_steps)
+                loss = sums["loss"] / applied_steps if applied_steps else math.nan
                 say(f"epoch {epoch}: step {step}/{steps}, train/loss={loss:.4g}, {step - applied_steps} non-finite "
                     f"steps skipped, {seconds / step:.3f} s/step, {seconds * (steps - step) / step / 60:.1f} min left "
                     "in the epoch")
@@ -203,7 +203,8 @@ class Worker:
         lr = self.optimizer.param_groups[0]["lr"]  # the last step's
         if self.cfg.optim.lr_step == "epoch":
             self.scheduler.step()
-        means = {f"train/{k}": v / max(1, applied_steps) for k, v in sums.items()}
+        # An epoch with every step skipped still reports every key (NaN), as Tune and the other ranks expect.
+        means = {f"train/{k}": v / applied_steps if applied_steps else math.nan for k, v in sums.items()}
         means["train/nonfinite_steps"] = float(steps - applied_steps)
         # Throughput of this rank (summed over ranks below) and the share of the epoch spent waiting for data.
         means.update({"train/clips_per_s": len(clips) / elapsed, "train/data_wait_frac": waited / elapsed})

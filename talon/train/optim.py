@@ -10,9 +10,10 @@ Weight decay: `optim.decay: matrices` (the default) exempts every parameter with
 AdamW on transformers: decaying `alpha` towards 0 would fight the adapters' learnt contribution. `all` decays
 everything, as `AdamW(model.parameters())` does.
 
-Non-finite steps: a batch whose loss or gradient is not finite (a NaN or an inf anywhere) is not applied
-(`apply_gradients`); `NonFiniteSteps` counts them and stops the run with a message once `limit` come in a row,
-where the weights are no longer the problem's but the run's (a learning rate or a precision that diverges).
+Non-finite steps: a batch whose gradient is not finite (a NaN or an inf anywhere, as a non-finite loss gives)
+is not applied (`apply_gradients`); `NonFiniteSteps` counts them and stops the run with a message once `limit`
+come in a row: then the run itself diverges (a learning rate or a precision). The error is a worker failure,
+so Ray Train's `max_failures` retries resume from the last checkpoint before the run fails.
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ def build_scheduler(optimizer: torch.optim.Optimizer, cfg: OptimConfig, steps_pe
     return SequentialLR(optimizer, [ramp, cosine], milestones=[warmup])
 
 
-def apply_gradients(model: nn.Module, optimizer: torch.optim.Optimizer, grad_clip: float) -> bool:
-    """Clip the gradients of the last backward pass to norm `grad_clip` (0: no clipping) and take the optimizer
+def apply_gradients(model: nn.Module, optimizer: torch.optim.Optimizer, grad_clip: float | None) -> bool:
+    """Clip the gradients of the last backward pass to norm `grad_clip` (None: no clipping) and take the optimizer
     step, unless their total norm is not finite: then the step is skipped and the gradients cleared. Under DDP
     the gradients are all-reduced before this, so every rank takes the same decision. Returns whether the step
     was taken."""
@@ -82,6 +83,6 @@ class NonFiniteSteps:
         self.in_a_row += 1
         if self.in_a_row >= self.limit:
             raise FloatingPointError(
-                f"{where}: the loss or its gradient was not finite in {self.in_a_row} steps in a row ({self.total} "
+                f"{where}: the gradient was not finite in {self.in_a_row} steps in a row ({self.total} "
                 f"skipped in all) with precision {precision}: the run diverges; lower optim.lr, or set "
                 f"optim.precision=fp32")

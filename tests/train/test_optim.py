@@ -61,29 +61,41 @@ def test_decay_groups_exempt_vectors_and_scalars() -> None:
     assert single["weight_decay"] == 0.05 and len(single["params"]) == 5
 
 
-def _sgd_step(loss_scale: float, grad_clip: float) -> tuple[bool, torch.Tensor, nn.Parameter]:
+class _CountedSGD(torch.optim.SGD):
+    """SGD that counts its steps: a skipped step must not call it (SGD itself would pass over cleared grads)."""
+
+    calls = 0
+
+    def step(self, closure=None):  # noqa: ANN001, ANN201 (torch's signature)
+        self.calls += 1
+        return super().step(closure)
+
+
+def _sgd_step(loss_scale: float, grad_clip: float | None) -> tuple[bool, torch.Tensor, nn.Parameter, int]:
     """One SGD step (lr 1) of the loss `loss_scale * (w . [3, 4])` from w = 0: its gradient is `loss_scale * [3, 4]`,
-    norm `5 * |loss_scale|`."""
+    norm `5 * |loss_scale|`. Returns whether it was applied, w after it, w, and the optimizer's step calls."""
     w = nn.Parameter(torch.zeros(2))
     model = nn.Module()
     model.w = w
-    opt = torch.optim.SGD([w], lr=1.0)
+    opt = _CountedSGD([w], lr=1.0)
     (loss_scale * (w * torch.tensor([3.0, 4.0])).sum()).backward()
-    return apply_gradients(model, opt, grad_clip), w.detach().clone(), w
+    return apply_gradients(model, opt, grad_clip), w.detach().clone(), w, opt.calls
 
 
 def test_a_finite_gradient_is_clipped_and_applied() -> None:
-    applied, after, _ = _sgd_step(loss_scale=2.0, grad_clip=1.0)  # gradient [6, 8], norm 10, clipped to norm 1
-    assert applied
+    applied, after, _, calls = _sgd_step(loss_scale=2.0, grad_clip=1.0)  # gradient [6, 8], norm 10, clipped to 1
+    assert applied and calls == 1
     assert after.tolist() == pytest.approx([-0.6, -0.8], abs=1e-6)
-    applied, after, _ = _sgd_step(loss_scale=2.0, grad_clip=0.0)  # no clipping
+    applied, after, _, _ = _sgd_step(loss_scale=2.0, grad_clip=None)  # no clipping
     assert applied and after.tolist() == pytest.approx([-6.0, -8.0], abs=1e-6)
 
 
+@pytest.mark.parametrize("grad_clip", [1.0, None])
 @pytest.mark.parametrize("scale", [math.nan, math.inf])
-def test_a_non_finite_gradient_is_not_applied_and_is_cleared(scale: float) -> None:
-    applied, after, w = _sgd_step(loss_scale=scale, grad_clip=1.0)
+def test_a_non_finite_gradient_is_not_applied_and_is_cleared(scale: float, grad_clip: float | None) -> None:
+    applied, after, w, calls = _sgd_step(loss_scale=scale, grad_clip=grad_clip)
     assert not applied
+    assert calls == 0
     assert after.tolist() == [0.0, 0.0]
     assert w.grad is None
 
@@ -93,6 +105,6 @@ def test_non_finite_steps_in_a_row_stop_the_run_with_a_message() -> None:
     for outcome in (False, False, True, False, False):  # a step that is applied resets the run of skips
         steps.record(outcome, "epoch 0, step 1", "bf16")
     assert (steps.total, steps.in_a_row) == (4, 2)
-    with pytest.raises(FloatingPointError, match=r"epoch 2, step 7: the loss or its gradient was not finite in 3 "
+    with pytest.raises(FloatingPointError, match=r"epoch 2, step 7: the gradient was not finite in 3 "
                                                  r"steps in a row \(5 skipped in all\) with precision bf16"):
         steps.record(False, "epoch 2, step 7", "bf16")
