@@ -33,6 +33,8 @@ def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
                    "then uploaded; default: <workdir>/evaluations/<model>_<data>_<split>_<crop>)")
     p.add_argument("--workdir", type=Path, default=Path("work"), help="holds mlflow.db and mlartifacts/")
     p.add_argument("--backbone-weights", help="where the backbone file is now, if it moved since training")
+    p.add_argument("--precision", choices=("auto", "bf16", "fp32"),
+                   help="the torch backend's precision (default: the checkpoint's, normally auto: bf16 where native)")
     p.add_argument("--no-mlflow", action="store_true", help="write the folder only, log no MLflow run")
     p.add_argument("--backend", default="torch", choices=BACKENDS,
                    help="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), same crops and PnP")
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.actors < 0:
         raise InputError(f"--actors: expected 0 or more, got {args.actors}")
-    overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] if args.backbone_weights else [])
+    overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] * bool(args.backbone_weights)
+                                + [f"optim.precision={args.precision}"] * bool(args.precision))
     job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
                   out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow,
                   backend=args.backend, mode=args.mode)

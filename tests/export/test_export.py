@@ -73,7 +73,9 @@ def test_the_manifest_round_trips_and_describes_the_checkpoint(export, sharp_che
 def test_onnx_backend_evaluates_like_torch(export, sharp_checkpoint, tiny_dataset, tmp_path):
     common = ["--data", str(tiny_dataset), "--split", "train", "--crop", "gt", "--workdir", str(tmp_path / "w"),
               "--no-mlflow"]
-    assert talon_main(["evaluate", "--model", str(sharp_checkpoint), *common, "--out", str(tmp_path / "torch")]) == 0
+    # torch in fp32, as the export computes: `auto` is bf16 on a CPU with AMX or AVX-512 BF16
+    assert talon_main(["evaluate", "--model", str(sharp_checkpoint), *common, "--precision", "fp32",
+                       "--out", str(tmp_path / "torch")]) == 0
     assert talon_main(["evaluate", "--model", str(export), "--backend", "onnx", *common,
                        "--out", str(tmp_path / "onnx")]) == 0
     rows = {}
@@ -89,6 +91,13 @@ def test_onnx_backend_evaluates_like_torch(export, sharp_checkpoint, tiny_datase
                 assert float(b[key]) == pytest.approx(float(a[key]), rel=1e-3, abs=1e-3), key
     summary = json.loads((tmp_path / "onnx" / "summary.json").read_text())
     assert summary["backend"] == "onnx" and "backend `onnx`" in (tmp_path / "onnx" / "summary.md").read_text()
+
+
+def test_a_precision_for_an_export_is_refused_with_a_message(export, tiny_dataset, tmp_path, capsys):
+    assert talon_main(["evaluate", "--model", str(export), "--backend", "onnx", "--precision", "bf16", "--data",
+                       str(tiny_dataset), "--split", "train", "--no-mlflow", "--workdir", str(tmp_path / "w"),
+                       "--out", str(tmp_path / "out")]) == 2
+    assert "an export holds its whole network; ['optim.precision'] cannot change it" in capsys.readouterr().err
 
 
 def _copy(export: Path, tmp_path: Path) -> Path:

@@ -52,3 +52,19 @@ def test_decoder_shapes_gate_init_and_temporal_mixing() -> None:
     assert delta[1] > 0  # frame 1 sees frame 0 through the (3, 1, 1) temporal refinement
     assert delta[2] == 0 and delta[3] == 0  # beyond the kernel's reach
     assert torch.allclose(decoder(tokens[1:], (2, 3)), logits[1:], atol=1e-6)  # clips never mix
+
+
+def test_the_temporal_depthwise_convolution_computes_in_fp32_under_bf16_autocast() -> None:
+    torch.manual_seed(0)
+    decoder = HeatmapDecoder(dim=16, num_keypoints=3, cfg=DecoderConfig(channels=8, temporal_kernel=3))
+    seen: dict[str, torch.dtype] = {}
+    refine = decoder.temporal.refine
+    refine.depthwise.register_forward_hook(lambda m, i, o: seen.update(depthwise=o.dtype))
+    refine.pointwise.register_forward_hook(lambda m, i, o: seen.update(pointwise=o.dtype))
+    tokens = torch.randn(2, 4, 2 * 3, 16)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        logits = decoder(tokens, (2, 3))
+    assert seen == {"depthwise": torch.float32, "pointwise": torch.bfloat16}
+    logits.float().sum().backward()
+    assert refine.depthwise.weight.grad.dtype == torch.float32
+    assert torch.isfinite(refine.depthwise.weight.grad).all()
