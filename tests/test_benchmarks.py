@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 REPO = Path(__file__).resolve().parents[1]
 # model_step.py and synth_speed.py have tests of their own output next to their subjects' tests; gpu_check.py
@@ -45,7 +46,10 @@ def test_the_gpu_check_runs_every_section_on_the_cpu_and_writes_its_report(tmp_p
     assert {k: report[k]["ok"] for k in ("model", "sdpa", "train", "serve")} == dict.fromkeys(
         ("model", "sdpa", "train", "serve"), True)
     (row,) = report["model"]["result"]
-    assert (row["backbone"], row["L"], row["compile"], row["precision"]) == ("tiny", 2, False, "fp32")
+    # `auto` on this CPU, from torch's own CPUID readings: bf16 with AMX or AVX-512 BF16, else fp32
+    native_bf16 = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    assert (row["backbone"], row["L"], row["compile"], row["precision"]) == (
+        "tiny", 2, False, "bf16" if native_bf16 else "fp32")
     assert row["forward_s_per_clip"] > 0 and row["fwd_bwd_s_per_clip"] > 0
     assert report["sdpa"]["result"]["runs"] in ("FLASH_ATTENTION", "EFFICIENT_ATTENTION", "MATH")
     train = report["train"]["result"]

@@ -83,3 +83,9 @@ def _wait_for_the_controller_to_go(timeout: float = 120.0) -> None:
 @pytest.fixture(scope="package")
 def local(trained) -> PoseEstimator:
     return PoseEstimator.from_checkpoint(trained.checkpoint)
+
+
+@pytest.fixture(scope="package")
+def local_fp32(trained) -> PoseEstimator:
+    """The in-process path in fp32, as an export computes (`auto` is bf16 on a CPU with AMX or AVX-512 BF16)."""
+    return PoseEstimator.from_checkpoint(trained.checkpoint, {"optim.precision": "fp32"})

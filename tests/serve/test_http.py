@@ -83,12 +83,12 @@ def test_poses_over_http_equal_the_in_process_path(service, clip, local, trained
     _assert_same_poses(body["frames"], _in_process(local, clip, slice(0, T), boxes))
 
 
-def test_the_onnx_backend_answers_with_the_torch_poses(onnx_url, clip, local):
+def test_the_onnx_backend_answers_with_the_torch_poses(onnx_url, clip, local_fp32):
     info = httpx.get(f"{onnx_url}/v1/model", timeout=30).json()
     assert info["backend"] == "onnx" and info["precision"] == "fp32" and info["clip_len"] == T
     r = httpx.post(f"{onnx_url}/v1/pose", json=clip.payload(boxes=False, frames=slice(0, T + 3)), timeout=60)
     assert r.status_code == 200, r.text
-    _assert_same_poses(r.json()["frames"], _in_process(local, clip, slice(0, T + 3), boxes=False))
+    _assert_same_poses(r.json()["frames"], _in_process(local_fp32, clip, slice(0, T + 3), boxes=False))
 
 
 @pytest.mark.parametrize("n", [1, T - 1, T + 3, MAX_FRAMES])
