@@ -52,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.actors < 0:
         raise InputError(f"--actors: expected 0 or more, got {args.actors}")
-    overrides = parse_overrides([f"model.backbone.weights={args.backbone_weights}"] * bool(args.backbone_weights)
-                                + [f"optim.precision={args.precision}"] * bool(args.precision))
+    given = {"model.backbone.weights": args.backbone_weights, "optim.precision": args.precision}
+    overrides = parse_overrides([f"{key}={value}" for key, value in given.items() if value])
     job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
                   out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow,
                   backend=args.backend, mode=args.mode)

@@ -64,7 +64,7 @@ def apply_gradients(model: nn.Module, optimizer: torch.optim.Optimizer, grad_cli
 
 
 class NonFiniteSteps:
-    """Counts the training steps skipped for a non-finite loss or gradient; `limit` in a row is an error."""
+    """Counts the training steps skipped for a non-finite gradient; `limit` in a row is an error."""
 
     def __init__(self, limit: int) -> None:
         if limit < 1:
