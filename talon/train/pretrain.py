@@ -48,11 +48,12 @@ class PretrainData:
     image: int = 384
     seed: int = 1000  # other seeds than the embedded target datasets' (0, 7, ...)
     dense: bool = False  # with each frame's dense labels, for `model.dense_head` (`talon.data.dense`)
+    frame_cues: bool = False  # crafts whose corners can be named, for the named-corner loss (`loss.symmetric`)
 
     def synth_config(self) -> SynthConfig:
         return SynthConfig(format="spades", craft="random", sequences=self.sequences, frames=self.frames,
                            width=self.image, height=self.image, seed=self.seed, split_fractions=(0.97, 0.02, 0.01),
-                           dense=self.dense)
+                           dense=self.dense, frame_cues=self.frame_cues)
 
 
 SMOKE_DATA = PretrainData(sequences=12, frames=2, image=128, seed=1000)
@@ -62,7 +63,8 @@ SMOKE_OVERRIDES = ("optim.epochs=2", "train.batch_size=2", "model.backbone.depth
 def ensure_data(workdir: Path, data: PretrainData) -> Path:
     """The random-craft dataset under `workdir/data/`, generated once (a complete folder is reused)."""
     cfg = data.synth_config()
-    name = f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px{'-dense' * data.dense}"
+    name = (f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px{'-dense' * data.dense}"
+            f"{'-framed' * data.frame_cues}")
     root = Path(workdir) / "data" / name
     if (root / CARD).is_file():
         print(f"reusing the pretraining data at {root}")
@@ -114,8 +116,9 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
         raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
-    # The data follows the objective: a dense head needs each frame's dense labels rendered with it.
-    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head))
+    # The data follows the objective: a dense head needs each frame's dense labels rendered with it, and named
+    # corners need crafts that show their frame.
+    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, frame_cues=not cfg.loss.symmetric))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",

@@ -11,6 +11,7 @@ import pytest
 
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
+from talon.data.synthetic.materials import MATERIALS
 from talon.data.synthetic.random_craft import CANONICAL_HALF, random_spacecraft
 from talon.data.synthetic.sequence import SequenceRenderer, assets
 
@@ -64,3 +65,43 @@ def test_a_random_craft_dataset_has_one_box_keypoint_model_and_a_craft_per_seque
     assert len({m.shape for m in meshes}) > 1 or not all(np.allclose(meshes[0], m) for m in meshes[1:])
     with pytest.raises(ValueError, match=r"craft\n.*'target' or 'random'"):  # pydantic's own message
         SynthConfig(craft="other")
+
+
+def _dish_x(craft) -> float:
+    """The mean body x of the dish (the only two-sided faces), NaN without one."""
+    dish = craft.mesh.faces[craft.mesh.two_sided]
+    return float(craft.mesh.vertices[dish.ravel(), 0].mean()) if len(dish) else float("nan")
+
+
+def _cells_facing_minus_z(craft) -> bool:
+    """Whether any solar-cell face (only wings carry cells) looks towards -z."""
+    mesh = craft.mesh
+    return bool(((mesh.material == MATERIALS.index("solar_cell")) & (mesh.normals[:, 2] < -0.5)).any())
+
+
+def test_frame_cues_give_every_craft_a_dish_on_the_plus_x_side_and_cells_only_on_plus_z() -> None:
+    framed = [random_spacecraft(np.random.default_rng(s), frame_cues=True) for s in range(200)]
+    plain = [random_spacecraft(np.random.default_rng(s)) for s in range(200)]
+    dish_framed, dish_plain = np.array([_dish_x(c) for c in framed]), np.array([_dish_x(c) for c in plain])
+    assert not np.isnan(dish_framed).any()
+    # The boom leans 0.2-0.35 bus widths to +x; a dish overhanging the bus can move the box centre past it.
+    assert (dish_framed > 0).sum() >= 195
+    # Without the cues: a dish on 70 % of crafts, on either side (the plain draws measured 128 and 62 of 128).
+    assert 100 <= (~np.isnan(dish_plain)).sum() <= 160 and (dish_plain > 0).sum() <= 0.7 * (~np.isnan(dish_plain)).sum()
+    assert not any(_cells_facing_minus_z(c) for c in framed) and any(_cells_facing_minus_z(c) for c in plain[:6])
+    for craft in framed[:6]:
+        assert np.allclose(craft.mesh.vertices.min(0), -HALF) and np.allclose(craft.keypoints, CORNERS)
+
+
+def test_without_frame_cues_a_seed_draws_the_craft_earlier_datasets_hold() -> None:
+    """The shipped stand-in's data stays reproducible: vertex counts and sums of seeds 0-3, recorded from the
+    generator before frame cues existed."""
+    recorded = {0: (168, -43.326013316), 1: (488, 139.702533631), 2: (440, 594.98833527), 3: (240, -53.279597996)}
+    for seed, (count, total) in recorded.items():
+        vertices = random_spacecraft(np.random.default_rng(seed)).mesh.vertices
+        assert (len(vertices), round(float(vertices.sum()), 6)) == (count, round(total, 6))
+
+
+def test_frame_cues_need_random_craft() -> None:
+    with pytest.raises(ValueError, match="frame_cues: shapes random craft; it needs craft='random'"):
+        SynthConfig(craft="target", frame_cues=True)

@@ -23,11 +23,12 @@ def _sha256(path: Path) -> str:
 
 
 def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_its_init(ray_head, tmp_path) -> None:
-    # With the dense objective on top of the box corners: its data is rendered with dense labels to match.
+    # With the dense objective on top of the named box corners: its data is rendered with dense labels and with
+    # crafts that show their frame, to match.
     out = tmp_path / "standin-smoke.pth"
-    assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out),
-                 "model.dense_head=true"]) == 0
-    cfg = load_config("pretrain_cpu", [*SMOKE_OVERRIDES, "model.dense_head=true"])
+    objective = ["model.dense_head=true", "loss.symmetric=false"]
+    assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out), *objective]) == 0
+    cfg = load_config("pretrain_cpu", [*SMOKE_OVERRIDES, *objective])
     loaded = build_backbone(cfg.model.backbone)
     load_backbone_weights(loaded, out, cfg.model.backbone)  # strict: raises on any missing or extra key
     init = build_backbone(cfg.model.backbone, seed=cfg.train.seed).state_dict()  # the worker's initialisation
@@ -42,7 +43,9 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     assert "optim.precision_resolved" in run.params
     assert run.metrics["train/loss_dense"] > 0 and run.metrics["val/loss_dense"] > 0
     assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"] and recipe["best"]["val/loss_dense"] > 0
-    assert recipe["regenerate"].endswith("model.dense_head=true")
+    assert recipe["data"]["frame_cues"] and recipe["data"]["synth"]["frame_cues"]
+    assert (tmp_path / "work" / "data" / "random-craft-seed1000-12x2-128px-dense-framed").is_dir()
+    assert recipe["regenerate"].endswith("model.dense_head=true loss.symmetric=false")
 
 
 def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:

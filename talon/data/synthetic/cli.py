@@ -39,6 +39,7 @@ HELP = {
     "visibility_tolerance": "keypoint occlusion tolerance, in diameters",
     "split_fractions": "fractions of sequences per split",
     "dense": "also write each frame's surface normals and coverage beside it, <frame>.dense.png",
+    "frame_cues": "random craft show their frame: boom and dish leaning to +x, wings' -z faces panel backs",
 }
 
 

@@ -59,6 +59,7 @@ class SynthConfig(Settings):
     visibility_tolerance: NonNegative = 0.03
     split_fractions: tuple[Share, Share, Share] = (0.7, 0.15, 0.15)
     dense: bool = False  # also write each frame's dense labels, `<frame>.dense.png` (`talon.data.dense`)
+    frame_cues: bool = False  # random craft show their frame in large parts (`talon.data.synthetic.random_craft`)
 
     @model_validator(mode="after")
     def _orders(self) -> SynthConfig:
@@ -68,6 +69,8 @@ class SynthConfig(Settings):
             low, high = getattr(self, name)
             if low > high:
                 raise ValueError(f"{name}: must be (low, high) with low <= high, got {(low, high)}")
+        if self.frame_cues and self.craft != "random":
+            raise ValueError("frame_cues: shapes random craft; it needs craft='random'")
         if not np.isclose(sum(self.split_fractions), 1.0):
             raise ValueError(f"split_fractions: must sum to 1, got {self.split_fractions}")
         return self

@@ -8,6 +8,12 @@ that no craft maps onto itself under the box's symmetries), then scaled per axis
 shares them, so a pretraining dataset has one keypoint model and the whole training pipeline applies as is.
 The corners are virtual points, mostly off the surface; a generator in this mode marks them visible whenever
 they are in front of the camera and inside the image.
+
+With `frame_cues` every craft also shows its frame in large parts, so that its corners can be named (the
+named-corner loss, `loss.symmetric=false`), not only found up to the box's symmetries: the boom and dish are
+always there and lean towards +x, and the wings' -z faces are always panel backs (their +z faces are cells).
+The small star tracker alone decides the half turn about z in only the views that show it. Without the flag
+the draws are those of earlier datasets, which stay reproducible.
 """
 
 from __future__ import annotations
@@ -46,8 +52,9 @@ def _on_face(rng: np.random.Generator, bus: np.ndarray, face: str, size: np.ndar
     return centre
 
 
-def random_spacecraft(rng: np.random.Generator) -> Spacecraft:
-    """One random craft drawn from `rng`, scaled into the canonical box, with the box-corner keypoints."""
+def random_spacecraft(rng: np.random.Generator, frame_cues: bool = False) -> Spacecraft:
+    """One random craft drawn from `rng`, scaled into the canonical box, with the box-corner keypoints;
+    `frame_cues` fixes the parts that show its frame (module docstring)."""
     b = _Builder()
     bus = rng.uniform([0.6, 0.6, 0.6], [1.6, 1.6, 1.8])
     body = str(rng.choice(PAINTS))
@@ -61,10 +68,13 @@ def random_spacecraft(rng: np.random.Generator) -> Spacecraft:
     for sign in wings:
         root, span, width = bus[1] / 2 + rng.uniform(0.05, 0.4), rng.uniform(0.8, 2.6), rng.uniform(0.4, 1.2)
         b.box([0.0, sign * (bus[1] / 2 + root) / 2, 0.0], (0.05, root - bus[1] / 2, 0.05), "white_paint")
+        back = "panel_back" if frame_cues else str(rng.choice(["panel_back", "solar_cell"]))
         b.box([0.0, sign * (root + span / 2), 0.0], (width, span, 0.03), "white_paint",
-              {"+z": "solar_cell", "-z": str(rng.choice(["panel_back", "solar_cell"]))})
-    if rng.random() < 0.7:
-        base = np.array([rng.uniform(-0.3, 0.3) * bus[0], rng.uniform(-0.3, 0.3) * bus[1], bus[2] / 2])
+              {"+z": "solar_cell", "-z": back})
+    if rng.random() < 0.7 or frame_cues:
+        lean = rng.uniform(-0.3, 0.3)
+        lean = 0.2 + abs(lean) / 2 if frame_cues else lean  # towards +x: 0.2 to 0.35 of the bus
+        base = np.array([lean * bus[0], rng.uniform(-0.3, 0.3) * bus[1], bus[2] / 2])
         top = base + [0.0, 0.0, rng.uniform(0.3, 1.0)]
         b.prism(base, top, 0.035, 8, "white_paint")
         radius = rng.uniform(0.15, 0.5)

@@ -82,7 +82,7 @@ class SequenceRenderer:
         # Box corners of a random craft are virtual points: visible when in the image, never occluded.
         self.occlusion_tolerance = cfg.visibility_tolerance * self.craft.diameter
         if cfg.craft == "random":
-            self.craft, self.occlusion_tolerance = random_spacecraft(stream(cfg, index, CRAFT)), np.inf
+            self.craft, self.occlusion_tolerance = random_spacecraft(stream(cfg, index, CRAFT), cfg.frame_cues), np.inf
         self.camera = cfg.camera
         self.trajectory = make_trajectory(stream(cfg, index, TRAJECTORY), cfg, self.craft.diameter)
         rng = stream(cfg, index, SKY)
