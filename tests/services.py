@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -22,12 +23,17 @@ class S3Server:
 
 
 def start_mlflow(backend: str, artifacts: str, port: int, log: Path) -> subprocess.Popen:
-    """`mlflow server` on loopback serving artifacts from `artifacts`, once it answers."""
+    """`mlflow server` on loopback serving artifacts from `artifacts`, once it answers.
+
+    Without MLflow 3's job execution (GenAI scorer jobs, which TALON does not use): it starts 8 Huey consumer
+    processes of about 245 MB each for the server's lifetime. Measured on 2 cores beside a training run: up in
+    10.6 s and down in 7.2 s with them, 7.2 s and 1.5 s without."""
     proc = subprocess.Popen(
         [str(BIN / "mlflow"), "server", "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
          "--backend-store-uri", backend, "--artifacts-destination", artifacts,
          "--allowed-hosts", f"127.0.0.1:{port},localhost:{port}"],
-        stdout=open(log, "ab"), stderr=subprocess.STDOUT)
+        stdout=open(log, "ab"), stderr=subprocess.STDOUT,
+        env={**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"})
     try:
         # Its imports took 100 s on a busy 2-core CPU.
         wait_http(f"http://127.0.0.1:{port}/health", timeout=300.0, proc=proc, log=log)
