@@ -65,12 +65,15 @@ def wait_for_jobs_api(address: str, head: subprocess.Popen, log: str, timeout: f
 class Head:
     address: str  # GCS address, for `ray.init(address=...)`
     dashboard: str  # http address, for `ray job submit --address`
+    log: Path  # the head's own output, kept after it stops
 
 
 @contextmanager
 def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iterator[Head]:
     """Start a head on loopback, yield its addresses, stop it (and only it) afterwards."""
-    env = ray_env()
+    # Stopped only once its work is done, the head has nothing to drain: no wait of up to 30 s on SIGTERM for
+    # Serve proxies to quiesce (Ray's default, meant for nodes under Kubernetes).
+    env = {**ray_env(), "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}
     # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
     # The node's agents default to fixed ports (52365, ...); a second head on the machine (a test session's, a
@@ -91,14 +94,16 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
                             env=env, start_new_session=True, stdout=log, stderr=subprocess.STDOUT)
     try:
         wait_for_jobs_api(address, head, log.name)
-        yield Head(address=f"127.0.0.1:{port}", dashboard=address)
+        yield Head(address=f"127.0.0.1:{port}", dashboard=address, log=Path(log.name))
     finally:
-        with contextlib.suppress(ProcessLookupError):  # a head that failed to start may be gone already
-            os.killpg(head.pid, signal.SIGTERM)
-            try:
-                head.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                os.killpg(head.pid, signal.SIGKILL)
+        # SIGTERM to `ray start` alone: its handler stops the node's processes in order. Sent to the whole group,
+        # it raced them (the GCS gone before the raylet), and 2 of 4 stops took 31-33 s against 2-4 s; `ray
+        # start` alone stopped in 1.9-3.9 s, 4 of 4. Whatever it leaves in the group is killed after it.
+        head.send_signal(signal.SIGTERM)  # nothing when a head that failed to start is gone already
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            head.wait(timeout=60)
+        with contextlib.suppress(ProcessLookupError):  # the group is empty
+            os.killpg(head.pid, signal.SIGKILL)
         log.close()
 
 
