@@ -187,6 +187,10 @@ class DataConfig(Settings):
     crop_margin: NonNegative = 0.15
     jitter_scale: Fraction = 0.1
     jitter_shift: Fraction = 0.05
+    # Each training clip turned in the image plane by one angle from U(-rotate_deg, rotate_deg) about its crop
+    # centre (`talon.data.clips`): a view of the same pose with the camera rolled, which the paper does not
+    # name; 0 turns it off.
+    rotate_deg: Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, le=180)] = 0.0
 
 
 class OptimConfig(Settings):

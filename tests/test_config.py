@@ -79,6 +79,7 @@ def test_missing_preset_lists_the_known_ones():
         ({"model.decoder.temporal_kernel": 2}, r"model\.decoder\.temporal_kernel: must be odd .*, got int 2"),
         ({"optim.lr": float("inf")}, r"optim\.lr: input should be a finite number"),
         ({"optim.grad_clip": 0}, r"optim\.grad_clip: input should be greater than 0"),
+        ({"data.rotate_deg": 200}, r"data\.rotate_deg: input should be less than or equal to 180, got int 200"),
         ({"model.adapter": 3}, r"model\.adapter: expected a mapping, got int 3"),
     ],
 )

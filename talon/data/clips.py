@@ -16,23 +16,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow.parquet as pq
 
 from talon.config import DataConfig
-from talon.data.dense import BACKGROUND, CHANNELS
+from talon.data.dense import BACKGROUND, CHANNELS, turn_dense
 from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
-from talon.geometry.crop import CropTransform, normalize, square_crop
+from talon.geometry.crop import CropTransform, normalize, square_crop, turn, turn_matrix
 from talon.storage import join, open_location
 
 BLOCK_BYTES = 16 * 2**20  # pixels per Ray Data block of the clip stream (`clips_per_block`)
+TURN_DRAWS = 8  # angles drawn for a clip before it is left unturned (`ClipLoader._angle`)
 
 @dataclass(frozen=True)
 class Augment:
-    """Training-time crop jitter (inside the shard's margin) and photometric changes."""
+    """Training-time crop jitter (inside the shard's margin), in-plane turn and photometric changes."""
 
     jitter_scale: float = DataConfig.model_fields["jitter_scale"].default
     jitter_shift: float = DataConfig.model_fields["jitter_shift"].default
+    rotate_deg: float = DataConfig.model_fields["rotate_deg"].default
     gain: float = 0.2
     noise: float = 3.0
 
@@ -140,26 +143,51 @@ class ClipLoader:
         if self.dense:
             cols["dense"] = decode_images(table, self.size, path, column="dense", channels=CHANNELS)
         cols["sequence"] = np.asarray(table.column("sequence").to_pylist(), dtype=self.id_dtype)
+        cols["rotation"] = np.zeros(len(frames))  # radians; the augmentation's turn of the crop (`_augment`)
         return cols
 
+    def _angle(self, keypoints: np.ndarray, rng: np.random.Generator) -> float:
+        """The clip's turn, radians: `U(-rotate_deg, rotate_deg)`, drawn again while it would turn one of the
+        clip's keypoints `(T, K, 2)` (crop pixels) out of the crop, and 0 after `TURN_DRAWS` such draws."""
+        limit = np.radians(self.augment.rotate_deg)
+        if not limit:
+            return 0.0
+        for _ in range(TURN_DRAWS):
+            angle = float(rng.uniform(-limit, limit))
+            turned = turn(keypoints, angle, self.size)
+            if np.all((turned >= -0.5) & (turned <= self.size - 0.5)):
+                return angle
+        return 0.0
+
     def _augment(self, rows: dict[str, np.ndarray], rng: np.random.Generator) -> None:
-        """One jitter and one exposure change for the whole clip (a detector's box drifts slowly; a box jumping
-        every frame would make the keypoint trajectories non-physical), in place. The jittered box always lies
-        inside the stored crop: it zooms in by up to `jitter_scale` and shifts by up to `jitter_shift` of S
-        within the slack that leaves, so no black border appears that evaluation crops never have."""
+        """One jitter, one turn and one exposure change for the whole clip (a detector's box drifts slowly; a
+        box jumping every frame would make the keypoint trajectories non-physical), in place. The jittered box
+        always lies inside the stored crop: it zooms in by up to `jitter_scale` and shifts by up to
+        `jitter_shift` of S within the slack that leaves, so no black border appears that evaluation crops
+        never have. The turn (`rotate_deg`, about the crop centre, `turn_matrix`) keeps every keypoint in the
+        crop and fills the corners it uncovers with black, as space around a spacecraft mostly is. `crop` stays
+        the unturned crop and `rotation` records the angle: `crop.inverse(turn(u, -rotation))` maps a turned
+        crop pixel `u` back to the original image."""
         a, S = self.augment, self.size
         side = S * (1 - rng.uniform(0, a.jitter_scale))
         slack = (S - side) / 2
         center = np.full(2, (S - 1) / 2) + np.clip(rng.uniform(-a.jitter_shift, a.jitter_shift, 2) * S, -slack, slack)
         jitter = square_crop(center, side, S)
+        jittered = jitter.forward(rows["keypoints"].reshape(len(rows["frame"]), -1, 2))  # (T, K, 2)
+        angle = self._angle(jittered, rng)
+        warp = turn_matrix(angle, S) @ jitter.matrix  # (2, 3): stored crop -> turned, jittered crop
         images, dense = [], []
         for i in range(len(rows["frame"])):
-            images.append(jitter.warp(rows["image"][i]))
+            images.append(cv2.warpAffine(rows["image"][i], warp, (S, S), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0))
             if "dense" in rows:
-                dense.append(jitter.warp(rows["dense"][i], fill=BACKGROUND))
+                dense.append(turn_dense(cv2.warpAffine(rows["dense"][i], warp, (S, S), flags=cv2.INTER_LINEAR,
+                                                       borderMode=cv2.BORDER_CONSTANT, borderValue=BACKGROUND),
+                                        angle))
             crop = CropTransform.from_array(rows["crop"][i], S)
             rows["crop"][i] = [crop.scale * jitter.scale, *(jitter.forward(np.asarray(crop.offset)))]
-            rows["keypoints"][i] = jitter.forward(rows["keypoints"][i].reshape(-1, 2)).ravel()
+            rows["keypoints"][i] = turn(jittered[i], angle, S).ravel()
+        rows["rotation"][:] = angle
         gain = np.float32(1 + rng.uniform(-a.gain, a.gain))
         noise = rng.standard_normal(rows["image"].shape, dtype=np.float32) * np.float32(a.noise)
         rows["image"] = np.clip(np.stack(images).astype(np.float32) * gain + noise, 0, 255).astype(np.uint8)

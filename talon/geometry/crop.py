@@ -150,6 +150,23 @@ def jitter_bbox(bbox: np.ndarray, rng: np.random.Generator, scale: float = 0.1, 
     return np.array([cx - f * w / 2, cy - f * h / 2, cx + f * w / 2, cy + f * h / 2])
 
 
+def turn_matrix(angle: float, size: int) -> np.ndarray:
+    """The `2 x 3` affine that turns `size x size` crop pixels by `angle` radians about the crop centre
+    `c = ((S - 1) / 2, (S - 1) / 2)`: `u' = R (u - c) + c`, `R = [[cos, -sin], [sin, cos]]` in pixel axes (x
+    right, y down), so a positive angle turns the picture clockwise on screen. It is the camera turned by
+    `-angle` about its optical axis, up to the crop centre's offset from the principal point."""
+    cos, sin = np.cos(angle), np.sin(angle)
+    rotation = np.array([[cos, -sin], [sin, cos]])
+    centre = np.full(2, (size - 1) / 2.0)
+    return np.concatenate([rotation, (centre - rotation @ centre)[:, None]], axis=1)
+
+
+def turn(uv_crop: np.ndarray, angle: float, size: int) -> np.ndarray:
+    """Crop pixels `(..., 2)` turned by `angle` about the crop centre (`turn_matrix`)."""
+    m = turn_matrix(angle, size)
+    return np.asarray(uv_crop, np.float64) @ m[:, :2].T + m[:, 2]
+
+
 def normalize(uv_crop: np.ndarray, size: int) -> np.ndarray:
     """Crop pixels -> DSNT coordinates in [-1, 1]: `c = (2u + 1) / S - 1`."""
     return (2.0 * np.asarray(uv_crop) + 1.0) / size - 1.0

@@ -30,7 +30,7 @@ from talon.config import TalonConfig, from_yaml_text
 from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.camera import Camera
-from talon.geometry.crop import CropTransform
+from talon.geometry.crop import CropTransform, denormalize, normalize, turn
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
 from talon.model.losses import LossTerms, talon_loss, token_weight
@@ -71,8 +71,10 @@ def _dense(batch: dict[str, np.ndarray], device: torch.device) -> torch.Tensor |
 def batch_poses(coords: np.ndarray, confidence: np.ndarray, batch: dict[str, np.ndarray], keypoints_3d: np.ndarray,
                 size: int) -> list[list[FramePose]]:
     """PnP for every frame of a clip batch: coords `(B, T, K, 2)` normalised -> `[B][T]` poses, using each
-    frame's stored crop transform and original camera."""
+    frame's stored crop transform, its augmentation's turn (`rotation`, undone first) and original camera."""
     n_clips, frames = coords.shape[:2]
+    coords = np.stack([normalize(turn(denormalize(c, size), -float(a), size), size)
+                       for c, a in zip(coords.reshape(-1, *coords.shape[2:]), batch["rotation"].ravel(), strict=True)])
     crops = [CropTransform.from_array(c, size) for c in batch["crop"].reshape(-1, 3)]
     cams = [Camera(K=k.reshape(3, 3), width=int(wh[0]), height=int(wh[1]), dist=d)
             for k, d, wh in zip(batch["K"].reshape(-1, 9), batch["dist"].reshape(-1, 5),
@@ -149,7 +151,7 @@ class Worker:
         end = min(first_epoch + self.cfg.train.epochs_per_stream, self.cfg.optim.epochs)
         epochs = range(first_epoch, end)
         d, t = self.cfg.data, self.cfg.train
-        augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift)
+        augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
         train = clip_dataset(self.train_dir, epochs_of({e: self._train_clips(e) for e in epochs}), augment=augment,
                              seed=t.seed, concurrency=t.loader_actors)
         val = clip_dataset(self.val_dir, epochs_of({e: self._val_clips() for e in epochs}), concurrency=t.loader_actors)

@@ -1,14 +1,19 @@
 """Clip sampling (pure functions of seed and epoch), loading and the Ray Data stream."""
 
+import dataclasses
+import math
 from collections import Counter
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from talon.data.clips import Augment, ClipLoader, clip_dataset, eval_clips, partition, train_clips
 from talon.data.formats import read_dataset
-from talon.data.shards import ShardSpec, read_manifest, write_shards
-from talon.geometry.crop import CropTransform, denormalize
+from talon.data.shards import ShardSpec, keypoint_model, read_manifest, write_shards
+from talon.geometry.crop import CropTransform, denormalize, turn
+from talon.geometry.rotations import quat_to_matrix
+from talon.train.loop import batch_poses
 
 T = 4
 
@@ -87,8 +92,63 @@ def test_augmented_keypoints_still_map_back_to_the_original_image(shards, origin
     for t in range(T):
         f = originals[(batch["sequence"][0, t], int(batch["frame"][0, t]))]
         crop = CropTransform.from_array(batch["crop"][0, t], 64)
-        np.testing.assert_allclose(crop.inverse(denormalize(batch["keypoints"][0, t], 64)), f.keypoints_2d,
-                                   atol=1e-3)
+        unturned = turn(denormalize(batch["keypoints"][0, t], 64), -batch["rotation"][0, t], 64)
+        np.testing.assert_allclose(crop.inverse(unturned), f.keypoints_2d, atol=1e-3)
+
+
+STILL = Augment(jitter_scale=0.0, jitter_shift=0.0, rotate_deg=0.0, gain=0.0, noise=0.0)
+
+
+def _load(shards, clip: dict, augment: Augment) -> dict[str, np.ndarray]:
+    return ClipLoader(str(shards), augment=augment, seed=0)({k: np.array([clip[k]], dtype=object) for k in clip})
+
+
+def test_a_turned_clip_turns_its_pixels_and_keypoints_together(shards):
+    """Against scipy's own rotation of the unturned crop, and the turn written out: offsets from the crop
+    centre `(S - 1) / 2` go to `[[cos, -sin], [sin, cos]] d` in pixel axes (x right, y down)."""
+    clip = train_clips(shards, T, (1, 2), 0, 0)[0]
+    plain = _load(shards, clip, STILL)
+    batch = _load(shards, clip, dataclasses.replace(STILL, rotate_deg=180.0))
+    angle = float(batch["rotation"][0, 0])
+    assert np.all(batch["rotation"][0] == angle) and 0.05 < abs(angle) <= math.pi  # one turn per clip
+    centre = (64 - 1) / 2
+    r = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    inside = np.hypot(*np.indices((64, 64)) - centre) < 28  # pixels whose turned source lies in the crop
+    for t in range(T):
+        before, after = denormalize(plain["keypoints"][0, t], 64), denormalize(batch["keypoints"][0, t], 64)
+        np.testing.assert_allclose(after, (before - centre) @ r.T + centre, atol=1e-4)  # float32 labels
+        assert np.all((after >= -0.5) & (after <= 63.5))  # no keypoint turned out of the crop
+        # ndimage.rotate's angle turns the (row, col) array anticlockwise as displayed: ours is clockwise.
+        expected = ndimage.rotate(plain["image"][0, t].astype(np.float64), -math.degrees(angle), reshape=False,
+                                  order=1, mode="constant", cval=0.0)
+        diff = np.abs(batch["image"][0, t].astype(np.float64) - expected)[inside]
+        assert diff.mean() < 1.0, diff.mean()
+        wrong_way = ndimage.rotate(plain["image"][0, t].astype(np.float64), math.degrees(angle), reshape=False,
+                                   order=1, mode="constant", cval=0.0)
+        assert np.abs(batch["image"][0, t] - wrong_way)[inside].mean() > 5 * diff.mean() + 1.0
+
+
+def test_turns_stay_within_their_limit_and_differ_between_clips(shards):
+    turned = dataclasses.replace(STILL, rotate_deg=10.0)
+    angles = [float(_load(shards, c, turned)["rotation"][0, 0]) for c in train_clips(shards, T, (1, 2), 0, 0)]
+    assert len(set(angles)) == len(angles) > 1
+    assert max(abs(a) for a in angles) <= math.radians(10.0)
+    assert not any(_load(shards, c, STILL)["rotation"].any() for c in train_clips(shards, T, (1, 2), 0, 0)[:2])
+
+
+def test_poses_from_a_turned_clips_true_keypoints_are_its_true_poses(shards):
+    """`batch_poses` undoes the turn before PnP: the ground-truth keypoints of a turned, jittered clip give
+    back the ground-truth pose."""
+    clip = train_clips(shards, T, (1, 2), 0, 0)[1]
+    batch = _load(shards, clip, Augment(rotate_deg=180.0))
+    assert batch["rotation"][0, 0] != 0
+    points = keypoint_model(read_manifest(shards)).points
+    poses = batch_poses(batch["keypoints"], np.ones(batch["keypoints"].shape[:3]), batch, points, 64)
+    for t, pose in enumerate(poses[0]):
+        assert pose.ok
+        cos = (np.trace(quat_to_matrix(pose.q).T @ quat_to_matrix(batch["q"][0, t])) - 1) / 2
+        assert math.degrees(math.acos(min(1.0, cos))) < 0.1
+        np.testing.assert_allclose(pose.t, batch["t"][0, t], rtol=1e-3)
 
 
 @pytest.mark.integration

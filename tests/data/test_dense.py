@@ -12,7 +12,7 @@ import torch
 from talon.cli import main
 from talon.config import load_config
 from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
-from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense
+from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense, turn_dense
 from talon.data.formats import DatasetError, read_dataset
 from talon.data.shards import ShardSpec, write_shards
 from talon.data.synthetic import SynthConfig
@@ -20,7 +20,7 @@ from talon.data.synthetic.materials import crinkle_texture
 from talon.data.synthetic.random_craft import CANONICAL_HALF, canonical_box
 from talon.data.synthetic.render import render
 from talon.data.synthetic.shading import Lighting
-from talon.geometry.crop import CropTransform
+from talon.geometry.crop import CropTransform, turn
 from talon.model.dense import SUB, DenseHead, dense_loss
 from talon.model.summary import parameter_table
 
@@ -106,7 +106,7 @@ def _centroid(coverage: np.ndarray) -> np.ndarray:
     return np.array([(xs * coverage).sum(), (ys * coverage).sum()]) / coverage.sum()
 
 
-@pytest.mark.parametrize("augment", [None, Augment()])
+@pytest.mark.parametrize("augment", [None, Augment(), Augment(rotate_deg=180.0)])
 def test_loaded_dense_labels_lie_where_the_crop_maps_the_frame_labels(dense_data, dense_shards, augment):
     ds = read_dataset(dense_data, "spades", "train")
     frames = {(s.id, f.index): f for s in ds.sequences for f in s.frames}
@@ -117,7 +117,7 @@ def test_loaded_dense_labels_lie_where_the_crop_maps_the_frame_labels(dense_data
         f = frames[(str(batch["sequence"][0, t]), int(batch["frame"][0, t]))]
         _, full = decode_dense(read_dense(dense_path(f.image), 160, 160))
         crop = CropTransform.from_array(batch["crop"][0, t], SIZE)
-        expected = crop.forward(_centroid(full)[None])[0]
+        expected = turn(crop.forward(_centroid(full)[None])[0], batch["rotation"][0, t], SIZE)
         _, coverage = decode_dense(batch["dense"][0, t])
         np.testing.assert_allclose(_centroid(coverage), expected, atol=0.5)
         assert coverage.sum() == pytest.approx(full.sum() * crop.scale**2, rel=0.05)
@@ -128,6 +128,16 @@ def test_loaded_dense_labels_lie_where_the_crop_maps_the_frame_labels(dense_data
         # nearly unit inside a face (shorter only on creases between faces).
         assert (lengths <= coverage + 2 / 127).all()
         assert np.median(lengths[coverage > 0.99]) > 0.95
+
+
+def test_a_quarter_turn_of_the_picture_turns_a_normal_from_plus_x_to_plus_y():
+    """Turned clockwise on screen by 90 deg (x right, y down), a face that looked right looks down; depth and
+    coverage do not change, and a half-covered pixel keeps its half-length vector."""
+    normals = np.array([[[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.6, 0.0, -0.8]]])
+    coverage = np.array([[1.0, 1.0, 0.5]])
+    vec, cov = decode_dense(turn_dense(encode_dense(normals, coverage), math.pi / 2))
+    np.testing.assert_allclose(vec, [[[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.3, -0.4]]], atol=1 / 127)
+    np.testing.assert_allclose(cov, coverage, atol=1 / 255)
 
 
 def test_a_crop_past_the_frame_fills_in_the_background(tmp_path):
