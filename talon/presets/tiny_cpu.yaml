@@ -12,7 +12,11 @@ model:
     weights: builtin:standin
   adapter:
     depth: 4
-    bottleneck: 32
+    # 64, not 32: on the embedded data (12 epochs, lr 1e-3, 1 worker x 4 clips) the trainable parts at 32
+    # underfit, train heatmap loss 2.480 against validation 2.495; at 64, 2.406 and 2.446 (val E_P 4.29, not
+    # 4.78) at the same 11-12 clips/s. A 96-channel decoder fits more (train 2.102) but generalises no better
+    # (val 2.442) at 5.5 clips/s.
+    bottleneck: 64
     dropout: 0.0
   decoder:
     channels: 32
