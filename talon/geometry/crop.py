@@ -153,8 +153,8 @@ def jitter_bbox(bbox: np.ndarray, rng: np.random.Generator, scale: float = 0.1, 
 def turn_matrix(angle: float, size: int) -> np.ndarray:
     """The `2 x 3` affine that turns `size x size` crop pixels by `angle` radians about the crop centre
     `c = ((S - 1) / 2, (S - 1) / 2)`: `u' = R (u - c) + c`, `R = [[cos, -sin], [sin, cos]]` in pixel axes (x
-    right, y down), so a positive angle turns the picture clockwise on screen. It is the camera turned by
-    `-angle` about its optical axis, up to the crop centre's offset from the principal point."""
+    right, y down), so a positive angle turns the picture clockwise on screen: what rolling the camera about
+    its optical axis does to the picture, up to the crop centre's offset from the principal point."""
     cos, sin = np.cos(angle), np.sin(angle)
     rotation = np.array([[cos, -sin], [sin, cos]])
     centre = np.full(2, (size - 1) / 2.0)
