@@ -52,17 +52,15 @@ def decode_dense(encoded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def turn_dense(encoded: np.ndarray, angle: float) -> np.ndarray:
-    """The normals of encoded labels `(..., 4)` (uint8 or resampled floats) turned with a picture turned by
-    `angle` (`talon.geometry.crop.turn_matrix`: the camera turned about its optical axis, which turns each
-    normal's (x, y) by the same `R`; z and coverage are unchanged). The encoding is linear in `coverage * n`,
-    so this is exact up to the rounding back to `encoded`'s dtype."""
+    """The normals of encoded labels `(..., 4) uint8` turned with a picture turned by `angle`
+    (`talon.geometry.crop.turn_matrix`: the camera turned about its optical axis, which turns each normal's
+    (x, y) by the same `R`; z and coverage are unchanged). The encoding is linear in `coverage * n`, so this is
+    exact up to the rounding back to uint8."""
     out = np.asarray(encoded, np.float32).copy()
     cos, sin = np.float32(np.cos(angle)), np.float32(np.sin(angle))
     x, y = out[..., 0] - MID, out[..., 1] - MID
     out[..., 0], out[..., 1] = MID + cos * x - sin * y, MID + sin * x + cos * y
-    if np.issubdtype(np.asarray(encoded).dtype, np.integer):
-        return np.clip(np.rint(out), 0, FULL).astype(np.asarray(encoded).dtype)
-    return out
+    return np.clip(np.rint(out), 0, FULL).astype(np.uint8)
 
 
 def write_dense(path: Path, encoded: np.ndarray) -> None:
