@@ -126,6 +126,12 @@ class DecoderConfig(Settings):
     # The refinement gate `sigmoid(gamma)`: the paper's "gamma initialised to zero" opens it half (0.5) at the
     # start; "mirroring alpha" reads as near identity, gamma = logit(alpha_init) = -6.9068 for alpha 1e-3.
     gamma_init: Number = 0.0
+    # What PnP reads from each heatmap (training always uses the DSNT expectation, the paper's). `expectation`:
+    # the paper's DSNT, also at inference. `peak`: the expectation over the 3-pixel disc around the map's most
+    # probable pixel (`talon.model.dsnt.peak_expectation`). A map torn between look-alike places (two bus
+    # corners) has its expectation between them: on the embedded validation split, bottleneck-64 TALON after 12
+    # epochs read by `expectation` had median E_t_norm 1.30 and mean E_P 4.29; by `peak`, 0.16 and 2.26.
+    readout: Literal["expectation", "peak"] = "peak"
 
 
 class ModelConfig(Settings):

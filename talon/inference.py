@@ -111,7 +111,7 @@ class TorchNetwork:
 
     @staticmethod
     def _output(out: TalonOutput) -> ModelOutput:
-        return ModelOutput(coords=out.coords.float().cpu().numpy(), confidence=out.confidence.float().cpu().numpy())
+        return ModelOutput(coords=out.keypoints.float().cpu().numpy(), confidence=out.confidence.float().cpu().numpy())
 
     def _input(self, x: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(x).to(self.device, non_blocking=True)

@@ -23,7 +23,8 @@ RADIUS = 4.0
 class BlobKeypoints(torch.nn.Module):
     """A stand-in for the network that reads keypoint `k` as the centroid of the pixels whose green/red ratio is
     `(k + 1) / (K + 1)` (blurring and resampling against black keep the ratio), so crop and PnP can be checked
-    against a known pose. Same interface as `TalonModel.forward`: coords `(B, T, K, 2)`, confidence `(B, T, K)`."""
+    against a known pose. Same interface as `TalonModel.forward`: coords `(B, T, K, 2)` (also its read-out
+    `keypoints`), confidence `(B, T, K)`."""
 
     def __init__(self, k: int) -> None:
         super().__init__()
@@ -45,7 +46,7 @@ class BlobKeypoints(torch.nn.Module):
             coords.append(torch.stack([u, v], dim=-1))
             conf.append((mass > 1e-6).float())
         coords = (2 * torch.stack(coords, dim=2) + 1) / size - 1  # crop pixels -> DSNT [-1, 1]
-        return type("Out", (), {"coords": coords, "confidence": torch.stack(conf, dim=2)})
+        return type("Out", (), {"coords": coords, "keypoints": coords, "confidence": torch.stack(conf, dim=2)})
 
 
 def render(uv: np.ndarray, camera: Camera = CAMERA) -> np.ndarray:

@@ -25,8 +25,8 @@ MAX_BATCH = 1024  # the exporter wants a bound on the dynamic batch axis; far ab
 
 
 class KeypointNetwork(nn.Module):
-    """`TalonModel` with tensor outputs only: clip `(B, T, 3, S, S)` -> coords `(B, T, K, 2)`, confidence
-    `(B, T, K)` (the export's graph outputs)."""
+    """`TalonModel` with tensor outputs only: clip `(B, T, 3, S, S)` -> coords `(B, T, K, 2)` (the read-out
+    keypoints, `TalonOutput.keypoints`), confidence `(B, T, K)` (the export's graph outputs)."""
 
     def __init__(self, model: TalonModel) -> None:
         super().__init__()
@@ -34,7 +34,7 @@ class KeypointNetwork(nn.Module):
 
     def forward(self, clip: Tensor) -> tuple[Tensor, Tensor]:
         out = self.model(clip)
-        return out.coords, out.confidence
+        return out.keypoints, out.confidence
 
 
 def export_onnx(source: ModelSource, out: Path, overrides: dict | None = None) -> ExportManifest:

@@ -20,7 +20,7 @@ from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks, b
 from talon.model.backbone import DinoV3ViT, build_backbone
 from talon.model.decoder import HeatmapDecoder, decoded_positions
 from talon.model.dense import DenseHead
-from talon.model.dsnt import dsnt, mass_near
+from talon.model.dsnt import dsnt, mass_near, peak_expectation
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
 from talon.model.weights import WeightsError, load_backbone_weights, load_strictly, resolve_weights, weights_sha256
 
@@ -33,16 +33,18 @@ class TalonOutput:
     """Model outputs for a clip of `B x T` frames with `K` keypoints and a `Hp x Wp` patch grid.
 
     logits `(B, T, K, 8 Hp, 8 Wp)` (compute dtype; `T` is `tail` for `suffix(tail=...)`, here and in the
-    heatmaps, coords, confidence and dense maps), heatmaps: their spatial softmax (float32), coords
-    `(B, T, K, 2)` DSNT `(x, y)` in [-1, 1] (float32), confidence `(B, T, K)` heatmap mass within 3 heatmap
-    pixels of `coords` (no gradient), adapter_tokens: the patch tokens `(B, T, P, D)` each adapter outputs,
-    in block order (empty without adapters), grid `(Hp, Wp)`, dense: the dense head's `(B, T, 4, 4 Hp, 4 Wp)`
-    (float32; None without `model.dense_head`).
+    heatmaps, coords, keypoints, confidence and dense maps), heatmaps: their spatial softmax (float32), coords
+    `(B, T, K, 2)` DSNT `(x, y)` in [-1, 1] (float32; what the losses use), keypoints `(B, T, K, 2)` the read-out
+    PnP uses (`model.decoder.readout`: `coords` itself, or `peak_expectation`; no gradient), confidence
+    `(B, T, K)` heatmap mass within 3 heatmap pixels of `keypoints` (no gradient), adapter_tokens: the patch
+    tokens `(B, T, P, D)` each adapter outputs, in block order (empty without adapters), grid `(Hp, Wp)`, dense:
+    the dense head's `(B, T, 4, 4 Hp, 4 Wp)` (float32; None without `model.dense_head`).
     """
 
     logits: Tensor
     heatmaps: Tensor
     coords: Tensor
+    keypoints: Tensor
     confidence: Tensor
     adapter_tokens: list[Tensor]
     grid: tuple[int, int]
@@ -109,10 +111,12 @@ class TalonModel(nn.Module):
         patches = unfold_time(x[:, layout.n_prefix :], x.shape[0] // batch)  # (B, T or seen, P, D)
         logits = self.decoder(patches, grid, tail)  # (B, T', K, 8 Hp, 8 Wp)
         heatmaps, coords = dsnt(logits)
+        keypoints = peak_expectation(heatmaps) if self.cfg.decoder.readout == "peak" else coords.detach()
         decoded = patches[:, patches.shape[1] - kept :]  # (B, T', P, D)
         dense = self.dense_head(decoded, grid) if self.dense_head is not None else None
-        return TalonOutput(logits=logits, heatmaps=heatmaps, coords=coords, confidence=mass_near(heatmaps, coords),
-                           adapter_tokens=adapter_tokens, grid=grid, dense=dense)
+        return TalonOutput(logits=logits, heatmaps=heatmaps, coords=coords, keypoints=keypoints,
+                           confidence=mass_near(heatmaps, keypoints), adapter_tokens=adapter_tokens, grid=grid,
+                           dense=dense)
 
     def forward(self, clip: Tensor) -> TalonOutput:
         """`clip (B, T, 3, S, S)` RGB in [0, 1], `S` a multiple of 16 -> `TalonOutput`."""

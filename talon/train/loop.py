@@ -232,7 +232,7 @@ class Worker:
             for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok, self.symmetries,
                                    _dense(batch, self.device), counted).as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
-            poses = batch_poses(out.coords.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
+            poses = batch_poses(out.keypoints.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)
             for b, t in zip(*np.nonzero(batch["counted"]), strict=True):
                 pose = poses[b][t]

@@ -41,7 +41,7 @@ def test_the_onnx_file_computes_the_torch_networks_keypoints(export, sharp_check
             want = model(clip)
         coords, confidence = session.run(None, {"clip": clip.numpy()})
         assert coords.shape == (batch, cfg.data.clip_len, len(_keypoints(export).names), 2)
-        np.testing.assert_allclose(coords, want.coords.numpy(), atol=1e-4)
+        np.testing.assert_allclose(coords, want.keypoints.numpy(), atol=1e-4)
         np.testing.assert_allclose(confidence, want.confidence.numpy(), atol=1e-4)
         assert np.ptp(coords) > 0.05  # image-dependent keypoints: the comparison is not of constants
     parity = json.loads((export / "parity.json").read_text())
@@ -84,11 +84,15 @@ def test_onnx_backend_evaluates_like_torch(export, sharp_checkpoint, tiny_datase
             rows[name] = list(csv.DictReader(fh))
     assert len(rows["onnx"]) == len(rows["torch"]) > 0
     assert sum(r["pnp_ok"] == "1" for r in rows["torch"]) > 0
+    keypoints = [np.load(tmp_path / name / "predictions.npz")["keypoints_px"] for name in ("torch", "onnx")]
+    np.testing.assert_allclose(keypoints[1], keypoints[0], atol=1e-3)  # original pixels
+    # An untrained model's keypoints fit no pose (RMS residuals of hundreds of pixels), and there PnP turns their
+    # 1e-5 px differences into up to half a degree: the poses agree within that, the keypoints within 1e-3 px.
     for a, b in zip(rows["torch"], rows["onnx"], strict=True):
         assert (a["sequence"], a["frame"], a["pnp_ok"]) == (b["sequence"], b["frame"], b["pnp_ok"])
         if a["pnp_ok"] == "1":
-            for key in ("E_R_deg", "E_t_norm", "E_P"):
-                assert float(b[key]) == pytest.approx(float(a[key]), rel=1e-3, abs=1e-3), key
+            for key, tolerance in (("E_R_deg", 1.0), ("E_t_norm", 1e-2), ("E_P", 1e-2)):
+                assert float(b[key]) == pytest.approx(float(a[key]), abs=tolerance), key
     summary = json.loads((tmp_path / "onnx" / "summary.json").read_text())
     assert summary["backend"] == "onnx" and "backend `onnx`" in (tmp_path / "onnx" / "summary.md").read_text()
 

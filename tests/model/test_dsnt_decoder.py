@@ -7,7 +7,7 @@ import torch
 
 from talon.config import DecoderConfig
 from talon.model.decoder import HeatmapDecoder
-from talon.model.dsnt import dsnt, mass_near
+from talon.model.dsnt import dsnt, mass_near, peak_expectation
 from talon.model.losses import gaussian_heatmaps
 
 
@@ -37,6 +37,31 @@ def test_mass_near_is_the_probability_within_the_radius() -> None:
     at_first_peak = torch.tensor([[(2 * 3 + 1) / 8 - 1, (2 * 3 + 1) / 8 - 1]])
     assert float(mass_near(probs, at_first_peak, radius_px=3.0)) == pytest.approx(0.5)
     assert float(mass_near(probs, at_first_peak, radius_px=4.0)) == pytest.approx(1.0)
+
+
+def _centre(u: float, size: int) -> float:
+    """The DSNT coordinate of pixel position `u` (a pixel index, or a point between pixels) on an axis `size` long."""
+    return (2 * u + 1) / size - 1
+
+
+def test_the_peak_read_out_takes_the_stronger_of_two_modes_where_the_expectation_falls_between() -> None:
+    probs = torch.zeros(1, 32, 32)
+    probs[0, 4, 4:6] = 0.3  # the strong mode: two pixels, (x, y) = (4, 4) and (5, 4), centre x = 4.5
+    probs[0, 24, 20:22] = 0.2  # the weak one, 16 pixels right and 20 down
+    _, coords = dsnt(probs.log())
+    assert float(coords[0, 0]) == pytest.approx(0.6 * _centre(4.5, 32) + 0.4 * _centre(20.5, 32))  # between
+    peak = peak_expectation(probs)
+    assert peak[0].tolist() == pytest.approx([_centre(4.5, 32), _centre(4, 32)])
+    assert float(mass_near(probs, peak)) == pytest.approx(0.6)  # the confidence is that mode's mass
+
+
+def test_the_peak_read_out_of_a_single_mode_is_its_expectation_and_float32_under_bf16() -> None:
+    target = torch.tensor([[[0.123, -0.456], [-0.3, 0.05]]])
+    probs = gaussian_heatmaps(target, 64, 64, sigma_px=1.0)  # almost all its mass within 3 pixels
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        peak = peak_expectation(probs.to(torch.bfloat16))
+    assert peak.dtype == torch.float32 and peak.shape == (1, 2, 2)
+    assert (peak - target).abs().max() < 2e-3  # one 64-px map pixel is 2 / 64 = 0.031
 
 
 def test_decoder_shapes_gate_init_and_temporal_mixing() -> None:

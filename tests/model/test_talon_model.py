@@ -208,3 +208,33 @@ def test_backbone_identity_names_the_weights_file(make_cfg, tmp_path) -> None:
     model = build_model(cfg.model_copy(update={"backbone": cfg.backbone.model_copy(update={"weights": str(path)})}), K)
     identity = model.backbone_identity()
     assert identity["weights"] == str(path.resolve()) and len(identity["sha256"]) == 64
+
+
+def _disc(points: torch.Tensor, size: int) -> torch.Tensor:
+    """`(..., size, size)`: the pixels of a `size`-wide map whose centres lie within 3 pixels of `points (..., 2)`."""
+    grid = (2 * torch.arange(size) + 1) / size - 1
+    radius = 3.0 * 2 / size  # 3 map pixels, normalised
+    return ((grid[:, None] - points[..., 1, None, None]) ** 2
+            + (grid[None, :] - points[..., 0, None, None]) ** 2) <= radius**2
+
+
+@pytest.mark.parametrize("readout", ["expectation", "peak"])
+def test_the_read_out_keypoints_and_confidence_follow_model_decoder_readout(make_cfg, readout: str) -> None:
+    torch.manual_seed(0)
+    cfg = make_cfg()
+    model = build_model(cfg.model_copy(update={"decoder": cfg.decoder.model_copy(update={"readout": readout})}), K)
+    out = model.eval()(_clip_and_labels()[0])
+    probs = out.heatmaps  # (B, T, K, H, W)
+    size = probs.shape[-1]
+    if readout == "expectation":
+        torch.testing.assert_close(out.keypoints, out.coords, atol=0, rtol=0)
+    else:  # the expectation over the 3-pixel disc around each map's most probable pixel
+        best = probs.flatten(-2).argmax(-1)
+        mode = torch.stack([(2 * (best % size) + 1) / size - 1, (2 * (best // size) + 1) / size - 1], -1)
+        near = probs * _disc(mode, size)
+        grid = (2 * torch.arange(size) + 1) / size - 1
+        want = torch.stack([(near * grid[None, :]).sum((-2, -1)), (near * grid[:, None]).sum((-2, -1))], -1)
+        torch.testing.assert_close(out.keypoints, want / near.sum((-2, -1))[..., None])
+        assert (out.keypoints - out.coords).abs().max() > 0.1  # a random model's flat maps: far from DSNT's
+    assert not out.keypoints.requires_grad
+    torch.testing.assert_close(out.confidence, (probs * _disc(out.keypoints, size)).sum((-2, -1)))

@@ -23,7 +23,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from talon.geometry.camera import Camera
+from talon.geometry.pnp import solve_pnp
 from talon.inference import PoseEstimator
+from talon.model.pose import FramePose
 from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.serve.requests import decode_image
@@ -52,6 +55,17 @@ def onnx_url(service, trained, tiny_dataset, tmp_path_factory) -> str:
                            max_batch_clips=8, cpus_per_replica=1)
     serve.run(pose_app(options, runtime_env={"env_vars": {"TALON_API_TOKEN": ""}}), name="onnx", route_prefix="/onnx")
     return f"{service.url}/onnx"
+
+
+def recover_poses_px(frames: list[dict], camera: Camera, points: np.ndarray) -> list[FramePose]:
+    """The poses PnP gives from each served frame's own keypoints (original pixels)."""
+    out = []
+    for frame in frames:
+        uv = np.array(frame["keypoints"])  # (K, 3): u, v, confidence
+        result = solve_pnp(points, uv[:, :2], camera)
+        out.append(FramePose(q=result.q, t=result.t, keypoints_px=uv[:, :2], confidence=uv[:, 2],
+                             used=result.inliers, reprojection_error_px=result.reprojection_error_px, ok=result.ok))
+    return out
 
 
 def _in_process(local: PoseEstimator, clip: Clip, frames: slice, boxes: bool) -> list:
@@ -88,7 +102,16 @@ def test_the_onnx_backend_answers_with_the_torch_poses(onnx_url, clip, local_fp3
     assert info["backend"] == "onnx" and info["precision"] == "fp32" and info["clip_len"] == T
     r = httpx.post(f"{onnx_url}/v1/pose", json=clip.payload(boxes=False, frames=slice(0, T + 3)), timeout=60)
     assert r.status_code == 200, r.text
-    _assert_same_poses(r.json()["frames"], _in_process(local_fp32, clip, slice(0, T + 3), boxes=False))
+    # One epoch's keypoints fit no pose (residuals of tens of pixels), and there PnP turns onnxruntime's 1e-5 px
+    # differences from torch into percents of the pose. So the keypoints must be torch's within 1e-3 px, and the
+    # poses those that PnP gives from the served keypoints themselves.
+    frames = r.json()["frames"]
+    torch_poses = _in_process(local_fp32, clip, slice(0, T + 3), boxes=False)
+    for got, want in zip(frames, torch_poses, strict=True):
+        np.testing.assert_allclose(np.array(got["keypoints"])[:, :2], want.keypoints_px, atol=1e-3)
+        np.testing.assert_allclose(np.array(got["keypoints"])[:, 2], want.confidence, atol=1e-4)
+        assert got["pnp_ok"] == want.ok
+    _assert_same_poses(frames, recover_poses_px(frames, clip.camera, local_fp32.keypoints.points))
 
 
 @pytest.mark.parametrize("n", [1, T - 1, T + 3, MAX_FRAMES])
