@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
     p.add_argument("--backbone-weights", help="where the backbone file is now, if it moved since training")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"),
                    help="the torch backend's precision (default: the checkpoint's, normally auto: bf16 where native)")
+    p.add_argument("--readout", choices=("peak", "expectation"),
+                   help="how PnP reads each heatmap (`model.decoder.readout`; default: the checkpoint's, normally "
+                        "peak: its mode; expectation: DSNT's mean, the paper's)")
     p.add_argument("--no-mlflow", action="store_true", help="write the folder only, log no MLflow run")
     p.add_argument("--backend", default="torch", choices=BACKENDS,
                    help="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), same crops and PnP")
@@ -52,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.actors < 0:
         raise InputError(f"--actors: expected 0 or more, got {args.actors}")
-    given = {"model.backbone.weights": args.backbone_weights, "optim.precision": args.precision}
+    given = {"model.backbone.weights": args.backbone_weights, "optim.precision": args.precision,
+             "model.decoder.readout": args.readout}
     overrides = parse_overrides([f"{key}={value}" for key, value in given.items() if value])
     job = EvalJob(model=args.model, data=args.data, format=args.format, split=args.split, crop=args.crop,
                   out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow,

@@ -191,7 +191,7 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
     info = {"model": job.model, "model_version": source.version, "training_run_id": source.run_id,
             "data": str(Path(job.data).resolve()), "format": job.format, "split": job.split, "crop": job.crop,
             "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop,
-            "backend": job.backend}
+            "backend": job.backend, "readout": cfg.model.decoder.readout}
     runs = {"offline": [False], "online": [True], "both": [False, True]}[job.mode]
     tables = {online: frame_table(dataset, {p.sequence: p for p in predict(source, dataset, online)})
               for online in runs}
@@ -252,7 +252,8 @@ def log_evaluation(store: Store, job: EvalJob, source: ModelSource, dataset: Dat
     run_id = new_run(store, experiment_id, f"eval/{Path(dataset.root).name}/{job.split}/{job.crop}{mode}", tags)
     log_params(store, run_id, {"model": job.model, "model_version": source.version, "data": result["data"],
                                "format": job.format, "split": job.split, "crop": job.crop, "mode": job.mode,
-                               "backend": job.backend, "frames": result["frames"], "sequences": result["sequences"]})
+                               "backend": job.backend, "readout": result["readout"], "frames": result["frames"],
+                               "sequences": result["sequences"]})
     try:
         log_metrics(store, run_id, eval_metrics(result, job.split), step=0)
         log_artifact(store, run_id, out, "evaluation")

@@ -128,7 +128,7 @@ def summary_markdown(s: Mapping) -> str:
     """The summary as markdown: what was evaluated, the headline table, ADD-0.1d by range, per sequence."""
     lines = [f"# Evaluation: {s['model']} on {s['format']}:{s['data']} ({s['split']})", "",
              f"{s['frames']} frames in {s['sequences']} sequences; crop `{s['crop']}`; "
-             f"backend `{s.get('backend', 'torch')}`; "
+             f"backend `{s.get('backend', 'torch')}`; read-out `{s.get('readout', 'expectation')}`; "
              f"{s['failures']} failed frames (counted as the worst pose), {s['unreadable']} of them unreadable "
              "images.", "",
              "| metric | mean | median |", "|---|---|---|"]

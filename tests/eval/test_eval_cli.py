@@ -5,14 +5,17 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from talon.cli import main as talon_main
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
+from talon.tracking import Store
 from talon.train.head import BIN, ray_env
 
 REPO = Path(__file__).resolve().parents[2]
@@ -61,6 +64,25 @@ def test_a_dataset_with_another_camera_is_evaluated_with_its_own_camera(model, t
     rows = _frames(out)
     assert rows and all(r["image"].startswith(str(other)) for r in rows)
     assert "per-frame CSV, summary and plots" in capsys.readouterr().out
+
+
+def test_the_read_out_is_chosen_recorded_and_changes_the_keypoints(model, tiny_dataset, tmp_path, capsys):
+    """An untrained model's maps are flat and many-peaked: DSNT's expectation puts every keypoint near the crop's
+    centre (the box centre, crop `gt`), the peak read-out at one of the peaks, farther out."""
+    spread = {}
+    for readout in ("expectation", "peak"):
+        out = tmp_path / readout
+        assert talon_main(["evaluate", "--model", str(model), "--data", str(tiny_dataset), "--split", "train",
+                           "--out", str(out), "--workdir", str(tmp_path / "w"), "--readout", readout]) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["readout"] == readout and f"read-out `{readout}`" in (out / "summary.md").read_text()
+        run_id = re.search(r"MLflow evaluation run (\w+)", capsys.readouterr().out).group(1)
+        assert Store.for_workdir(tmp_path / "w").client().get_run(run_id).data.params["readout"] == readout
+        boxes = np.stack([f.bbox for s in read_dataset(tiny_dataset, "spades", "train").sequences for f in s.frames])
+        centres = (boxes[:, :2] + boxes[:, 2:]) / 2  # (F, 2)
+        keypoints = np.load(out / "predictions.npz")["keypoints_px"]  # (F, K, 2)
+        spread[readout] = float(np.median(np.linalg.norm(keypoints - centres[:, None], axis=-1)))
+    assert spread["peak"] > 1.5 * spread["expectation"], spread
 
 
 def test_an_evaluation_to_an_s3_uri_uploads_the_folder_it_wrote(model, tiny_dataset, tmp_path, s3, capsys):

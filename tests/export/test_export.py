@@ -97,11 +97,14 @@ def test_onnx_backend_evaluates_like_torch(export, sharp_checkpoint, tiny_datase
     assert summary["backend"] == "onnx" and "backend `onnx`" in (tmp_path / "onnx" / "summary.md").read_text()
 
 
-def test_a_precision_for_an_export_is_refused_with_a_message(export, tiny_dataset, tmp_path, capsys):
-    assert talon_main(["evaluate", "--model", str(export), "--backend", "onnx", "--precision", "bf16", "--data",
+@pytest.mark.parametrize(("flag", "value", "key"), [("--precision", "bf16", "optim.precision"),
+                                                    ("--readout", "expectation", "model.decoder.readout")])
+def test_a_precision_or_read_out_for_an_export_is_refused_with_a_message(export, tiny_dataset, tmp_path, capsys,
+                                                                          flag, value, key):
+    assert talon_main(["evaluate", "--model", str(export), "--backend", "onnx", flag, value, "--data",
                        str(tiny_dataset), "--split", "train", "--no-mlflow", "--workdir", str(tmp_path / "w"),
                        "--out", str(tmp_path / "out")]) == 2
-    assert "an export holds its whole network; ['optim.precision'] cannot change it" in capsys.readouterr().err
+    assert f"an export holds its whole network; ['{key}'] cannot change it" in capsys.readouterr().err
 
 
 def _copy(export: Path, tmp_path: Path) -> Path:
