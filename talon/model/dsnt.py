@@ -18,17 +18,21 @@ from torch import Tensor
 from talon.model.tokens import normalized_centres
 
 
+def _expectation(probs: Tensor) -> Tensor:
+    """Float32 maps `(..., H, W)` that each sum to 1 -> their expected `(x, y)` `(..., 2)` in [-1, 1]."""
+    height, width = probs.shape[-2:]
+    x = (probs.sum(dim=-2) * normalized_centres(width, probs.device)).sum(dim=-1)  # marginal over rows, then E[x]
+    y = (probs.sum(dim=-1) * normalized_centres(height, probs.device)).sum(dim=-1)
+    return torch.stack([x, y], dim=-1)
+
+
 def dsnt(logits: Tensor) -> tuple[Tensor, Tensor]:
     """`logits (..., H, W)` -> probabilities `(..., H, W)` (float32, each map sums to 1) and expected
     coordinates `(..., 2)` as `(x, y)` in [-1, 1]."""
     with torch.autocast(device_type=logits.device.type, enabled=False):
         height, width = logits.shape[-2:]
         probs = torch.softmax(logits.float().flatten(-2), dim=-1).unflatten(-1, (height, width))
-        xs = normalized_centres(width, logits.device)
-        ys = normalized_centres(height, logits.device)
-        x = (probs.sum(dim=-2) * xs).sum(dim=-1)  # marginal over rows, then E[x]
-        y = (probs.sum(dim=-1) * ys).sum(dim=-1)
-        return probs, torch.stack([x, y], dim=-1)
+        return probs, _expectation(probs)
 
 
 RADIUS_PX = 3.0  # heatmap pixels: the disc of a map's confidence and of its peak read-out
@@ -65,7 +69,4 @@ def peak_expectation(probs: Tensor, radius_px: float = RADIUS_PX) -> Tensor:
         mode = torch.stack([normalized_centres(width, p.device)[best % width],
                             normalized_centres(height, p.device)[torch.div(best, width, rounding_mode="floor")]], -1)
         near = p * _disc(height, width, mode, radius_px)  # (..., H, W)
-        near = near / near.sum(dim=(-2, -1), keepdim=True)  # the mode's own pixel keeps the sum above zero
-        x = (near.sum(dim=-2) * normalized_centres(width, p.device)).sum(dim=-1)
-        y = (near.sum(dim=-1) * normalized_centres(height, p.device)).sum(dim=-1)
-        return torch.stack([x, y], dim=-1)
+        return _expectation(near / near.sum(dim=(-2, -1), keepdim=True))  # the mode's pixel keeps the sum > 0

@@ -69,6 +69,8 @@ def test_a_dataset_with_another_camera_is_evaluated_with_its_own_camera(model, t
 def test_the_read_out_is_chosen_recorded_and_changes_the_keypoints(model, tiny_dataset, tmp_path, capsys):
     """An untrained model's maps are flat and many-peaked: DSNT's expectation puts every keypoint near the crop's
     centre (the box centre, crop `gt`), the peak read-out at one of the peaks, farther out."""
+    boxes = np.stack([f.bbox for s in read_dataset(tiny_dataset, "spades", "train").sequences for f in s.frames])
+    centres = (boxes[:, :2] + boxes[:, 2:]) / 2  # (F, 2)
     spread = {}
     for readout in ("expectation", "peak"):
         out = tmp_path / readout
@@ -78,8 +80,6 @@ def test_the_read_out_is_chosen_recorded_and_changes_the_keypoints(model, tiny_d
         assert summary["readout"] == readout and f"read-out `{readout}`" in (out / "summary.md").read_text()
         run_id = re.search(r"MLflow evaluation run (\w+)", capsys.readouterr().out).group(1)
         assert Store.for_workdir(tmp_path / "w").client().get_run(run_id).data.params["readout"] == readout
-        boxes = np.stack([f.bbox for s in read_dataset(tiny_dataset, "spades", "train").sequences for f in s.frames])
-        centres = (boxes[:, :2] + boxes[:, 2:]) / 2  # (F, 2)
         keypoints = np.load(out / "predictions.npz")["keypoints_px"]  # (F, K, 2)
         spread[readout] = float(np.median(np.linalg.norm(keypoints - centres[:, None], axis=-1)))
     assert spread["peak"] > 1.5 * spread["expectation"], spread
