@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from talon.config import ConfigError
+from talon.config import ConfigError, flatten, load_config
 from talon.train.space import ROW_KEY, load_space
 from talon.train.tune import trial_count
 
@@ -35,6 +35,22 @@ def test_cpu_ablation_holds_the_cpu_rows_on_the_stand_in():
     assert rows == {("none", False, False, "builtin:standin"), ("pre_mhsa", False, False, "builtin:standin"),
                     ("post_mhsa", True, False, "builtin:standin"), ("pre_mhsa", True, False, "builtin:standin"),
                     ("none", False, True, "builtin:standin"), ("none", False, False, None)}
+
+
+def test_fidelity_space_flips_each_fidelity_switch_alone_against_the_cpu_talon_row():
+    space = load_space(SPACES / "fidelity.yaml")
+    ablation = load_space(SPACES / "cpu_ablation.yaml")
+    assert space.base == ablation.base == "tiny_cpu" and space.overrides == ablation.overrides
+    assert space.dataset == ablation.dataset and space.scheduler.type == "fifo"
+    # The other reading of each switch, as the README's fidelity table names it.
+    others = [{"loss.smooth_on": "prediction"}, {"model.decoder.gamma_init": -6.9068}, {"optim.lr_step": "epoch"},
+              {"optim.decay": "all"}, {"loss.token.detach_prototype": True}, {"loss.token.source": "mean"}]
+    assert list(space.configs) == [{}, *others]
+    reference = flatten(load_config("tiny_cpu", space.overrides))
+    assert reference["model.adapter.placement"] == "pre_mhsa" and reference["loss.token.enabled"] is True
+    for row in others:
+        flipped = flatten(load_config("tiny_cpu", {**space.overrides, **row}))
+        assert {k for k in reference if reference[k] != flipped[k]} == set(row)
 
 
 def test_trial_overrides_layer_rows_and_samples(tmp_path):
