@@ -3,7 +3,9 @@ plot of the sweep metric per epoch for every trial.
 
 Each row is one trial (a child run of the sweep's parent run): Injection, N_ad, Token, Crop and Backbone (the
 weights file's name or `random`, with `fine-tuned` when the backbone trains) from its params, then `E_t_norm`,
-`E_R_deg`, `E_P` at the trial's best epoch by the sweep metric (what its best checkpoint holds).
+`E_R_deg`, `E_P` at the trial's best epoch by the sweep metric (what its best checkpoint holds). When the
+trials also differ in settings those columns do not show (`search_spaces/fidelity.yaml` flips one switch per
+row), a Setting column after Backbone lists each trial's own values of them (its `sampled.<key>` params).
 """
 
 from __future__ import annotations
@@ -26,6 +28,10 @@ FINE_TUNE = "Full fine-tune"  # no adapters, every backbone weight trained
 COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg", "E_P", "best epoch",
            "epochs")
 METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
+# The settings the fixed columns already show.
+SHOWN = frozenset({"model.adapter.placement", "model.adapter.depth", "model.backbone.depth", "loss.token.enabled",
+                   "data.crop", "model.backbone.weights", "model.backbone.trainable"})
+SAMPLED = "sampled."  # the prefix of a trial's own settings among its params (talon.train.tune)
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,7 @@ class Row:
     epochs: int
     curve: list[tuple[int, float]]
     finished: bool
+    overrides: dict[str, str]  # the trial's own settings: dotted key -> value as logged
 
     def cells(self) -> list[str]:
         mark = {True: "yes", False: "no"}
@@ -50,11 +57,19 @@ class Row:
                 f"{self.values['val/E_P']:.4f}", str(self.best_epoch), str(self.epochs)]
 
 
+def varied(rows: list[Row]) -> tuple[str, ...]:
+    """The settings, other than those the fixed columns show, whose value is not the same in every trial (a
+    trial without one differs from a trial with it)."""
+    keys = sorted({k for r in rows for k in r.overrides} - SHOWN)
+    return tuple(k for k in keys if len({r.overrides.get(k) for r in rows}) > 1)
+
+
 @dataclass(frozen=True)
 class Table:
     metric: str
     mode: str
     rows: list[Row]
+    varied: tuple[str, ...] = ()  # what the Setting column lists; none: no such column
 
     def best_row(self) -> Row | None:
         """The best trial that finished (and so logged its checkpoint); stopped or failed trials are not."""
@@ -68,21 +83,37 @@ class Table:
         best = self.best_row()
         return best.run_id if best else None
 
+    def names(self) -> list[str]:
+        """The column names: COLUMNS, with Setting after Backbone when the trials vary in other settings."""
+        at = COLUMNS.index("Backbone") + 1
+        return [*COLUMNS[:at], *(["Setting"] if self.varied else []), *COLUMNS[at:]]
+
+    def setting(self, row: Row) -> str:
+        """`row`'s own values of the varied settings, `key=value, ...`; `-` where it keeps every default."""
+        return ", ".join(f"{k}={row.overrides[k]}" for k in self.varied if k in row.overrides) or "-"
+
+    def cells(self, row: Row) -> list[str]:
+        at = COLUMNS.index("Backbone") + 1
+        cells = row.cells()
+        return [*cells[:at], *([self.setting(row)] if self.varied else []), *cells[at:]]
+
     def columns(self) -> dict[str, list[str]]:
         """The table as columns (`run_id` first), for `mlflow.log_table`."""
+        names = self.names()
         return {"run_id": [r.run_id for r in self.rows],
-                **{name: [r.cells()[i] for r in self.rows] for i, name in enumerate(COLUMNS)}}
+                **{name: [self.cells(r)[i] for r in self.rows] for i, name in enumerate(names)}}
 
     def markdown(self) -> str:
-        lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-        lines += ["| " + " | ".join(r.cells()) + " |" for r in self.rows]
+        names = self.names()
+        lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(names)]
+        lines += ["| " + " | ".join(self.cells(r)) + " |" for r in self.rows]
         return "\n".join(lines) + "\n"
 
     def csv(self) -> str:
         buf = io.StringIO()
         writer = csv.writer(buf)
-        writer.writerow(["run_id", *COLUMNS])
-        writer.writerows([r.run_id, *r.cells()] for r in self.rows)
+        writer.writerow(["run_id", *self.names()])
+        writer.writerows([r.run_id, *self.cells(r)] for r in self.rows)
         return buf.getvalue()
 
 
@@ -113,7 +144,8 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
                n_ad=n_ad, token=p.get("loss.token.enabled") == "True" and n_ad > 0,
                crop=p.get("data.crop", "bbox") == "bbox", backbone=backbone, values=values, best_epoch=best.step,
                epochs=len(history), curve=sorted((m.step, m.value) for m in history),
-               finished=run.info.status == "FINISHED")
+               finished=run.info.status == "FINISHED",
+               overrides={k.removeprefix(SAMPLED): v for k, v in p.items() if k.startswith(SAMPLED)})
 
 
 def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric: str = "val/E_P",
@@ -124,7 +156,7 @@ def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric:
     order = list(INJECTION.values())[::-1]
     rows.sort(key=lambda r: (order.index(r.injection) if r.injection in order else 9, r.n_ad, r.token, r.crop,
                              r.trial))
-    return Table(metric=metric, mode=mode, rows=rows)
+    return Table(metric=metric, mode=mode, rows=rows, varied=varied(rows))
 
 
 def curves_plot(table: Table, path: Path, title: str) -> Path:
@@ -132,7 +164,8 @@ def curves_plot(table: Table, path: Path, title: str) -> Path:
     for r in table.rows:
         steps, values = zip(*r.curve, strict=True)
         ax.plot(steps, values, marker="o", label=f"{r.injection} L={r.n_ad} tok={'y' if r.token else 'n'} "
-                f"crop={'y' if r.crop else 'n'} {r.backbone} ({r.trial[-5:]})")
+                f"crop={'y' if r.crop else 'n'} {r.backbone}{' ' + table.setting(r) if table.varied else ''} "
+                f"({r.trial[-5:]})")
     ax.set_xlabel("epoch")
     ax.set_ylabel(table.metric)
     ax.set_title(title)

@@ -35,7 +35,7 @@ from talon.tracking import (
     set_tags,
 )
 from talon.train.driver import MODEL_NAME, TrainJob, fit, start_tracking
-from talon.train.report import ablation_table, log_report
+from talon.train.report import SAMPLED, ablation_table, log_report
 from talon.train.space import ROW_KEY, SearchSpace
 
 SYNTHETIC_SIZES = {"smoke": SMOKE, "demo": DEMO}
@@ -114,7 +114,7 @@ def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: s
                    callbacks=(TuneReportCallback(),), storage=sweep.storage, store=store, stopped=_trial_stopped)
     store, run_id = start_tracking(job, parent_run_id=parent_run_id)
     set_tags(store, run_id, {TRIAL_TAG: tune.get_context().get_trial_id()})
-    log_params(store, run_id, {f"sampled.{k}": v for k, v in space.trial_overrides(sampled).items()})
+    log_params(store, run_id, {f"{SAMPLED}{k}": v for k, v in space.trial_overrides(sampled).items()})
     fit(job, store, run_id)
 
 

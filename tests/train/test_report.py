@@ -49,3 +49,26 @@ def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> No
                         .read_text())
     assert logged["columns"][:2] == ["run_id", "Trial"] and len(logged["data"]) == 3
 
+
+
+def test_a_setting_column_names_what_each_trial_changed_that_no_other_column_shows(tmp_path) -> None:
+    store = Store.for_workdir(tmp_path)
+    exp = ensure_experiment(store, "talon")
+    parent = ensure_run(store, exp, "sweep/f")
+    shared = {"optim.epochs": 12, "model.adapter.placement": "pre_mhsa"}
+    trials = {"t0": {}, "t1": {"loss.smooth_on": "prediction"}, "t2": {"optim.lr_step": "epoch"},
+              "t3": {"model.adapter.placement": "post_mhsa"}}  # the Injection column shows that one
+    for name, own in trials.items():
+        run = ensure_run(store, exp, name, parent_run_id=parent)
+        log_params(store, run, {"model.adapter.depth": 4, "model.backbone.depth": 6, "model.backbone.weights": "None",
+                                "model.adapter.placement": own.get("model.adapter.placement", "pre_mhsa"),
+                                **{f"sampled.{k}": v for k, v in {**shared, **own}.items()}})
+        log_metrics(store, run, {"val/E_P": 1.0, "val/E_R_deg": 90.0, "val/E_t_norm": 0.5}, step=0)
+        end_run(store, run, "FINISHED")
+    table = ablation_table(store, exp, parent)
+    header, rule, *lines = table.markdown().splitlines()
+    names = [c.strip() for c in header.strip("|").split("|")]
+    assert names[5:8] == ["Backbone", "Setting", "E_t_norm"]
+    settings = {line.split("|")[1].strip(): line.split("|")[7].strip() for line in lines}
+    assert settings == {"t0": "-", "t1": "loss.smooth_on=prediction", "t2": "optim.lr_step=epoch", "t3": "-"}
+    assert table.csv().splitlines()[0].split(",")[6:8] == ["Backbone", "Setting"]
