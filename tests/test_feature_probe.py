@@ -2,22 +2,16 @@
 oracle features (the true keypoints themselves, which a linear map reads exactly). Its `--smoke-test` run is in
 `test_benchmarks.py`."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-try:
-    from feature_probe import SPLITS, heatmap_probe, keypoint_error_px, load_split, pose_figures, ridge, ridge_probe
-finally:
-    sys.path.pop(0)
+from bench import benchmark
 
 from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.model.losses import token_prior
+
+fp = benchmark("feature_probe")
 
 
 def test_ridge_recovers_an_affine_map_and_shrinks_towards_the_mean_as_the_penalty_grows():
@@ -26,19 +20,19 @@ def test_ridge_recovers_an_affine_map_and_shrinks_towards_the_mean_as_the_penalt
     w, b = rng.normal(size=(300, 3)), np.array([1.0, -2.0, 0.5])
     y = x @ w + b
     # A sample of the training set is fitted exactly as the penalty vanishes (the dual solution interpolates).
-    (fit,) = ridge(x, y, [x[:5]], scale=1e-10)
+    (fit,) = fp.ridge(x, y, [x[:5]], scale=1e-10)
     np.testing.assert_allclose(fit, y[:5], atol=1e-6)
     # A huge penalty leaves only the mean of the targets.
-    (flat,) = ridge(x, y, [rng.normal(size=(4, 300))], scale=1e8)
+    (flat,) = fp.ridge(x, y, [rng.normal(size=(4, 300))], scale=1e8)
     np.testing.assert_allclose(flat, np.broadcast_to(y.mean(0), (4, 3)), atol=1e-4)
 
 
 @pytest.fixture(scope="module")
 def tiny_splits(tiny_dataset):
     cfg = load_config("tiny_cpu")
-    splits = {s: load_split(read_dataset(tiny_dataset, "spades", s), cfg.data.image_size, cfg.data.crop_margin)
-              for s in SPLITS}
-    assert all(len(splits[s].targets) > 0 for s in SPLITS)
+    splits = {s: fp.load_split(read_dataset(tiny_dataset, "spades", s), cfg.data.image_size, cfg.data.crop_margin)
+              for s in fp.SPLITS}
+    assert all(len(splits[s].targets) > 0 for s in fp.SPLITS)
     return splits, read_dataset(tiny_dataset, "spades", "train").keypoints.points, cfg.data.image_size
 
 
@@ -47,11 +41,12 @@ def test_oracle_tokens_read_by_the_ridge_probe_give_the_true_keypoints_and_poses
     fitted to (the tiny data's few attitudes span too little for other frames) the probe's keypoints are the
     labels and PnP recovers the labelled poses."""
     splits, points, size = tiny_splits
-    fitted = dict.fromkeys(SPLITS, splits["train"])
-    tokens = dict.fromkeys(SPLITS, splits["train"].targets.reshape(len(splits["train"].targets), 1, -1))  # (N, 1, 2K)
-    pred = ridge_probe(tokens, fitted, size)
-    assert keypoint_error_px(pred["test"], splits["train"].targets, size) < 0.1  # the least penalty shrinks a little
-    e_r, e_p = pose_figures(pred["test"], splits["train"], points)
+    fitted = dict.fromkeys(fp.SPLITS, splits["train"])
+    train = splits["train"].targets
+    tokens = dict.fromkeys(fp.SPLITS, train.reshape(len(train), 1, -1))  # (N, 1, 2K)
+    pred = fp.ridge_probe(tokens, fitted, size)
+    assert fp.keypoint_error_px(pred["test"], splits["train"].targets, size) < 0.1  # the least penalty shrinks a little
+    e_r, e_p = fp.pose_figures(pred["test"], splits["train"], points)
     assert e_r < 0.5 and e_p < 0.02
 
 
@@ -62,10 +57,10 @@ def test_oracle_tokens_read_by_the_heatmap_probe_land_near_the_true_keypoints(ti
     splits, points, size = tiny_splits
     grid = (size // 16, size // 16)
     tokens = {s: token_prior(torch.from_numpy(splits[s].targets).float(), grid, 2.0 / grid[1]).transpose(1, 2)
-              .numpy() for s in SPLITS}  # (N, P, K)
-    pred = heatmap_probe(tokens, grid, splits, size, steps=2000)
+              .numpy() for s in fp.SPLITS}  # (N, P, K)
+    pred = fp.heatmap_probe(tokens, grid, splits, size, steps=2000)
     mean = splits["train"].targets.mean(0)
-    floor = keypoint_error_px(np.broadcast_to(mean, splits["test"].targets.shape), splits["test"].targets, size)
-    error = keypoint_error_px(pred["test"], splits["test"].targets, size)
+    floor = fp.keypoint_error_px(np.broadcast_to(mean, splits["test"].targets.shape), splits["test"].targets, size)
+    error = fp.keypoint_error_px(pred["test"], splits["test"].targets, size)
     assert error < 0.1 * floor, (error, floor)
-    assert pose_figures(pred["test"], splits["test"], points)[0] < 10.0
+    assert fp.pose_figures(pred["test"], splits["test"], points)[0] < 10.0

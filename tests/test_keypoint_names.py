@@ -3,25 +3,20 @@ folder's predictions against its dataset's labels, frame by frame. Its `--smoke-
 `test_benchmarks.py`."""
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-try:
-    from keypoint_names import name_report, report_folder
-finally:
-    sys.path.pop(0)
+from bench import benchmark
 
 from talon.data.formats import read_dataset
+
+kn = benchmark("keypoint_names")
 
 
 def test_two_swapped_names_are_found_but_not_named_and_an_offset_one_is_named_but_not_found():
     true = np.array([[[0.0, 0.0], [50.0, 0.0], [0.0, 100.0]]] * 2)  # (F=2, K=3, 2) pixels
     predicted = np.array([[[50.0, 0.0], [0.0, 0.0], [0.0, 103.0]], [[50.0, 0.0], [0.0, 0.0], [0.0, 110.0]]])
-    report = name_report(predicted, true, np.array([100.0, 100.0]), ("a", "b", "c"), near=0.05)
+    report = kn.name_report(predicted, true, np.array([100.0, 100.0]), ("a", "b", "c"), near=0.05)
     np.testing.assert_allclose(report.median_error, [0.5, 0.5, (0.03 + 0.10) / 2])
     np.testing.assert_allclose(report.near_own, [0.0, 0.0, 0.5])  # c: 3 px of 100 is near, 10 px is not
     np.testing.assert_allclose(report.near_any, [1.0, 1.0, 0.5])
@@ -35,11 +30,11 @@ def test_an_evaluation_folder_is_matched_to_its_labels_by_sequence_and_frame(tin
                                                        "split": "val"}))
     np.savez(tmp_path / "predictions.npz", sequence=np.array([s for s, _ in frames]),
              frame=np.array([f.index for _, f in frames]), keypoints_px=np.stack([f.keypoints_2d for _, f in frames]))
-    report = report_folder(tmp_path)
+    report = kn.report_folder(tmp_path)
     assert report.names == dataset.keypoints.names
     np.testing.assert_allclose(report.median_error, 0.0, atol=1e-12)
     assert report.near_own.min() == report.nearest_is_own.min() == 1.0
     np.savez(tmp_path / "predictions.npz", sequence=np.array(["seq_nope"]), frame=np.array([0]),
              keypoints_px=np.zeros((1, len(report.names), 2)))
     with pytest.raises(ValueError, match=r"no labels for predicted frames \[\('seq_nope', 0\)\]"):
-        report_folder(tmp_path)
+        kn.report_folder(tmp_path)

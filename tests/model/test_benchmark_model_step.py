@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench import benchmark
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -28,11 +30,7 @@ def test_model_step_benchmark_smoke_test() -> None:
 
 
 def test_the_flop_count_of_a_linear_layer_and_a_matmul_is_two_per_multiply_add() -> None:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        from _peak import count_flops
-    finally:
-        sys.path.pop(0)
+    count_flops = benchmark("_peak").count_flops
     import torch
 
     layer = torch.nn.Linear(48, 20, bias=False)
