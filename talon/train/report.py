@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -32,6 +33,7 @@ METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
 SHOWN = frozenset({"model.adapter.placement", "model.adapter.depth", "model.backbone.depth", "loss.token.enabled",
                    "data.crop", "model.backbone.weights", "model.backbone.trainable"})
 SAMPLED = "sampled."  # the prefix of a trial's own settings among its params (talon.train.tune)
+SETTING_AT = COLUMNS.index("Backbone") + 1  # where the Setting column goes, when there is one
 
 
 @dataclass(frozen=True)
@@ -57,19 +59,11 @@ class Row:
                 f"{self.values['val/E_P']:.4f}", str(self.best_epoch), str(self.epochs)]
 
 
-def varied(rows: list[Row]) -> tuple[str, ...]:
-    """The settings, other than those the fixed columns show, whose value is not the same in every trial (a
-    trial without one differs from a trial with it)."""
-    keys = sorted({k for r in rows for k in r.overrides} - SHOWN)
-    return tuple(k for k in keys if len({r.overrides.get(k) for r in rows}) > 1)
-
-
 @dataclass(frozen=True)
 class Table:
     metric: str
     mode: str
     rows: list[Row]
-    varied: tuple[str, ...] = ()  # what the Setting column lists; none: no such column
 
     def best_row(self) -> Row | None:
         """The best trial that finished (and so logged its checkpoint); stopped or failed trials are not."""
@@ -83,25 +77,30 @@ class Table:
         best = self.best_row()
         return best.run_id if best else None
 
+    @cached_property
+    def varied(self) -> tuple[str, ...]:
+        """The settings, other than those the fixed columns show, whose value is not the same in every trial (a
+        trial without one differs from a trial with it): what the Setting column lists; none, no such column."""
+        keys = sorted({k for r in self.rows for k in r.overrides} - SHOWN)
+        return tuple(k for k in keys if len({r.overrides.get(k) for r in self.rows}) > 1)
+
     def names(self) -> list[str]:
         """The column names: COLUMNS, with Setting after Backbone when the trials vary in other settings."""
-        at = COLUMNS.index("Backbone") + 1
-        return [*COLUMNS[:at], *(["Setting"] if self.varied else []), *COLUMNS[at:]]
+        return [*COLUMNS[:SETTING_AT], *(["Setting"] if self.varied else []), *COLUMNS[SETTING_AT:]]
 
     def setting(self, row: Row) -> str:
         """`row`'s own values of the varied settings, `key=value, ...`; `-` where it keeps every default."""
         return ", ".join(f"{k}={row.overrides[k]}" for k in self.varied if k in row.overrides) or "-"
 
     def cells(self, row: Row) -> list[str]:
-        at = COLUMNS.index("Backbone") + 1
         cells = row.cells()
-        return [*cells[:at], *([self.setting(row)] if self.varied else []), *cells[at:]]
+        return [*cells[:SETTING_AT], *([self.setting(row)] if self.varied else []), *cells[SETTING_AT:]]
 
     def columns(self) -> dict[str, list[str]]:
         """The table as columns (`run_id` first), for `mlflow.log_table`."""
-        names = self.names()
+        rows = [self.cells(r) for r in self.rows]
         return {"run_id": [r.run_id for r in self.rows],
-                **{name: [self.cells(r)[i] for r in self.rows] for i, name in enumerate(names)}}
+                **{name: [cells[i] for cells in rows] for i, name in enumerate(self.names())}}
 
     def markdown(self) -> str:
         names = self.names()
@@ -156,7 +155,7 @@ def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric:
     order = list(INJECTION.values())[::-1]
     rows.sort(key=lambda r: (order.index(r.injection) if r.injection in order else 9, r.n_ad, r.token, r.crop,
                              r.trial))
-    return Table(metric=metric, mode=mode, rows=rows, varied=varied(rows))
+    return Table(metric=metric, mode=mode, rows=rows)
 
 
 def curves_plot(table: Table, path: Path, title: str) -> Path:
