@@ -179,6 +179,10 @@ class LossConfig(Settings):
     # pretraining's canonical box, whose corners cannot be named from the box alone. Off for a real target.
     symmetric: bool = False
     dense_weight: NonNegative = 1.0  # of the dense-label loss, with `model.dense_head` only
+    # The frame of the dense normals (`talon.data.dense`): `camera`, the way each surface faces the camera (fixed
+    # by the image), or `body`, the craft's own frame (names the surface, which needs the craft's attitude;
+    # `talon pretrain` then renders crafts that show their frame).
+    dense_frame: Literal["camera", "body"] = "camera"
     token: TokenLossConfig = TokenLossConfig()
 
 

@@ -12,7 +12,8 @@ pooling) gives the coverage-weighted mean normal of the new pixel, whose directi
 direction and whose alpha is the spacecraft's share of the pixel.
 
 The generator writes it beside each frame as `<frame>.dense.png` (`talon synth --dense`); shards carry it
-cropped like the image.
+cropped like the image. `to_body_frame` re-expresses the normals in the spacecraft's own frame
+(`loss.dense_frame: body`), which names the surface a patch shows rather than the way it faces the camera.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 
 from talon.data.formats.base import DatasetError
+from talon.geometry.rotations import quat_to_matrix
 
 CHANNELS = 4
 SUFFIX = ".dense.png"
@@ -60,6 +62,21 @@ def turn_dense(encoded: np.ndarray, angle: float) -> np.ndarray:
     cos, sin = np.float32(np.cos(angle)), np.float32(np.sin(angle))
     x, y = out[..., 0] - MID, out[..., 1] - MID
     out[..., 0], out[..., 1] = MID + cos * x - sin * y, MID + sin * x + cos * y
+    return np.clip(np.rint(out), 0, FULL).astype(np.uint8)
+
+
+def to_body_frame(encoded: np.ndarray, q: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Encoded labels `(..., S, S, 4) uint8` of frames with poses `q (..., 4)` (xyzw, body -> camera: a camera
+    normal is `n_c = R n_b`) whose pictures were turned by `angle (...)` (`turn_dense`: `n' = T n_c`) -> the
+    same labels with body-frame normals `n_b = R^T T^T n'`; coverage unchanged. Linear in `coverage * n`, so
+    exact up to the rounding back to uint8."""
+    cos, sin = np.cos(angle), np.sin(angle)
+    turn = np.zeros((*np.shape(angle), 3, 3))
+    turn[..., 0, 0], turn[..., 0, 1], turn[..., 1, 0], turn[..., 1, 1] = cos, -sin, sin, cos
+    turn[..., 2, 2] = 1.0
+    body_from_turned = np.swapaxes(quat_to_matrix(q), -1, -2) @ np.swapaxes(turn, -1, -2)  # (..., 3, 3)
+    out = np.asarray(encoded, np.float32).copy()
+    out[..., :3] = MID + np.einsum("...ij,...hwj->...hwi", body_from_turned.astype(np.float32), out[..., :3] - MID)
     return np.clip(np.rint(out), 0, FULL).astype(np.uint8)
 
 

@@ -28,6 +28,7 @@ import torch.distributed as dist
 
 from talon.config import TalonConfig, from_yaml_text
 from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
+from talon.data.dense import to_body_frame
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, denormalize, normalize, turn
@@ -63,9 +64,13 @@ def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[tor
     return clip, keypoints, visibility
 
 
-def _dense(batch: dict[str, np.ndarray], device: torch.device) -> torch.Tensor | None:
-    """The batch's encoded dense labels `(B, T, S, S, 4)` uint8, if its shards carry them."""
-    return torch.from_numpy(batch["dense"].copy()).to(device) if "dense" in batch else None
+def _dense(batch: dict[str, np.ndarray], device: torch.device, frame: str) -> torch.Tensor | None:
+    """The batch's encoded dense labels `(B, T, S, S, 4)` uint8, if its shards carry them, with normals in the
+    `frame` of `loss.dense_frame` (the shards hold camera-frame ones)."""
+    if "dense" not in batch:
+        return None
+    dense = batch["dense"] if frame == "camera" else to_body_frame(batch["dense"], batch["q"], batch["rotation"])
+    return torch.from_numpy(dense.copy()).to(device)
 
 
 def batch_poses(coords: np.ndarray, confidence: np.ndarray, batch: dict[str, np.ndarray], keypoints_3d: np.ndarray,
@@ -182,7 +187,7 @@ class Worker:
             with autocast(self.precision, self.device):
                 out = self.ddp(clip)
             terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok, self.symmetries,
-                               _dense(batch, self.device))
+                               _dense(batch, self.device, self.cfg.loss.dense_frame))
             self.optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             applied = apply_gradients(self.model, self.optimizer, self.cfg.optim.grad_clip)
@@ -230,7 +235,7 @@ class Worker:
             counted = torch.from_numpy(batch["counted"].copy()).to(self.device)
             owned = visibility & counted[..., None]
             for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok, self.symmetries,
-                                   _dense(batch, self.device), counted).as_dict().items():
+                                   _dense(batch, self.device, self.cfg.loss.dense_frame), counted).as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
             poses = batch_poses(out.keypoints.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)

@@ -5,9 +5,10 @@ adapters) on random spacecraft (`SynthConfig.craft = 'random'`: a new geometry a
 sequence, never the target, at random attitudes, ranges, lighting and backgrounds) to find the 8 corners of
 each craft's box: generic keypoints that carry over to any spacecraft. `model.dense_head=true` adds the
 view-determined dense objective (`talon.model.dense`: each patch's surface normals and coverage, rendered with
-the data). It runs on the same machinery as `talon train` (shards, the Ray Data clip stream, `TorchTrainer`
-DDP workers, checkpoints, resume by run name, an MLflow run), so a user with GPUs pretrains a larger one the
-same way, with a bigger preset and more data.
+the data); `loss.dense_frame=body` asks for the normals in the craft's own frame instead. It runs on the same
+machinery as `talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume
+by run name, an MLflow run), so a user with GPUs pretrains a larger one the same way, with a bigger preset and
+more data.
 
 Outputs, beside each other: `<out>.pth`, the backbone's weights in the official DINOv3 key layout (the strict
 loader reads it as it reads a downloaded checkpoint), and `<out>.json`, its recipe: the resolved config, the
@@ -48,7 +49,7 @@ class PretrainData:
     image: int = 384
     seed: int = 1000  # other seeds than the embedded target datasets' (0, 7, ...)
     dense: bool = False  # with each frame's dense labels, for `model.dense_head` (`talon.data.dense`)
-    frame_cues: bool = False  # crafts whose corners can be named, for the named-corner loss (`loss.symmetric`)
+    frame_cues: bool = False  # crafts that show their frame: for named corners or body-frame normals
 
     def synth_config(self) -> SynthConfig:
         return SynthConfig(format="spades", craft="random", sequences=self.sequences, frames=self.frames,
@@ -117,8 +118,9 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     if not cfg.model.backbone.trainable:
         raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
     # The data follows the objective: a dense head needs each frame's dense labels rendered with it, and named
-    # corners need crafts that show their frame.
-    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, frame_cues=not cfg.loss.symmetric))
+    # corners or body-frame normals need crafts that show their frame.
+    named = not cfg.loss.symmetric or (cfg.model.dense_head and cfg.loss.dense_frame == "body")
+    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, frame_cues=named))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",

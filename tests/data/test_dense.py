@@ -12,7 +12,7 @@ import torch
 from talon.cli import main
 from talon.config import load_config
 from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
-from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense, turn_dense
+from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense, to_body_frame, turn_dense
 from talon.data.formats import DatasetError, read_dataset
 from talon.data.shards import ShardSpec, write_shards
 from talon.data.synthetic import SynthConfig
@@ -138,6 +138,25 @@ def test_a_quarter_turn_of_the_picture_turns_a_normal_from_plus_x_to_plus_y():
     vec, cov = decode_dense(turn_dense(encode_dense(normals, coverage), math.pi / 2))
     np.testing.assert_allclose(vec, [[[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.3, -0.4]]], atol=1 / 127)
     np.testing.assert_allclose(cov, coverage, atol=1 / 255)
+
+
+def test_body_frame_normals_name_the_face_whatever_the_pose_and_the_turn():
+    """Frame 0 is turned 90 deg about body z (body +x looks along camera +y, down the picture) and its picture
+    is then turned 90 deg clockwise; frame 1 is turned 90 deg about body x (body -y faces the camera), unturned.
+    Worked by hand: frame 0's body +x face, seen as camera (0, 1, 0) and turned to (-1, 0, 0), is (1, 0, 0) in
+    the body; its face toward the camera stays (0, 0, -1). Frame 1's face toward the camera is body (0, -1, 0)
+    and its half-covered camera (0, 1, 0) is body (0, 0, -1) at half length. Coverage is unchanged."""
+    s = math.sqrt(0.5)
+    q = np.array([[[0.0, 0.0, s, s], [s, 0.0, 0.0, s]]])  # (1, 2, 4) xyzw, body -> camera
+    angle = np.array([[math.pi / 2, 0.0]])
+    camera = np.array([[[0.0, 1.0, 0.0], [0.0, 0.0, -1.0]], [[0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]])  # per frame
+    coverage = np.array([[1.0, 1.0], [1.0, 0.5]])
+    encoded = np.stack([encode_dense(camera[0:1], coverage[0:1]), encode_dense(camera[1:2], coverage[1:2])])
+    encoded[0] = turn_dense(encoded[0], math.pi / 2)  # (2, 1, 2, 4): frame, row, column, channel
+    vec, cov = decode_dense(to_body_frame(encoded[None], q, angle))
+    np.testing.assert_allclose(vec[0], [[[[1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]], [[[0.0, -1.0, 0.0], [0.0, 0.0, -0.5]]]],
+                               atol=2 / 127)
+    np.testing.assert_allclose(cov[0], coverage[:, None], atol=1 / 255)
 
 
 def test_a_crop_past_the_frame_fills_in_the_background(tmp_path):

@@ -23,10 +23,10 @@ def _sha256(path: Path) -> str:
 
 
 def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_its_init(ray_head, tmp_path) -> None:
-    # With the dense objective on top of the named box corners: its data is rendered with dense labels and with
-    # crafts that show their frame, to match.
+    # With the dense objective in the craft's frame on top of the box corners: its data is rendered with dense
+    # labels and with crafts that show their frame, to match, and the loop turns each batch's normals into it.
     out = tmp_path / "standin-smoke.pth"
-    objective = ["model.dense_head=true", "loss.symmetric=false"]
+    objective = ["model.dense_head=true", "loss.dense_frame=body"]
     assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out), *objective]) == 0
     cfg = load_config("pretrain_cpu", [*SMOKE_OVERRIDES, *objective])
     loaded = build_backbone(cfg.model.backbone)
@@ -45,7 +45,7 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"] and recipe["best"]["val/loss_dense"] > 0
     assert recipe["data"]["frame_cues"] and recipe["data"]["synth"]["frame_cues"]
     assert (tmp_path / "work" / "data" / "random-craft-seed1000-12x2-128px-dense-framed").is_dir()
-    assert recipe["regenerate"].endswith("model.dense_head=true loss.symmetric=false")
+    assert recipe["regenerate"].endswith("model.dense_head=true loss.dense_frame=body")
 
 
 def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:
