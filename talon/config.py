@@ -2,80 +2,37 @@
 
 Merge order (DESIGN section 4): defaults <- preset YAML <- search-space sample <- command-line overrides
 (`key.sub=value`). Validation is pydantic's: strict types, `Field` bounds, `Literal` choices and cross-field
-rules in model validators. `validated` turns its errors into one `ConfigError` naming each dotted key and the
-source (a file, `<overrides>`, ...). Kept here because pydantic does not do them: dotted keys and the layered
-merge of nested mappings.
+rules in model validators; `talon.settings` merges the layers and names each bad dotted key and its source in
+one `ConfigError`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
-from pydantic_core import PydanticCustomError
+from pydantic import BeforeValidator, Field, model_validator
 
-from talon.errors import InputError
+from talon.settings import (
+    ConfigError,
+    Count,
+    Fraction,
+    NonNegative,
+    Number,
+    OddCount,
+    Positive,
+    Settings,
+    load_yaml,
+    merge,
+    parse_overrides,
+    to_dict,
+    yaml_number,
+)
 
 PRESET_DIR = Path(__file__).parent / "presets"
 BUILTIN_DIR = Path(__file__).parent / "backbones"  # stand-in backbones made by `talon pretrain` (`builtin:NAME`)
-
-
-class ConfigError(InputError):
-    """A configuration value that is unknown, mistyped or out of range; the message names key and source."""
-
-
-def _yaml_number(value: Any) -> Any:
-    """PyYAML reads `1e-3` (no dot) as a string; accept such numeric literals for float fields."""
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            return value
-    return value
-
-
-Number = Annotated[float, BeforeValidator(_yaml_number)]
-Positive = Annotated[float, BeforeValidator(_yaml_number), Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, allow_inf_nan=False)]
-Fraction = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, lt=1)]
-Share = Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, le=1)]
-Count = Annotated[int, Field(ge=1)]
-
-
-def _odd(value: int) -> int:
-    if value % 2 == 0:
-        raise PydanticCustomError("odd", "must be odd so that frames stay aligned")
-    return value
-
-
-OddCount = Annotated[int, Field(ge=1), AfterValidator(_odd)]  # temporal kernels: centred on their frame
-
-
-def _tuples(value: Any) -> Any:
-    """YAML and JSON give lists; the settings hold tuples (hashable, comparable after a round trip)."""
-    if isinstance(value, Mapping):
-        return {k: _tuples(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return tuple(_tuples(v) for v in value)
-    return value
-
-
-class Settings(BaseModel):
-    """Base of every settings tree: frozen (hashable, safe to share), unknown keys rejected, strict types (a
-    string is not a number, a bool is not an integer; an integer is a valid float)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _lists_as_tuples(cls, data: Any) -> Any:
-        return _tuples(data) if isinstance(data, Mapping) else data
-
-
-S = TypeVar("S", bound=BaseModel)
 
 
 class BackboneConfig(Settings):
@@ -200,7 +157,7 @@ class DataConfig(Settings):
     # Each training clip turned in the image plane by one angle from U(-rotate_deg, rotate_deg) about its crop
     # centre (`talon.data.clips`): a view of the same pose with the camera rolled, which the paper does not
     # name; 0 turns it off.
-    rotate_deg: Annotated[float, BeforeValidator(_yaml_number), Field(ge=0, le=180)] = 0.0
+    rotate_deg: Annotated[float, BeforeValidator(yaml_number), Field(ge=0, le=180)] = 0.0
 
 
 class OptimConfig(Settings):
@@ -255,103 +212,6 @@ class TalonConfig(Settings):
         return self
 
 
-def _known_keys(cls: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
-    """The field names of the model at `loc` (the parent of an unknown key)."""
-    for part in loc:
-        annotation = cls.model_fields[part].annotation if part in cls.model_fields else None
-        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
-            return []
-        cls = annotation
-    return sorted(cls.model_fields)
-
-
-def _describe(err: Mapping[str, Any], cls: type[BaseModel]) -> str:
-    """One pydantic error as `dotted.key: problem`, in the wording the project's messages have always used."""
-    loc = tuple(p for p in err["loc"] if isinstance(p, str))
-    key = ".".join(str(p) for p in err["loc"])
-    value, kind = err["input"], err["type"]
-    got = f"got {type(value).__name__} {value!r}"
-    if kind == "missing" and isinstance(err["loc"][-1], int):  # a fixed-length tuple given too few items
-        return f"{'.'.join(loc)}: too few items (no item {err['loc'][-1]})"
-    if kind == "missing":
-        return f"missing key {key!r}"
-    if kind == "extra_forbidden":
-        return f"unknown key {key!r} (known: {_known_keys(cls, loc[:-1])})"
-    if kind == "value_error":  # a model validator's rule; its message starts with the field it names
-        where = ".".join(loc)
-        return f"{where}.{err['ctx']['error']}" if where else str(err["ctx"]["error"])
-    expected = {"int_type": "an integer", "float_type": "a number", "bool_type": "bool", "string_type": "str",
-                "tuple_type": "a list", "model_type": "a mapping", "dict_type": "a mapping"}.get(kind)
-    if expected:
-        return f"{key}: expected {expected}, {got}"
-    if kind == "literal_error":
-        return f"{key}: {value!r} is not one of {err['ctx']['expected']}"
-    return f"{key}: {err['msg'][0].lower()}{err['msg'][1:]}, {got}"
-
-
-def validated(cls: type[S], data: Any, source: str) -> S:
-    """`cls` built from plain `data`; every problem is named in one `ConfigError` as
-    `source: dotted.key: problem`."""
-    try:
-        return cls.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(_explain(err, cls, source)) from None
-
-
-def _explain(err: ValidationError, cls: type[BaseModel], source: str) -> str:
-    """`source: key: problem; key: problem` for every error of `err`."""
-    errors = err.errors()
-    # a failed item also fails its container's own checks (`min_length`); report the item only
-    errors = [e for e in errors if not any(len(o["loc"]) > len(e["loc"]) and o["loc"][:len(e["loc"])] == e["loc"]
-                                           for o in errors)]
-    return f"{source}: " + "; ".join(dict.fromkeys(_describe(e, cls) for e in errors))
-
-
-def _deep_update(base: dict[str, Any], updates: Mapping[str, Any]) -> dict[str, Any]:
-    """`base` with the nested mapping `updates` applied; a mapping meets a mapping key by key."""
-    out = dict(base)
-    for key, value in updates.items():
-        current = out.get(key)
-        out[key] = _deep_update(current, value) if isinstance(current, dict) and isinstance(value, Mapping) \
-            else value
-    return out
-
-
-def _unflatten(dotted: Mapping[str, Any]) -> dict[str, Any]:
-    nested: dict[str, Any] = {}
-    for key, value in dotted.items():
-        node = nested
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"key {key!r} conflicts with a value set for {part!r}")
-        node[leaf] = value
-    return nested
-
-
-def merge(cfg: S, updates: Mapping[str, Any], source: str = "<overrides>") -> S:
-    """A validated copy of `cfg` with nested or dotted (`{'adapter.depth': 4}`) updates applied; unknown keys,
-    wrong types and broken bounds raise `ConfigError` naming the key and `source`."""
-    if not isinstance(updates, Mapping):
-        raise ConfigError(f"{source}: <root>: expected a mapping, got {updates!r}")
-    plain = {k: v for k, v in updates.items() if "." not in k}
-    nested = _unflatten({k: v for k, v in updates.items() if "." in k})
-    data = _deep_update(_deep_update(cfg.model_dump(), plain), nested)
-    return validated(type(cfg), data, source)
-
-
-def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """`['model.adapter.depth=4', 'loss.token.enabled=false']` -> dotted dict, values parsed as YAML scalars."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"override {item!r}: expected key.sub=value")
-        out[key.strip()] = yaml.safe_load(raw) if raw.strip() else None
-    return out
-
-
 def resolve_preset(name_or_path: str) -> Path:
     """A preset name (`tiny_cpu`) from `talon/presets/`, or a path to a YAML file."""
     path = Path(name_or_path)
@@ -364,19 +224,6 @@ def resolve_preset(name_or_path: str) -> Path:
     raise ConfigError(f"preset {name_or_path!r}: no such file and not one of {known}")
 
 
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError as err:
-        raise ConfigError(f"{path}: file not found") from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from err
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    return data
-
-
 def load_config(preset: str | None = None, overrides: Mapping[str, Any] | Sequence[str] = ()) -> TalonConfig:
     """Defaults <- preset (name or YAML path) <- overrides (dotted dict or `key=value` strings)."""
     cfg = TalonConfig()
@@ -386,22 +233,6 @@ def load_config(preset: str | None = None, overrides: Mapping[str, Any] | Sequen
     if not isinstance(overrides, Mapping):
         overrides = parse_overrides(overrides)
     return merge(cfg, overrides, source="<overrides>")
-
-
-def to_dict(cfg: BaseModel) -> dict[str, Any]:
-    """Nested plain dict (tuples as lists) for YAML and JSON."""
-    return cfg.model_dump(mode="json")
-
-
-def flatten(cfg: BaseModel) -> dict[str, Any]:
-    """Dotted params (`model.adapter.depth`) as logged to MLflow."""
-    def walk(data: Mapping[str, Any], prefix: str) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for name, value in data.items():
-            out.update(walk(value, f"{prefix}{name}.") if isinstance(value, Mapping) else {f"{prefix}{name}": value})
-        return out
-
-    return walk(to_dict(cfg), "")
 
 
 def dump_yaml(cfg: TalonConfig) -> str:

@@ -1,6 +1,7 @@
 import pytest
 
-from talon.config import ConfigError, TalonConfig, dump_yaml, flatten, from_yaml_text, load_config, parse_overrides
+from talon.config import TalonConfig, dump_yaml, from_yaml_text, load_config
+from talon.settings import ConfigError, flatten, parse_overrides
 
 
 def test_defaults_are_the_papers_values():

@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from talon.config import ConfigError, load_config
+from talon.config import load_config
 from talon.precision import autocast, resolve_precision
+from talon.settings import ConfigError
 
 CPU = torch.device("cpu")
 

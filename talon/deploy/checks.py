@@ -244,7 +244,8 @@ def check_ray_job(doc: dict, repo: Path) -> list[Finding]:
     """A RayJob's runtime_env and entrypoint (see the module docstring)."""
     from ray.runtime_env import RuntimeEnv
 
-    from talon.config import ConfigError, load_config, parse_overrides
+    from talon.config import load_config
+    from talon.settings import ConfigError, parse_overrides
     from talon.train.space import load_space
 
     spec, found = doc.get("spec") or {}, []

@@ -8,11 +8,11 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from talon.config import parse_overrides
 from talon.data.formats import FORMATS
 from talon.errors import InputError, reporting_input_errors
 from talon.evaluate import CROP_MODES, MODES
 from talon.export import BACKENDS
+from talon.settings import parse_overrides
 
 if TYPE_CHECKING:
     from talon.data.formats.base import Dataset

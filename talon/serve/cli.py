@@ -7,8 +7,8 @@ import argparse
 import time
 import typing
 
-from talon.config import validated
 from talon.serve.options import ServeOptions
+from talon.settings import validated
 from talon.signals import Stopped
 
 FIELDS = ServeOptions.model_fields

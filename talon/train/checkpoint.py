@@ -22,11 +22,12 @@ from typing import Any
 
 import torch
 
-from talon.config import TalonConfig, dump_yaml, from_yaml_text, merge
+from talon.config import TalonConfig, dump_yaml, from_yaml_text
 from talon.data.formats.base import KeypointModel
 from talon.errors import InputError
 from talon.io import atomic_write_json, atomic_write_text, staged_dir
 from talon.model.talon import TalonModel, build_model
+from talon.settings import merge
 
 TRACKING_FILE = "tracking.json"
 

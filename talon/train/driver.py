@@ -23,10 +23,11 @@ from typing import Any
 from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig, UserCallback
 from ray.train.torch import TorchTrainer
 
-from talon.config import TalonConfig, dump_yaml, flatten
+from talon.config import TalonConfig, dump_yaml
 from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, shard_paths, write_shards
 from talon.plots import training_curves
+from talon.settings import flatten
 from talon.signals import Stopped, interruptibly
 from talon.storage import is_remote, join, local_checkpoint, put_file, storage_uri
 from talon.tracking import (

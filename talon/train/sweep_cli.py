@@ -7,8 +7,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from talon.arguments import parse_command_line
-from talon.config import parse_overrides
 from talon.errors import InputError
+from talon.settings import parse_overrides
 from talon.train.space import load_space
 
 SMOKE_SPACE = Path(__file__).resolve().parents[2] / "search_spaces" / "smoke.yaml"

@@ -7,9 +7,9 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from talon.config import Count, NonNegative, Positive, Settings, Share, validated
 from talon.errors import InputError
 from talon.geometry.camera import SPADES_K, Camera
+from talon.settings import Count, NonNegative, Positive, Settings, Share, validated
 
 FORMATS = ("spark", "spades", "bop")
 PROFILES = ("approach", "retreat", "fly_around")
