@@ -28,16 +28,13 @@ import torch.distributed as dist
 
 from talon.config import TalonConfig, from_yaml_text
 from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
-from talon.data.dense import to_body_frame
 from talon.data.shards import keypoint_model, read_manifest
-from talon.geometry.camera import Camera
-from talon.geometry.crop import CropTransform, denormalize, normalize, turn
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
 from talon.model.losses import LossTerms, talon_loss, token_weight
-from talon.model.pose import FramePose, recover_poses
 from talon.model.talon import TalonModel, build_model
 from talon.precision import autocast, describe, resolve_precision
+from talon.train.batch import batch_poses, dense_labels, to_tensors
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
 
@@ -53,39 +50,6 @@ def say(line: str) -> None:
     because Ray wraps `sys.stdout`, also to the stream: every line reached the driver twice. The process's
     real stdout is what Ray streams to the driver, so write there."""
     print(line, file=sys.__stdout__, flush=True)
-
-
-def _to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> tuple[torch.Tensor, ...]:
-    """Ray Data numpy batch -> clip `(B, T, 3, S, S)` float in [0, 1], keypoints `(B, T, K, 2)`, visibility."""
-    # Ray Data hands out read-only views of its object store; copy once into memory torch may own.
-    clip = torch.from_numpy(batch["image"].copy()).to(device).permute(0, 1, 4, 2, 3).float().div_(255.0)
-    keypoints = torch.from_numpy(batch["keypoints"].copy()).to(device)
-    visibility = torch.from_numpy(batch["visibility"].copy()).to(device)
-    return clip, keypoints, visibility
-
-
-def _dense(batch: dict[str, np.ndarray], device: torch.device, frame: str) -> torch.Tensor | None:
-    """The batch's encoded dense labels `(B, T, S, S, 4)` uint8, if its shards carry them, with normals in the
-    `frame` of `loss.dense_frame` (the shards hold camera-frame ones)."""
-    if "dense" not in batch:
-        return None
-    dense = batch["dense"] if frame == "camera" else to_body_frame(batch["dense"], batch["q"], batch["rotation"])
-    return torch.from_numpy(dense.copy()).to(device)
-
-
-def batch_poses(coords: np.ndarray, confidence: np.ndarray, batch: dict[str, np.ndarray], keypoints_3d: np.ndarray,
-                size: int) -> list[list[FramePose]]:
-    """PnP for every frame of a clip batch: coords `(B, T, K, 2)` normalised -> `[B][T]` poses, using each
-    frame's stored crop transform, its augmentation's turn (`rotation`, undone first) and original camera."""
-    n_clips, frames = coords.shape[:2]
-    coords = np.stack([normalize(turn(denormalize(c, size), -float(a), size), size)
-                       for c, a in zip(coords.reshape(-1, *coords.shape[2:]), batch["rotation"].ravel(), strict=True)])
-    crops = [CropTransform.from_array(c, size) for c in batch["crop"].reshape(-1, 3)]
-    cams = [Camera(K=k.reshape(3, 3), width=int(wh[0]), height=int(wh[1]), dist=d)
-            for k, d, wh in zip(batch["K"].reshape(-1, 9), batch["dist"].reshape(-1, 5),
-                                batch["image_size"].reshape(-1, 2), strict=True)]
-    poses = recover_poses(coords, crops, cams, keypoints_3d, confidence)
-    return [poses[b * frames:(b + 1) * frames] for b in range(n_clips)]
 
 
 def _mean_across_ranks(values: dict[str, float], device: torch.device) -> dict[str, float]:
@@ -183,11 +147,11 @@ class Worker:
             batch = next(stream)
             waited += time.perf_counter() - before
             self._maybe_fail(epoch, step)
-            clip, keypoints, visibility = _to_tensors(batch, self.device)
+            clip, keypoints, visibility = to_tensors(batch, self.device)
             with autocast(self.precision, self.device):
                 out = self.ddp(clip)
             terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok, self.symmetries,
-                               _dense(batch, self.device, self.cfg.loss.dense_frame))
+                               dense_labels(batch, self.device, self.cfg.loss.dense_frame))
             self.optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             applied = apply_gradients(self.model, self.optimizer, self.cfg.optim.grad_clip)
@@ -228,14 +192,15 @@ class Worker:
         sums: dict[str, float] = {}
         for _ in range(n_batches):
             batch = next(stream)
-            clip, keypoints, visibility = _to_tensors(batch, self.device)
+            clip, keypoints, visibility = to_tensors(batch, self.device)
             with autocast(self.precision, self.device):
                 out = self.model(clip)
             # Padding clips and the overlap of a sequence's last window are not counted, in losses either.
             counted = torch.from_numpy(batch["counted"].copy()).to(self.device)
             owned = visibility & counted[..., None]
-            for k, v in talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok, self.symmetries,
-                                   _dense(batch, self.device, self.cfg.loss.dense_frame), counted).as_dict().items():
+            dense = dense_labels(batch, self.device, self.cfg.loss.dense_frame)
+            terms = talon_loss(out, keypoints, owned, self.cfg.loss, lam_tok, self.symmetries, dense, counted)
+            for k, v in terms.as_dict().items():
                 sums[k] = sums.get(k, 0.0) + v
             poses = batch_poses(out.keypoints.float().cpu().numpy(), out.confidence.float().cpu().numpy(), batch,
                                 self.keypoints.points, self.size)

@@ -13,7 +13,7 @@ from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, keypoint_model, read_manifest, write_shards
 from talon.geometry.crop import CropTransform, denormalize, turn
 from talon.geometry.rotations import quat_to_matrix
-from talon.train.loop import batch_poses
+from talon.train.batch import batch_poses
 
 T = 4
 
