@@ -168,16 +168,22 @@ def nearest_symmetric_labels(logits: Tensor, keypoints: Tensor, visibility: Tens
     """Relabel each clip's targets by the keypoint permutation `symmetries (G, K)` (see
     `talon.geometry.symmetry`) whose heatmap loss over the clip is least, so the loss is the minimum over the
     model's symmetric poses. One permutation per clip: a clip shows one craft. Returns the relabelled
-    `keypoints (B, T, K, 2)` and `visibility (B, T, K)`."""
+    `keypoints (B, T, K, 2)` and `visibility (B, T, K)`.
+
+    A permutation only pairs targets with channels, so every pairing's KL is computed once, `K x K` maps rather
+    than `G x K`: `KL(t_j || p_k) = sum t_j log t_j - sum t_j log p_k`, and permutation `g` costs the sum over
+    `k` of the pairing `(symmetries[g, k], k)`, over the clip's frames where target `symmetries[g, k]` is seen."""
     height, width = logits.shape[-2:]
-    log_p = torch.log_softmax(logits.float().flatten(-2), dim=-1).unsqueeze(2)  # (B, T, 1, K, HW)
-    candidates = keypoints[:, :, symmetries]  # (B, T, G, K, 2)
-    seen = visibility[:, :, symmetries].float()  # (B, T, G, K)
-    log_t = gaussian_log_heatmaps(candidates, height, width, sigma_px, sharpen).flatten(-2)
-    kl = ((log_t.exp() * (log_t - log_p)).sum(-1) * seen).sum((1, 3))  # (B, G)
+    log_p = torch.log_softmax(logits.float().flatten(-2), dim=-1)  # (B, T, K, HW)
+    log_t = gaussian_log_heatmaps(keypoints, height, width, sigma_px, sharpen).flatten(-2)  # (B, T, K, HW)
+    t = log_t.exp()
+    pairing = (t * log_t).sum(-1)[..., None] - torch.einsum("btjx,btkx->btjk", t, log_p)  # (B, T, K_target, K)
+    pairing = pairing * visibility.float()[..., None]
+    channels = torch.arange(symmetries.shape[1], device=symmetries.device)
+    kl = pairing[:, :, symmetries, channels].sum((1, 3))  # (B, G)
     best = kl.argmin(dim=1)  # (B,)
     batch = torch.arange(len(best), device=best.device)
-    return candidates[batch, :, best], visibility[:, :, symmetries][batch, :, best]
+    return keypoints[:, :, symmetries][batch, :, best], visibility[:, :, symmetries][batch, :, best]
 
 
 def talon_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: LossConfig,

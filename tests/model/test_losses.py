@@ -167,3 +167,21 @@ def test_symmetric_loss_takes_the_nearest_symmetric_labelling() -> None:
     same, _ = nearest_symmetric_labels(torch.log(gaussian_heatmaps(target, 16, 16, 2.0, 1.5)), target, vis, perms,
                                        2.0, 1.5)
     torch.testing.assert_close(same, target)
+
+
+def test_the_chosen_labelling_is_the_one_of_least_heatmap_loss_with_hidden_keypoints() -> None:
+    """Against the definition, labelling by labelling: each clip's choice is the permutation whose relabelled
+    targets give `heatmap_loss` its least value, with some keypoints hidden in some frames (the 4 rotations of
+    a square's corners about its normal, random predictions)."""
+    gen = torch.Generator().manual_seed(3)
+    logits = torch.randn(5, 3, 4, 16, 16, generator=gen) * 3.0
+    target = torch.rand(5, 3, 4, 2, generator=gen) * 1.6 - 0.8
+    vis = torch.rand(5, 3, 4, generator=gen) > 0.3
+    perms = torch.tensor([[0, 1, 2, 3], [1, 2, 3, 0], [2, 3, 0, 1], [3, 0, 1, 2]])
+    labels, seen = nearest_symmetric_labels(logits, target, vis, perms, 2.0, 1.5)
+    for b in range(5):
+        losses = [float(heatmap_loss(logits[b:b + 1], target[b:b + 1, :, g], vis[b:b + 1, :, g], 2.0, 1.5))
+                  for g in perms]
+        g = perms[min(range(4), key=losses.__getitem__)]
+        torch.testing.assert_close(labels[b], target[b][:, g])
+        assert torch.equal(seen[b], vis[b][:, g])
