@@ -170,9 +170,10 @@ def nearest_symmetric_labels(logits: Tensor, keypoints: Tensor, visibility: Tens
     model's symmetric poses. One permutation per clip: a clip shows one craft. Returns the relabelled
     `keypoints (B, T, K, 2)` and `visibility (B, T, K)`.
 
-    A permutation only pairs targets with channels, so every pairing's KL is computed once, `K x K` maps rather
-    than `G x K`: `KL(t_j || p_k) = sum t_j log t_j - sum t_j log p_k`, and permutation `g` costs the sum over
-    `k` of the pairing `(symmetries[g, k], k)`, over the clip's frames where target `symmetries[g, k]` is seen."""
+    A permutation only pairs targets with channels, so the K target maps are built once (not G x K) and each of
+    the K x K pairings' KL is computed once: `KL(t_j || p_k) = sum t_j log t_j - sum t_j log p_k`; permutation
+    `g` costs the sum over `k` of the pairing `(symmetries[g, k], k)`, over the clip's frames where target
+    `symmetries[g, k]` is seen."""
     height, width = logits.shape[-2:]
     log_p = torch.log_softmax(logits.float().flatten(-2), dim=-1)  # (B, T, K, HW)
     log_t = gaussian_log_heatmaps(keypoints, height, width, sigma_px, sharpen).flatten(-2)  # (B, T, K, HW)
