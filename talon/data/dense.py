@@ -22,6 +22,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from talon.data.formats.base import DatasetError
 from talon.geometry.rotations import quat_to_matrix
@@ -70,11 +71,9 @@ def to_body_frame(encoded: np.ndarray, q: np.ndarray, angle: np.ndarray) -> np.n
     normal is `n_c = R n_b`) whose pictures were turned by `angle (...)` (`turn_dense`: `n' = T n_c`) -> the
     same labels with body-frame normals `n_b = R^T T^T n'`; coverage unchanged. Linear in `coverage * n`, so
     exact up to the rounding back to uint8."""
-    cos, sin = np.cos(angle), np.sin(angle)
-    turn = np.zeros((*np.shape(angle), 3, 3))
-    turn[..., 0, 0], turn[..., 0, 1], turn[..., 1, 0], turn[..., 1, 1] = cos, -sin, sin, cos
-    turn[..., 2, 2] = 1.0
-    body_from_turned = np.swapaxes(quat_to_matrix(q), -1, -2) @ np.swapaxes(turn, -1, -2)  # (..., 3, 3)
+    # T (..., 3, 3): the picture's turn is the camera's about its optical axis
+    turn = Rotation.from_euler("z", np.reshape(angle, (-1, 1))).as_matrix().reshape(*np.shape(angle), 3, 3)
+    body_from_turned = np.swapaxes(turn @ quat_to_matrix(q), -1, -2)  # (T R)^T = R^T T^T
     out = np.asarray(encoded, np.float32).copy()
     out[..., :3] = MID + np.einsum("...ij,...hwj->...hwi", body_from_turned.astype(np.float32), out[..., :3] - MID)
     return np.clip(np.rint(out), 0, FULL).astype(np.uint8)

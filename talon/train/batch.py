@@ -28,8 +28,9 @@ def dense_labels(batch: dict[str, np.ndarray], device: torch.device, frame: str)
     `frame` of `loss.dense_frame` (the shards hold camera-frame ones)."""
     if "dense" not in batch:
         return None
-    dense = batch["dense"] if frame == "camera" else to_body_frame(batch["dense"], batch["q"], batch["rotation"])
-    return torch.from_numpy(dense.copy()).to(device)
+    # A read-only view of Ray Data's object store: copied, or turned into a new array, before torch owns it.
+    dense = batch["dense"].copy() if frame == "camera" else to_body_frame(batch["dense"], batch["q"], batch["rotation"])
+    return torch.from_numpy(dense).to(device)
 
 
 def batch_poses(coords: np.ndarray, confidence: np.ndarray, batch: dict[str, np.ndarray], keypoints_3d: np.ndarray,
