@@ -16,6 +16,12 @@ The test split is reported: keypoint error in crop pixels, and the poses PnP rec
 keypoints (`talon.model.pose.recover_poses`, the evaluation's own) as median E_R and mean E_P. The train-mean
 predictor (the same keypoints on every crop) is the floor every backbone must beat.
 
+A third probe, `side`, asks for the cue that tells a target's look-alike poses apart: the same ridge map, from
+all tokens to the direction from the craft to the camera in the body frame, `v = -R^T t / |t|`, read as the
+share of test frames whose side of each body axis (the sign of `v_x`, `v_y`, `v_z`, frames with `|v_i|` above
+`SIDE_MARGIN`) it gets right; 0.5 is chance. The embedded target's half turn about z flips the signs of `v_x`
+and `v_y` (`benchmarks/near_symmetries.py`).
+
     python benchmarks/feature_probe.py              # the embedded demo data (made under work/ if absent);
                                                     # random init, the shipped stand-in, the dense stand-in
     python benchmarks/feature_probe.py --data DIR --format spades --weights random builtin:standin other.pth
@@ -41,6 +47,7 @@ from talon.data.synthetic import SynthConfig, generate
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, normalize
 from talon.geometry.metrics import frame_metrics
+from talon.geometry.rotations import quat_to_matrix
 from talon.model.backbone import build_backbone
 from talon.model.dsnt import dsnt
 from talon.model.losses import heatmap_loss
@@ -52,6 +59,7 @@ DEFAULT_WEIGHTS = ("random", "builtin:standin", str(REPO / "results" / "dense_st
 RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)  # times the mean of the kernel's diagonal
 HEATMAP_STEPS, HEATMAP_EVERY, HEATMAP_LR = 600, 25, 1e-2
 SPLITS = ("train", "val", "test")
+SIDE_MARGIN = 0.3  # frames seen nearly edge-on to an axis have no side to tell
 
 
 @dataclass
@@ -114,6 +122,33 @@ def ridge_probe(features: dict[str, np.ndarray], splits: dict[str, Split], size:
         err = keypoint_error_px(val, splits["val"].targets, size)
         if best is None or err < best[0]:
             best = (err, {"train": train, "test": test})
+    return best[1]
+
+
+def camera_sides(split: Split) -> np.ndarray:
+    """The unit direction from the craft to the camera in the body frame `(N, 3)`: `-R^T t / |t|`."""
+    t = split.t / np.linalg.norm(split.t, axis=1, keepdims=True)
+    return -np.einsum("nji,nj->ni", quat_to_matrix(split.q), t)
+
+
+def side_accuracy(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Per body axis `(3,)`, the share of frames with `|true_i| > SIDE_MARGIN` whose sign `pred (N, 3)` has."""
+    clear = np.abs(true) > SIDE_MARGIN  # (N, 3)
+    right = np.sign(pred) == np.sign(true)
+    return np.array([right[clear[:, i], i].mean() if clear[:, i].any() else np.nan for i in range(3)])
+
+
+def side_probe(features: dict[str, np.ndarray], splits: dict[str, Split]) -> np.ndarray:
+    """The flattened tokens' ridge map to `camera_sides`, its penalty picked on val -> the test split's
+    `side_accuracy` `(3,)` (NaN for an axis no frame is clear of)."""
+    flat = {s: f.reshape(len(f), -1).astype(np.float64) for s, f in features.items()}
+    sides = {s: camera_sides(splits[s]) for s in SPLITS}
+    best = None
+    for scale in RIDGE_GRID:
+        _, val, test = ridge(flat["train"], sides["train"], [flat[s] for s in SPLITS], scale)
+        score = side_accuracy(val, sides["val"]).mean()
+        if best is None or score > best[0]:
+            best = (score, side_accuracy(test, sides["test"]))
     return best[1]
 
 
@@ -205,6 +240,7 @@ def main() -> None:
           f"{'mean E_P':>9} {'fit s':>6}")
     mean = splits["train"].targets.mean(0)
     print(row("(none)", "mean", {s: np.broadcast_to(mean, splits[s].targets.shape) for s in ("train", "test")}, 0.0))
+    sides = {}
     for weights in args.weights:
         backbone = build_backbone(cfg.model.backbone).eval()
         if weights != "random":
@@ -215,6 +251,12 @@ def main() -> None:
             pred = (ridge_probe(tokens, splits, size) if probe == "ridge"
                     else heatmap_probe(tokens, grid, splits, size, steps))
             print(row(Path(weights).name, probe, pred, time.perf_counter() - start), flush=True)
+        sides[Path(weights).name] = side_probe(tokens, splits)
+    print(f"\nside: the share of test frames whose side of each body axis the camera is on (|v_i| > {SIDE_MARGIN}) "
+          "the tokens' ridge map gets right; 0.5 is chance")
+    print(f"{'backbone':<28} {'v_x':>5} {'v_y':>5} {'v_z':>5}")
+    for name, accuracy in sides.items():
+        print(f"{name:<28} " + " ".join(f"{a:5.2f}" for a in accuracy))
 
 
 if __name__ == "__main__":

@@ -64,3 +64,28 @@ def test_oracle_tokens_read_by_the_heatmap_probe_land_near_the_true_keypoints(ti
     error = fp.keypoint_error_px(pred["test"], splits["test"].targets, size)
     assert error < 0.1 * floor, (error, floor)
     assert fp.pose_figures(pred["test"], splits["test"], points)[0] < 10.0
+
+
+def test_the_camera_side_is_the_camera_centre_in_the_body_frame():
+    """The camera centre in the body frame is `-R^T t`: unturned with the craft 10 m ahead on the optical axis, it
+    is at -z; turned 90 deg about z with the craft 10 m along camera x, at +y."""
+    split = fp.Split(crops=np.zeros((2, 1, 1, 3), np.uint8), targets=np.zeros((2, 1, 2)), transforms=[], cameras=[],
+                     q=np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]]),
+                     t=np.array([[0.0, 0.0, 10.0], [10.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(fp.camera_sides(split), [[0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], atol=1e-12)
+
+
+def test_side_accuracy_counts_only_frames_clear_of_each_axis():
+    true = np.array([[0.9, 0.1, -0.5], [-0.8, 0.2, 0.5], [0.5, -0.25, 0.6]])
+    pred = np.array([[1.0, -1.0, -1.0], [1.0, -1.0, 1.0], [1.0, 1.0, -1.0]])
+    # x: 2 of 3 right; y: no frame beyond 0.3; z: 2 of 3 right
+    np.testing.assert_allclose(fp.side_accuracy(pred, true), [2 / 3, np.nan, 2 / 3])
+
+
+def test_oracle_tokens_read_by_the_side_probe_tell_every_side(tiny_splits):
+    """Tokens that hold the camera's direction in the body frame: the ridge map reads its signs exactly."""
+    splits, _, _ = tiny_splits
+    tokens = {s: fp.camera_sides(splits[s])[:, None] for s in fp.SPLITS}  # (N, 1, 3)
+    accuracy = fp.side_probe(tokens, splits)
+    np.testing.assert_array_equal(accuracy[np.isfinite(accuracy)], 1.0)
+    assert np.isfinite(accuracy).any()
