@@ -19,13 +19,13 @@ Occluded keypoints count like visible ones: PnP uses every keypoint.
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from _evaluation_cli import evaluation_folder_main
 
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset
@@ -106,17 +106,10 @@ def smoke_test() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folder", nargs="?", type=Path, help="a `talon evaluate` output folder")
-    parser.add_argument("--near", type=float, default=NEAR, help="the distance that counts as found, in box sizes")
-    parser.add_argument("--smoke-test", action="store_true")
-    args = parser.parse_args()
-    if args.smoke_test:
-        smoke_test()
-    elif args.folder is None:
-        parser.error("folder: a `talon evaluate` output folder is needed (or --smoke-test)")
-    else:
-        print_report(report_folder(args.folder, args.near), args.near)
+    evaluation_folder_main(
+        __doc__, lambda parser: parser.add_argument("--near", type=float, default=NEAR,
+                                                    help="the distance that counts as found, in box sizes"),
+        smoke_test, lambda folder, args: print_report(report_folder(folder, args.near), args.near))
 
 
 if __name__ == "__main__":

@@ -18,13 +18,13 @@ A last row gives the same figures for uniformly random predictions, the chance l
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from _evaluation_cli import evaluation_folder_main
 from scipy.spatial.transform import Rotation
 
 from talon.data.formats import read_dataset
@@ -116,18 +116,11 @@ def smoke_test() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folder", nargs="?", type=Path, help="a `talon evaluate` output folder")
-    parser.add_argument("--tolerance", type=float, default=TOLERANCE,
-                        help="how far a rotated keypoint may lie from another, relative to the model's extent")
-    parser.add_argument("--smoke-test", action="store_true")
-    args = parser.parse_args()
-    if args.smoke_test:
-        smoke_test()
-    elif args.folder is None:
-        parser.error("folder: a `talon evaluate` output folder is needed (or --smoke-test)")
-    else:
-        print_report(read_folder(args.folder, args.tolerance))
+    evaluation_folder_main(
+        __doc__, lambda parser: parser.add_argument(
+            "--tolerance", type=float, default=TOLERANCE,
+            help="how far a rotated keypoint may lie from another, relative to the model's extent"),
+        smoke_test, lambda folder, args: print_report(read_folder(folder, args.tolerance)))
 
 
 if __name__ == "__main__":
