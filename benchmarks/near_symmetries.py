@@ -3,8 +3,8 @@
 A target whose keypoints a rotation nearly maps onto themselves (the embedded spacecraft under a half turn
 about its boom axis, body z: bus and wings map onto themselves and only the antenna tip moves) gives a model
 two poses whose keypoints look alike (its look tells them apart: the bus's silver -x face, the star tracker on
-+x). A model that confuses them is wrong by that rotation, a rotation error near
-180 deg, while finding the attitude up to it. This reads one `talon evaluate` output folder (its
++x). A model that confuses them is wrong by that rotation, a rotation error near 180 deg, while finding the
+attitude up to it. This reads one `talon evaluate` output folder (its
 `per_frame.csv` and the keypoint model of the dataset its `summary.json` names), finds the axis rotations that
 map the keypoints onto themselves within `--tolerance` (relative to the model's extent,
 `talon.geometry.symmetry`), and prints, per such rotation `R_g`, the share of frames whose prediction is
@@ -28,11 +28,11 @@ from _evaluation_cli import evaluation_folder_main
 from scipy.spatial.transform import Rotation
 
 from talon.data.formats import read_dataset
+from talon.geometry.metrics import WORST_E_R_DEG
 from talon.geometry.rotations import quat_to_matrix, rotation_angle
 from talon.geometry.symmetry import symmetry_rotations
 
 TOLERANCE = 0.3  # of the keypoint model's extent: the embedded target's antenna tip moves 0.25 under its half turn
-FAILED_DEG = 180.0  # a failed frame's rotation error (talon.geometry.metrics)
 BELOW_DEG = 30.0
 CHANCE_SAMPLES = 100_000
 
@@ -55,8 +55,8 @@ def symmetry_report(q_gt: np.ndarray, q: np.ndarray, ok: np.ndarray, rotations: 
     candidates = quat_to_matrix(q_gt)[:, None] @ rotations[None]  # (F, G, 3, 3): R_gt R_g
     angles = np.degrees(rotation_angle(quat_to_matrix(q)[:, None], candidates))  # (F, G)
     nearest = np.bincount(angles[ok].argmin(axis=1), minlength=len(rotations)) / max(int(ok.sum()), 1)
-    return SymmetryReport(rotations=rotations, nearest=nearest, error_deg=np.where(ok, angles[:, 0], FAILED_DEG),
-                          folded_deg=np.where(ok, angles.min(axis=1), FAILED_DEG))
+    return SymmetryReport(rotations=rotations, nearest=nearest, error_deg=np.where(ok, angles[:, 0], WORST_E_R_DEG),
+                          folded_deg=np.where(ok, angles.min(axis=1), WORST_E_R_DEG))
 
 
 def read_folder(folder: Path, tolerance: float = TOLERANCE) -> SymmetryReport:

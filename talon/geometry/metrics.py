@@ -30,6 +30,7 @@ from talon.geometry.rotations import matrix_to_quat, quat_angle, quat_to_matrix,
 SPEEDPLUS_ROT_THRESHOLD_DEG = 0.169
 SPEEDPLUS_POS_THRESHOLD = 2.173e-3
 ADD_FRACTION = 0.1
+WORST_E_R_DEG = 180.0  # a failed frame's rotation error
 DEPTH_BINS = ("near", "medium", "far")
 POSE_METRICS = ("E_t", "E_t_norm", "E_R_deg", "E_P", "E_P_speedplus", "ADD")
 
@@ -51,7 +52,7 @@ def pose_errors(q_gt: np.ndarray, t_gt: np.ndarray, q: np.ndarray, t: np.ndarray
     }
     if ok is not None:
         bad = ~np.asarray(ok, bool)
-        worst = {"E_t": np.linalg.norm(t_gt, axis=-1), "E_t_norm": 1.0, "E_R_deg": 180.0, "E_P": np.pi + 1.0,
+        worst = {"E_t": np.linalg.norm(t_gt, axis=-1), "E_t_norm": 1.0, "E_R_deg": WORST_E_R_DEG, "E_P": np.pi + 1.0,
                  "E_P_speedplus": np.pi + 1.0}
         out = {k: np.where(bad, worst[k], v) for k, v in out.items()}
     return out
