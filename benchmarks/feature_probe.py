@@ -146,7 +146,7 @@ def side_probe(features: dict[str, np.ndarray], splits: dict[str, Split]) -> np.
     best = None
     for scale in RIDGE_GRID:
         _, val, test = ridge(flat["train"], sides["train"], [flat[s] for s in SPLITS], scale)
-        score = side_accuracy(val, sides["val"]).mean()
+        score = np.nanmean(side_accuracy(val, sides["val"]))
         if best is None or score > best[0]:
             best = (score, side_accuracy(test, sides["test"]))
     return best[1]
