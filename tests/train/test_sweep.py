@@ -36,6 +36,9 @@ def _space(tmp_path: Path, name: str, body: str) -> Path:
     return path
 
 
+# The demo's own subprocess limit, not the suite's 600 s: it took 182 s on 2 cores, and over 600 s in a session
+# where the same machine ran every Ray test about 3x slower.
+@pytest.mark.timeout(1200)
 def test_the_demo_smoke_test_end_to_end(tmp_path):
     """`talon demo --smoke-test`: its own local Ray head, the smoke sweep through `ray job submit`, the ablation
     table in MLflow, the champion alias, and the champion's evaluation on the test split."""
