@@ -28,8 +28,7 @@ from _evaluation_cli import evaluation_folder_main
 from scipy.spatial.transform import Rotation
 
 from talon.data.formats import read_dataset
-from talon.geometry.metrics import WORST_E_R_DEG
-from talon.geometry.rotations import quat_to_matrix, rotation_angle
+from talon.geometry.metrics import WORST_E_R_DEG, equivalent_poses
 from talon.geometry.symmetry import symmetry_rotations
 
 TOLERANCE = 0.3  # of the keypoint model's extent: the embedded target's antenna tip moves 0.25 under its half turn
@@ -52,8 +51,7 @@ def symmetry_report(q_gt: np.ndarray, q: np.ndarray, ok: np.ndarray, rotations: 
     """q_gt, q `(F, 4)` xyzw (a failed frame's `q` may be anything); ok `(F,)`; rotations `(G, 3, 3)`, the
     identity first."""
     q = np.where(ok[:, None], q, [0.0, 0.0, 0.0, 1.0])
-    candidates = quat_to_matrix(q_gt)[:, None] @ rotations[None]  # (F, G, 3, 3): R_gt R_g
-    angles = np.degrees(rotation_angle(quat_to_matrix(q)[:, None], candidates))  # (F, G)
+    angles = np.degrees(equivalent_poses(q_gt, q, rotations)[1])  # (F, G): to each R_gt R_g
     nearest = np.bincount(angles[ok].argmin(axis=1), minlength=len(rotations)) / max(int(ok.sum()), 1)
     return SymmetryReport(rotations=rotations, nearest=nearest, error_deg=np.where(ok, angles[:, 0], WORST_E_R_DEG),
                           folded_deg=np.where(ok, angles.min(axis=1), WORST_E_R_DEG))

@@ -93,11 +93,17 @@ def add_accuracy(add: np.ndarray, diameter: float, depth: np.ndarray, ok: np.nda
     return out
 
 
+def equivalent_poses(q_gt: np.ndarray, q: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ground-truth rotation's equivalents `R_gt R_g` over `rotations (G, 3, 3)` `(N, G, 3, 3)`, and each
+    one's angle to the prediction `q` `(N, G)` in radians (`q_gt (N, 4)`, `q (N, 4)` xyzw)."""
+    candidates = quat_to_matrix(np.atleast_2d(q_gt))[:, None] @ np.asarray(rotations, np.float64)[None]  # (N, G, 3, 3)
+    return candidates, rotation_angle(quat_to_matrix(np.atleast_2d(q))[:, None], candidates)
+
+
 def nearest_symmetric(q_gt: np.ndarray, q: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """Per frame, the ground-truth rotation's equivalent `R_gt R_g` over `rotations (G, 3, 3)` nearest to the
     prediction `q`, as `(N, 4)` xyzw (`q_gt (N, 4)`, `q (N, 4)`)."""
-    candidates = quat_to_matrix(np.atleast_2d(q_gt))[:, None] @ np.asarray(rotations, np.float64)[None]  # (N, G, 3, 3)
-    angles = rotation_angle(quat_to_matrix(np.atleast_2d(q))[:, None], candidates)  # (N, G)
+    candidates, angles = equivalent_poses(q_gt, q, rotations)
     return matrix_to_quat(candidates[np.arange(len(candidates)), angles.argmin(axis=1)])
 
 
