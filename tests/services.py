@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -50,6 +51,27 @@ def stop(proc: subprocess.Popen, timeout: float = 30.0) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def run_to_end(cmd: list[str], timeout: float, grace: float = 120.0, **popen) -> subprocess.CompletedProcess:
+    """`subprocess.run(cmd, capture_output=True, text=True)`, but a command still running after `timeout` s is
+    stopped as a user would stop it: SIGTERM, so it can stop what it started in sessions of their own (a local Ray
+    head that its SIGKILL would orphan), then SIGKILL to its process group after `grace` s. Raises TimeoutError
+    with the tail of its output."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            **popen)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        try:
+            out, err = proc.communicate(timeout=grace)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+        raise TimeoutError(f"{' '.join(cmd)} still ran after {timeout:.0f} s and was stopped (status "
+                           f"{proc.returncode}):\n{out[-3000:]}{err[-3000:]}") from None
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def wait_http(url: str, timeout: float = 120.0, proc: subprocess.Popen | None = None, log: Path | None = None

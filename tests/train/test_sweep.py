@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from services import run_to_end
 
 from talon.tracking import Store, find_run
 
@@ -36,15 +37,15 @@ def _space(tmp_path: Path, name: str, body: str) -> Path:
     return path
 
 
-# The demo's own subprocess limit, not the suite's 600 s: it took 182 s on 2 cores, and over 600 s in a session
-# where the same machine ran every Ray test about 3x slower.
+# Longer than the suite's 600 s: the demo took 182 s on 2 cores, and over 600 s in a session where the same
+# machine ran every Ray test about 3x slower. Past 1000 s the demo is stopped with SIGTERM, so that it stops
+# its own Ray head (pytest's own timeout, at 1200 s, would leave the head running).
 @pytest.mark.timeout(1200)
 def test_the_demo_smoke_test_end_to_end(tmp_path):
     """`talon demo --smoke-test`: its own local Ray head, the smoke sweep through `ray job submit`, the ablation
     table in MLflow, the champion alias, and the champion's evaluation on the test split."""
     work = tmp_path / "work"
-    done = subprocess.run([str(BIN / "talon"), "demo", "--smoke-test", "--workdir", str(work)], capture_output=True,
-                          text=True, timeout=1200, cwd=REPO)
+    done = run_to_end([str(BIN / "talon"), "demo", "--smoke-test", "--workdir", str(work)], timeout=1000, cwd=REPO)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "| Trial | Injection | N_ad | Token | Crop |" in done.stdout
     assert len(re.findall(r"epoch 0: train/loss=", done.stdout + done.stderr)) == 2  # once per trial, not twice
