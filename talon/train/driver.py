@@ -6,21 +6,18 @@ and `mlartifacts/`, unless `TrainJob.storage` names other Ray storage (an `s3://
 `MLFLOW_TRACKING_URI` another tracking server. Run names are stable, never timestamped.
 
 A tracking outage does not stop training: checkpoints go to Ray storage only, the epoch metrics a report could
-not log wait in `MlflowReportCallback`, and the end of `fit` logs whatever the run still lacks from the
+not log wait in `talon.train.report_callback`, and the end of `fit` logs whatever the run still lacks from the
 checkpoint's history, so every epoch's metrics are in MLflow exactly once.
 """
 
 from __future__ import annotations
 
-import os
-import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig, UserCallback
+from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
 from ray.train.torch import TorchTrainer
 
 from talon.config import TalonConfig, dump_yaml
@@ -38,7 +35,6 @@ from talon.tracking import (
     ensure_run,
     git_commit,
     log_artifact,
-    log_metrics,
     log_missing_metrics,
     log_params,
     register_model,
@@ -46,7 +42,8 @@ from talon.tracking import (
     wait_until_reachable,
 )
 from talon.train.checkpoint import TRACKING_FILE, read_state, write_tracking
-from talon.train.loop import RESOLVED_PRECISION_KEY, train_loop_per_worker
+from talon.train.loop import train_loop_per_worker
+from talon.train.report_callback import MlflowReportCallback
 
 DEFAULT_EXPERIMENT = "talon"
 MODEL_NAME = "talon"
@@ -96,64 +93,6 @@ class TrainOutcome:
     latest_checkpoint: Path
     metrics: dict[str, Any]
     history: list[dict[str, float]]
-
-
-# The REST client retries a refused connection for minutes by default; the report callback runs on Ray Train's
-# controller, so it tries once and keeps the metrics for the next report instead.
-RETRIES_ENV = "MLFLOW_HTTP_REQUEST_MAX_RETRIES"
-
-
-@contextmanager
-def _one_try() -> Iterator[None]:
-    """MLflow REST calls inside fail at once on an unreachable server (unless the user set the retries)."""
-    if RETRIES_ENV in os.environ:
-        yield
-        return
-    os.environ[RETRIES_ENV] = "0"
-    try:
-        yield
-    finally:
-        os.environ.pop(RETRIES_ENV, None)
-
-
-class MlflowReportCallback(UserCallback):
-    """Logs rank 0's metrics of every committed `ray.train.report` to the run, step = epoch, on Ray Train's
-    controller. Reports the tracking server cannot take wait here, each with its first timestamp, and go with the
-    next report that gets through; one line names the outage and one its end."""
-
-    def __init__(self, store: Store, run_id: str) -> None:
-        self.store, self.run_id = store, run_id
-        self.pending: list[tuple[dict[str, float], int, int]] = []  # (metrics, step, timestamp in ms)
-        self.params: dict[str, str] = {}
-        self.outage = False
-
-    def after_report(self, run_context: Any, metrics: list[dict[str, Any]], checkpoint: Any) -> None:
-        values = {k: v for k, v in metrics[0].items() if k != "epoch" and isinstance(v, (int, float))}
-        self.pending.append((values, int(metrics[0]["epoch"]), int(time.time() * 1000)))
-        if RESOLVED_PRECISION_KEY in metrics[0]:
-            self.params[RESOLVED_PRECISION_KEY] = metrics[0][RESOLVED_PRECISION_KEY]
-        self.flush()
-
-    def flush(self) -> None:
-        try:
-            with _one_try():
-                while self.pending:
-                    values, step, stamp = self.pending[0]
-                    log_metrics(self.store, self.run_id, values, step, timestamp_ms=stamp)
-                    self.pending.pop(0)
-                if self.params:
-                    log_params(self.store, self.run_id, self.params)
-                    self.params = {}
-        except UNREACHABLE as err:
-            if not self.outage:
-                print(f"MLflow tracking store {self.store.tracking_uri} unreachable ({type(err).__name__}); training "
-                      "goes on and its metrics are logged when the store answers again", flush=True)
-            self.outage = True
-            return
-        if self.outage:
-            print(f"MLflow tracking store {self.store.tracking_uri} answers again; the metrics kept meanwhile are "
-                  "logged", flush=True)
-        self.outage = False
 
 
 def _score(metrics: dict[str, Any], metric: str, mode: str) -> float:

@@ -23,6 +23,11 @@ BIN = Path(sys.executable).parent
 # Train workers, Ray Data tasks and a Tune trial each claim CPUs, and with only the physical count (2 here) Data
 # gets none and the stream stalls.
 LOCAL_CPUS = 6
+# Ray Train on a Ray that runs on this one machine (this head, or `talon.train.session`'s): nothing drains a
+# local node, so no preemption watcher (an actor, one more process to start for every run), and the
+# controller polls its workers every 0.5 s, not every 2 s (Ray's default, sized for clusters), which each run
+# waits for once to start and once to end.
+LOCAL_TRAIN_ENV = {"RAY_TRAIN_ENABLE_PREEMPTION_WATCHER": "0", "RAY_TRAIN_HEALTH_CHECK_INTERVAL_S": "0.5"}
 
 
 def free_ports(n: int) -> list[int]:
@@ -38,6 +43,11 @@ def free_ports(n: int) -> list[int]:
 
 def free_port() -> int:
     return free_ports(1)[0]
+
+
+def local_train_env() -> dict[str, str]:
+    """`LOCAL_TRAIN_ENV`, with the values this environment sets kept."""
+    return {k: os.environ.get(k, v) for k, v in LOCAL_TRAIN_ENV.items()}
 
 
 def ray_env() -> dict[str, str]:
@@ -73,7 +83,7 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
     """Start a head on loopback, yield its addresses, stop it (and only it) afterwards."""
     # Stopped only once its work is done, the head has nothing to drain: no wait of up to 30 s on SIGTERM for
     # Serve proxies to quiesce (Ray's default, meant for nodes under Kubernetes).
-    env = {**ray_env(), "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}
+    env = {**ray_env(), **local_train_env(), "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}
     # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
     # The node's agents default to fixed ports (52365, ...); a second head on the machine (a test session's, a

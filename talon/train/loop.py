@@ -37,8 +37,8 @@ from talon.precision import autocast, describe, resolve_precision
 from talon.train.batch import batch_poses, dense_labels, to_tensors
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
+from talon.train.report_callback import RESOLVED_PRECISION_KEY
 
-RESOLVED_PRECISION_KEY = "optim.precision_resolved"
 PROGRESS_LINES = 10  # progress lines per training epoch (rank 0), besides the epoch's own line, ...
 PROGRESS_EPOCH_S = 120.0  # ... in epochs expected to take longer than this
 NONFINITE_LIMIT = 25  # skipped steps in a row that stop the run (`talon.train.optim.NonFiniteSteps`)

@@ -7,7 +7,7 @@ import os
 import ray
 
 from talon.signals import keep_handlers
-from talon.train.head import LOCAL_CPUS, free_port
+from talon.train.head import LOCAL_CPUS, free_port, local_train_env
 
 API_SERVER_ENV = "RAY_API_SERVER_ADDRESS"  # read by Ray's state API client before any address file
 
@@ -28,6 +28,7 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
             # printing a traceback into every run. So the dashboard's port is chosen here and named to the job.
             port = free_port()
             os.environ[API_SERVER_ENV] = f"http://127.0.0.1:{port}"
+            env = {**local_train_env(), API_SERVER_ENV: os.environ[API_SERVER_ENV]}
             ray.init(address="local", num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1",
                      dashboard_port=port, log_to_driver=True, _node_ip_address="127.0.0.1",
-                     runtime_env={"env_vars": {API_SERVER_ENV: os.environ[API_SERVER_ENV]}})
+                     runtime_env={"env_vars": env})

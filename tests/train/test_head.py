@@ -1,5 +1,5 @@
-"""The local head: its ports all distinct and bindable, so its components never collide; stopped, nothing of it
-is left."""
+"""The local head: its ports all distinct and bindable, so its components never collide; its workers see the local
+machine's Ray Train settings; stopped, nothing of it is left."""
 
 import os
 import socket
@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from talon.train.head import free_ports, local_head
+from talon.train.head import free_ports, local_head, local_train_env
 
 
 def test_free_ports_are_distinct_and_free():
@@ -17,6 +17,25 @@ def test_free_ports_are_distinct_and_free():
     for port in ports[:8]:
         with socket.socket() as s:
             s.bind(("127.0.0.1", port))  # raises if the port were taken
+
+
+def test_local_train_settings_keep_what_the_environment_sets(monkeypatch):
+    monkeypatch.delenv("RAY_TRAIN_ENABLE_PREEMPTION_WATCHER", raising=False)
+    monkeypatch.setenv("RAY_TRAIN_HEALTH_CHECK_INTERVAL_S", "3")
+    assert local_train_env() == {"RAY_TRAIN_ENABLE_PREEMPTION_WATCHER": "0", "RAY_TRAIN_HEALTH_CHECK_INTERVAL_S": "3"}
+
+
+@pytest.mark.integration
+def test_the_local_heads_workers_run_ray_train_without_a_preemption_watcher_and_poll_every_half_second(ray_head):
+    import ray
+
+    @ray.remote(num_cpus=0)
+    def train_env() -> dict[str, str | None]:
+        return {k: os.environ.get(k) for k in ("RAY_TRAIN_ENABLE_PREEMPTION_WATCHER",
+                                               "RAY_TRAIN_HEALTH_CHECK_INTERVAL_S")}
+
+    assert ray.get(train_env.remote(), timeout=120) == {"RAY_TRAIN_ENABLE_PREEMPTION_WATCHER": "0",
+                                                        "RAY_TRAIN_HEALTH_CHECK_INTERVAL_S": "0.5"}
 
 
 def _group_of_head(gcs_port: int) -> int:

@@ -1,4 +1,5 @@
-"""`connect()`'s local Ray: its tasks reach the state API even when Ray's address file names a dead cluster."""
+"""`connect()`'s local Ray: its tasks reach the state API even when Ray's address file names a dead cluster, and
+see the local machine's Ray Train settings."""
 
 from __future__ import annotations
 
@@ -21,7 +22,14 @@ def nodes() -> int:
     from ray.util.state import list_nodes
     return len(list_nodes(timeout=20))
 
+@ray.remote(num_cpus=0)
+def train_env() -> str:
+    import os
+    return ",".join(os.environ.get(k, "unset") for k in
+                    ("RAY_TRAIN_ENABLE_PREEMPTION_WATCHER", "RAY_TRAIN_HEALTH_CHECK_INTERVAL_S"))
+
 print("nodes", ray.get(nodes.remote(), timeout=120))
+print("train env", ray.get(train_env.remote(), timeout=120))
 """
 
 
@@ -35,5 +43,6 @@ def test_tasks_find_the_state_api_despite_a_stale_cluster_address_file() -> None
                               capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     assert "nodes 1" in proc.stdout
+    assert "train env 0,0.5" in proc.stdout  # the local Ray's Train settings (`head.LOCAL_TRAIN_ENV`)
     assert "Timed out while waiting for GCS" not in proc.stderr
 

@@ -1,0 +1,79 @@
+"""The MLflow side of Ray Train's reports: `MlflowReportCallback` runs on Ray Train's controller and logs every
+committed report to the run.
+
+A module of its own, with nothing heavier than Ray Train and the MLflow client: the controller unpickles the
+callback, importing its module, on every run. Kept in `talon.train.driver`, it imported torch, the model and
+the plots there too, about 2 s of the controller's start-up (`python -X importtime -c "import
+talon.train.driver"`: 4.6 s, against 1.4 s for this module's imports).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from ray.train import UserCallback
+
+from talon.tracking import UNREACHABLE, Store, log_metrics, log_params
+
+RESOLVED_PRECISION_KEY = "optim.precision_resolved"  # the MLflow param: the precision `auto` resolved to on the workers
+
+# The REST client retries a refused connection for minutes by default; the report callback runs on Ray Train's
+# controller, so it tries once and keeps the metrics for the next report instead.
+RETRIES_ENV = "MLFLOW_HTTP_REQUEST_MAX_RETRIES"
+
+
+@contextmanager
+def _one_try() -> Iterator[None]:
+    """MLflow REST calls inside fail at once on an unreachable server (unless the user set the retries)."""
+    if RETRIES_ENV in os.environ:
+        yield
+        return
+    os.environ[RETRIES_ENV] = "0"
+    try:
+        yield
+    finally:
+        os.environ.pop(RETRIES_ENV, None)
+
+
+class MlflowReportCallback(UserCallback):
+    """Logs rank 0's metrics of every committed `ray.train.report` to the run, step = epoch, on Ray Train's
+    controller. Reports the tracking server cannot take wait here, each with its first timestamp, and go with the
+    next report that gets through; one line names the outage and one its end."""
+
+    def __init__(self, store: Store, run_id: str) -> None:
+        self.store, self.run_id = store, run_id
+        self.pending: list[tuple[dict[str, float], int, int]] = []  # (metrics, step, timestamp in ms)
+        self.params: dict[str, str] = {}
+        self.outage = False
+
+    def after_report(self, run_context: Any, metrics: list[dict[str, Any]], checkpoint: Any) -> None:
+        values = {k: v for k, v in metrics[0].items() if k != "epoch" and isinstance(v, (int, float))}
+        self.pending.append((values, int(metrics[0]["epoch"]), int(time.time() * 1000)))
+        if RESOLVED_PRECISION_KEY in metrics[0]:
+            self.params[RESOLVED_PRECISION_KEY] = metrics[0][RESOLVED_PRECISION_KEY]
+        self.flush()
+
+    def flush(self) -> None:
+        try:
+            with _one_try():
+                while self.pending:
+                    values, step, stamp = self.pending[0]
+                    log_metrics(self.store, self.run_id, values, step, timestamp_ms=stamp)
+                    self.pending.pop(0)
+                if self.params:
+                    log_params(self.store, self.run_id, self.params)
+                    self.params = {}
+        except UNREACHABLE as err:
+            if not self.outage:
+                print(f"MLflow tracking store {self.store.tracking_uri} unreachable ({type(err).__name__}); training "
+                      "goes on and its metrics are logged when the store answers again", flush=True)
+            self.outage = True
+            return
+        if self.outage:
+            print(f"MLflow tracking store {self.store.tracking_uri} answers again; the metrics kept meanwhile are "
+                  "logged", flush=True)
+        self.outage = False
