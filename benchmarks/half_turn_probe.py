@@ -1,0 +1,161 @@
+"""Can the target's half turn be told from a crop? Non-linear probes of the one cue every trained row lacks
+(issue 12): the embedded target looks alike under a half turn about its boom (z), which flips the camera's
+side in the body x-y plane, `(v_x, v_y) -> (-v_x, -v_y)` with `v = -R^T t / |t|` (`feature_probe.camera_sides`).
+
+Each probe regresses the unit direction of `(v_x, v_y)` from a ground-truth crop (the CPU preset's crop, as
+`feature_probe.load_split` cuts it) and is scored on the frames where that direction is clear
+(`|(v_x, v_y)| > SIDE_MARGIN`) by the share whose prediction lies within 90 deg of it: the share of frames on
+the right side of the half turn. 0.5 is chance. Every probe trains on the train split with Adam, keeps its
+epoch with the best val share, and reports test:
+
+- `tokens`: attention pooling over a frozen backbone's final patch tokens (one learned query), then an MLP:
+  is the cue in the frozen tokens, read with more capacity than `feature_probe`'s linear side probe?
+- `pixels`: a small CNN trained from scratch on the crops: is the cue learnable from this many frames at all?
+
+    python benchmarks/half_turn_probe.py              # the embedded demo data (made under work/ if absent)
+    python benchmarks/half_turn_probe.py --data DIR --weights random builtin:standin other.pth
+    python benchmarks/half_turn_probe.py --smoke-test # a small generated dataset
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from feature_probe import SIDE_MARGIN, SPLITS, Split, camera_sides, load_split, token_features
+from torch import nn
+
+from talon.config import load_config
+from talon.data.embedded import DEMO, ensure_synthetic
+from talon.data.formats import read_dataset
+from talon.data.synthetic import SynthConfig, generate
+from talon.model.backbone import build_backbone
+from talon.model.weights import load_backbone_weights
+
+EPOCHS, BATCH, LR, WEIGHT_DECAY = 60, 64, 1e-3, 1e-2
+HIDDEN = 64  # the token probe's MLP width and the CNN's widest layer
+
+
+def side_targets(split: Split) -> tuple[np.ndarray, np.ndarray]:
+    """The unit direction of the camera's side in the body x-y plane `(N, 2)` and whether it is clear `(N,)`."""
+    xy = camera_sides(split)[:, :2]
+    norm = np.linalg.norm(xy, axis=1, keepdims=True)
+    return (xy / np.maximum(norm, 1e-9)).astype(np.float32), norm[:, 0] > SIDE_MARGIN
+
+
+def right_side(pred: torch.Tensor, target: np.ndarray, clear: np.ndarray) -> float:
+    """The share of clear frames whose predicted direction `pred (N, 2)` is within 90 deg of `target (N, 2)`."""
+    dots = (pred.detach().numpy() * target).sum(1)
+    return float((dots[clear] > 0).mean())
+
+
+class TokenProbe(nn.Module):
+    """Frozen tokens `(N, P, D)` -> `(N, 2)`: one learned query attends over the tokens (with learned position
+    embeddings), an MLP reads the pooled token."""
+
+    def __init__(self, tokens: int, dim: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.pos = nn.Parameter(torch.zeros(tokens, dim))
+        self.query = nn.Parameter(torch.randn(dim) / dim**0.5)
+        self.mlp = nn.Sequential(nn.Linear(dim, HIDDEN), nn.GELU(), nn.Linear(HIDDEN, 2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.norm(x) + self.pos  # (N, P, D)
+        weights = torch.softmax(x @ self.query / x.shape[-1] ** 0.5, dim=1)  # (N, P)
+        return self.mlp((weights[..., None] * x).sum(1))  # (N, 2)
+
+
+class PixelProbe(nn.Module):
+    """Crops `(N, 3, S, S)` in [0, 1] -> `(N, 2)`: four stride-2 conv blocks, global average and max pooling."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        widths = (3, 16, 32, 48, HIDDEN)
+        self.convs = nn.Sequential(*(nn.Sequential(nn.Conv2d(a, b, 3, stride=2, padding=1), nn.BatchNorm2d(b),
+                                                   nn.GELU()) for a, b in zip(widths, widths[1:], strict=False)))
+        self.head = nn.Linear(2 * HIDDEN, 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.convs(x)  # (N, C, S / 16, S / 16)
+        return self.head(torch.cat([x.mean((2, 3)), x.amax((2, 3))], dim=1))
+
+
+def fit_probe(model: nn.Module, inputs: dict[str, torch.Tensor], targets: dict[str, np.ndarray],
+              clear: dict[str, np.ndarray], epochs: int, seed: int = 0) -> tuple[float, float, int]:
+    """Adam on `1 - cos(pred, target)` over the train split's clear frames; the epoch with the best val share
+    -> (its train share, its test share, the epoch)."""
+    torch.manual_seed(seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=WEIGHT_DECAY)
+    rows = np.flatnonzero(clear["train"])
+    y = torch.from_numpy(targets["train"])
+    best = (-1.0, 0.0, 0.0, -1)
+    order = np.random.default_rng(seed)
+    for epoch in range(epochs):
+        model.train()
+        shuffled = order.permutation(rows)
+        for start in range(0, len(rows), BATCH):
+            batch = torch.from_numpy(shuffled[start:start + BATCH])
+            loss = 1.0 - nn.functional.cosine_similarity(model(inputs["train"][batch]), y[batch]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        model.eval()
+        with torch.no_grad():
+            shares = {s: right_side(model(inputs[s]), targets[s], clear[s]) for s in SPLITS}
+        if shares["val"] > best[0]:
+            best = (shares["val"], shares["train"], shares["test"], epoch)
+    return best[1], best[2], best[3]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, help="a labelled dataset (default: the embedded demo data)")
+    parser.add_argument("--format", default="spades")
+    parser.add_argument("--workdir", type=Path, default=Path("work"), help="where the embedded data is made")
+    parser.add_argument("--config", default="tiny_cpu", help="the preset whose backbone and crops are probed")
+    parser.add_argument("--weights", nargs="+", default=["random", "builtin:standin"],
+                        help="backbones whose tokens are probed: 'random', builtin:NAME, or a .pth file")
+    parser.add_argument("--smoke-test", action="store_true", help="a small generated dataset and 2 epochs")
+    args = parser.parse_args()
+    cfg = load_config(args.config)
+    epochs = 2 if args.smoke_test else EPOCHS
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.smoke_test:
+            data = Path(tmp) / "data"
+            generate(data, SynthConfig(format="spades", sequences=10, frames=3, width=320, height=180, seed=5))
+        else:
+            data = args.data or ensure_synthetic(args.workdir, DEMO, fmt=args.format)
+        splits = {s: load_split(read_dataset(data, args.format, s), cfg.data.image_size, cfg.data.crop_margin)
+                  for s in SPLITS}
+    targets, clear = {}, {}
+    for s in SPLITS:
+        targets[s], clear[s] = side_targets(splits[s])
+    counts = ", ".join(f"{s} {int(clear[s].sum())} of {len(clear[s])}" for s in SPLITS)
+    print(f"half-turn probes on {data}: clear frames {counts}; {cfg.data.image_size}-px gt crops; torch "
+          f"{torch.__version__}, {torch.get_num_threads()} threads; {epochs} epochs; the share of clear frames on "
+          "the right side of the half turn (0.5 is chance)")
+    print(f"{'probe':<8} {'input':<28} {'train':>6} {'test':>6} {'epoch':>6} {'fit s':>6}")
+    pixels = {s: torch.from_numpy(splits[s].crops).permute(0, 3, 1, 2).float() / 255.0 for s in SPLITS}
+    start = time.perf_counter()
+    train, test, epoch = fit_probe(PixelProbe(), pixels, targets, clear, epochs)
+    print(f"{'pixels':<8} {'(CNN from scratch)':<28} {train:6.2f} {test:6.2f} {epoch:6d} "
+          f"{time.perf_counter() - start:6.1f}", flush=True)
+    for weights in args.weights:
+        backbone = build_backbone(cfg.model.backbone).eval()
+        if weights != "random":
+            load_backbone_weights(backbone, weights, cfg.model.backbone)
+        tokens = {s: torch.from_numpy(token_features(backbone, splits[s].crops)) for s in SPLITS}
+        start = time.perf_counter()
+        probe = TokenProbe(tokens["train"].shape[1], tokens["train"].shape[2])
+        train, test, epoch = fit_probe(probe, tokens, targets, clear, epochs)
+        print(f"{'tokens':<8} {Path(weights).name:<28} {train:6.2f} {test:6.2f} {epoch:6d} "
+              f"{time.perf_counter() - start:6.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
