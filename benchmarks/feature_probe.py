@@ -203,20 +203,23 @@ def pose_figures(pred: np.ndarray, split: Split, points: np.ndarray) -> tuple[fl
     return float(np.median(errors["E_R_deg"])), float(np.mean(errors["E_P"]))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def probe_arguments(description: str, weights: tuple[str, ...]) -> argparse.ArgumentParser:
+    """The options every probe of `benchmarks/` takes: the data, the preset, the backbones (default `weights`)."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, help="a labelled dataset (default: the embedded demo data)")
     parser.add_argument("--format", default="spades")
     parser.add_argument("--workdir", type=Path, default=Path("work"), help="where the embedded data is made")
     parser.add_argument("--config", default="tiny_cpu", help="the preset whose backbone and crops are probed")
-    parser.add_argument("--weights", nargs="+", default=list(DEFAULT_WEIGHTS),
+    parser.add_argument("--weights", nargs="+", default=list(weights),
                         help="backbones to probe: 'random', builtin:NAME, or a .pth / Hugging Face folder")
     parser.add_argument("--smoke-test", action="store_true", help="a small generated dataset, for tests")
-    args = parser.parse_args()
-    cfg = load_config(args.config)
-    size, margin = cfg.data.image_size, cfg.data.crop_margin
-    steps = 50 if args.smoke_test else HEATMAP_STEPS
-    grid = (size // cfg.model.backbone.patch_size,) * 2
+    return parser
+
+
+def probe_data(args: argparse.Namespace, size: int, margin: float) -> tuple[Path, dict[str, Dataset],
+                                                                              dict[str, Split]]:
+    """The dataset `probe_arguments` named (a small generated one with `--smoke-test`), its splits, and their
+    ground-truth crops of `size` px with `margin`."""
     with tempfile.TemporaryDirectory() as tmp:
         if args.smoke_test:
             data = Path(tmp) / "data"
@@ -224,7 +227,16 @@ def main() -> None:
         else:
             data = args.data or ensure_synthetic(args.workdir, DEMO, fmt=args.format)
         datasets = {s: read_dataset(data, args.format, s) for s in SPLITS}
-        splits = {s: load_split(ds, size, margin) for s, ds in datasets.items()}
+        return data, datasets, {s: load_split(ds, size, margin) for s, ds in datasets.items()}
+
+
+def main() -> None:
+    args = probe_arguments(__doc__, DEFAULT_WEIGHTS).parse_args()
+    cfg = load_config(args.config)
+    size, margin = cfg.data.image_size, cfg.data.crop_margin
+    steps = 50 if args.smoke_test else HEATMAP_STEPS
+    grid = (size // cfg.model.backbone.patch_size,) * 2
+    data, datasets, splits = probe_data(args, size, margin)
     points = datasets["train"].keypoints.points
     counts = ", ".join(f"{s} {len(splits[s].targets)}" for s in SPLITS)
     print(f"linear probes of frozen {cfg.model.backbone.embed_dim}-wide, {cfg.model.backbone.depth}-block backbones "

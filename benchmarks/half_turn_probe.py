@@ -14,25 +14,21 @@ epoch with the best val share, and reports test:
 
     python benchmarks/half_turn_probe.py              # the embedded demo data (made under work/ if absent)
     python benchmarks/half_turn_probe.py --data DIR --weights random builtin:standin other.pth
-    python benchmarks/half_turn_probe.py --smoke-test # a small generated dataset
+    python benchmarks/half_turn_probe.py --smoke-test # a small generated dataset, 2 epochs
 """
 
 from __future__ import annotations
 
-import argparse
-import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
-from feature_probe import SIDE_MARGIN, SPLITS, Split, camera_sides, load_split, token_features
+from feature_probe import SIDE_MARGIN, SPLITS, Split, camera_sides, probe_arguments, probe_data, token_features
 from torch import nn
 
 from talon.config import load_config
-from talon.data.embedded import DEMO, ensure_synthetic
-from talon.data.formats import read_dataset
-from talon.data.synthetic import SynthConfig, generate
 from talon.model.backbone import build_backbone
 from talon.model.weights import load_backbone_weights
 
@@ -85,11 +81,13 @@ class PixelProbe(nn.Module):
         return self.head(torch.cat([x.mean((2, 3)), x.amax((2, 3))], dim=1))
 
 
-def fit_probe(model: nn.Module, inputs: dict[str, torch.Tensor], targets: dict[str, np.ndarray],
+def fit_probe(make: Callable[[], nn.Module], inputs: dict[str, torch.Tensor], targets: dict[str, np.ndarray],
               clear: dict[str, np.ndarray], epochs: int, seed: int = 0) -> tuple[float, float, int]:
-    """Adam on `1 - cos(pred, target)` over the train split's clear frames; the epoch with the best val share
-    -> (its train share, its test share, the epoch)."""
+    """A probe `make()` builds with torch seeded by `seed`, fitted by AdamW on `1 - cos(pred, target)` over the
+    train split's clear frames; the epoch with the best val share -> (its train share, its test share, the
+    epoch)."""
     torch.manual_seed(seed)
+    model = make()
     opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=WEIGHT_DECAY)
     rows = np.flatnonzero(clear["train"])
     y = torch.from_numpy(targets["train"])
@@ -113,25 +111,13 @@ def fit_probe(model: nn.Module, inputs: dict[str, torch.Tensor], targets: dict[s
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", type=Path, help="a labelled dataset (default: the embedded demo data)")
-    parser.add_argument("--format", default="spades")
-    parser.add_argument("--workdir", type=Path, default=Path("work"), help="where the embedded data is made")
-    parser.add_argument("--config", default="tiny_cpu", help="the preset whose backbone and crops are probed")
-    parser.add_argument("--weights", nargs="+", default=["random", "builtin:standin"],
-                        help="backbones whose tokens are probed: 'random', builtin:NAME, or a .pth file")
-    parser.add_argument("--smoke-test", action="store_true", help="a small generated dataset and 2 epochs")
+    parser = probe_arguments(__doc__, ("random", "builtin:standin"))
+    parser.add_argument("--probes", nargs="+", choices=("pixels", "tokens"), default=["pixels", "tokens"])
+    parser.add_argument("--seeds", type=int, default=1, help="fit each probe this many times (seeds 0, 1, ...)")
     args = parser.parse_args()
     cfg = load_config(args.config)
     epochs = 2 if args.smoke_test else EPOCHS
-    with tempfile.TemporaryDirectory() as tmp:
-        if args.smoke_test:
-            data = Path(tmp) / "data"
-            generate(data, SynthConfig(format="spades", sequences=10, frames=3, width=320, height=180, seed=5))
-        else:
-            data = args.data or ensure_synthetic(args.workdir, DEMO, fmt=args.format)
-        splits = {s: load_split(read_dataset(data, args.format, s), cfg.data.image_size, cfg.data.crop_margin)
-                  for s in SPLITS}
+    data, _, splits = probe_data(args, cfg.data.image_size, cfg.data.crop_margin)
     targets, clear = {}, {}
     for s in SPLITS:
         targets[s], clear[s] = side_targets(splits[s])
@@ -139,22 +125,29 @@ def main() -> None:
     print(f"half-turn probes on {data}: clear frames {counts}; {cfg.data.image_size}-px gt crops; torch "
           f"{torch.__version__}, {torch.get_num_threads()} threads; {epochs} epochs; the share of clear frames on "
           "the right side of the half turn (0.5 is chance)")
-    print(f"{'probe':<8} {'input':<28} {'train':>6} {'test':>6} {'epoch':>6} {'fit s':>6}")
-    pixels = {s: torch.from_numpy(splits[s].crops).permute(0, 3, 1, 2).float() / 255.0 for s in SPLITS}
-    start = time.perf_counter()
-    train, test, epoch = fit_probe(PixelProbe(), pixels, targets, clear, epochs)
-    print(f"{'pixels':<8} {'(CNN from scratch)':<28} {train:6.2f} {test:6.2f} {epoch:6d} "
-          f"{time.perf_counter() - start:6.1f}", flush=True)
-    for weights in args.weights:
+    print(f"{'probe':<8} {'input':<28} {'seed':>4} {'train':>6} {'test':>6} {'epoch':>6} {'fit s':>6}")
+
+    def report(probe: str, name: str, make: Callable[[], nn.Module], inputs: dict[str, torch.Tensor]) -> None:
+        tests = []
+        for seed in range(args.seeds):
+            start = time.perf_counter()
+            train, test, epoch = fit_probe(make, inputs, targets, clear, epochs, seed)
+            tests.append(test)
+            print(f"{probe:<8} {name:<28} {seed:4d} {train:6.2f} {test:6.2f} {epoch:6d} "
+                  f"{time.perf_counter() - start:6.1f}", flush=True)
+        if args.seeds > 1:
+            print(f"{probe:<8} {name:<28} mean {'':>6} {np.mean(tests):6.2f}   (test from {min(tests):.2f} to "
+                  f"{max(tests):.2f})", flush=True)
+
+    if "pixels" in args.probes:
+        pixels = {s: torch.from_numpy(splits[s].crops).permute(0, 3, 1, 2).float() / 255.0 for s in SPLITS}
+        report("pixels", "(CNN from scratch)", PixelProbe, pixels)
+    for weights in args.weights if "tokens" in args.probes else ():
         backbone = build_backbone(cfg.model.backbone).eval()
         if weights != "random":
             load_backbone_weights(backbone, weights, cfg.model.backbone)
         tokens = {s: torch.from_numpy(token_features(backbone, splits[s].crops)) for s in SPLITS}
-        start = time.perf_counter()
-        probe = TokenProbe(tokens["train"].shape[1], tokens["train"].shape[2])
-        train, test, epoch = fit_probe(probe, tokens, targets, clear, epochs)
-        print(f"{'tokens':<8} {Path(weights).name:<28} {train:6.2f} {test:6.2f} {epoch:6d} "
-              f"{time.perf_counter() - start:6.1f}", flush=True)
+        report("tokens", Path(weights).name, lambda t=tokens["train"]: TokenProbe(t.shape[1], t.shape[2]), tokens)
 
 
 if __name__ == "__main__":
