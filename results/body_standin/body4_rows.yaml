@@ -1,0 +1,12 @@
+# The CPU ablation's frozen decoder-only row on the body-frame stand-in after 2 + 1 epochs (issue 12 experiment).
+name: body4_rows
+base: tiny_cpu
+dataset: {root: null, format: spades, synthetic: demo}
+overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 1.0e-3, train.patience: 12, model.backbone.weights: <standin-body4-e0.pth: regenerate it from standin-body4-e0.json>}
+metric: val/E_P
+mode: min
+scheduler: {type: fifo}
+resources: {workers: 2, cpus_per_worker: 1.0, gpus_per_worker: 0}
+max_concurrent_trials: 1
+configs:
+  - {model.adapter.placement: none, loss.token.enabled: false}
