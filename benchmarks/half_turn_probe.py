@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -147,7 +148,7 @@ def main() -> None:
         if weights != "random":
             load_backbone_weights(backbone, weights, cfg.model.backbone)
         tokens = {s: torch.from_numpy(token_features(backbone, splits[s].crops)) for s in SPLITS}
-        report("tokens", Path(weights).name, lambda t=tokens["train"]: TokenProbe(t.shape[1], t.shape[2]), tokens)
+        report("tokens", Path(weights).name, partial(TokenProbe, *tokens["train"].shape[1:]), tokens)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@ committed report to the run.
 
 A module of its own, with nothing heavier than Ray Train and the MLflow client: the controller unpickles the
 callback, importing its module, on every run. Kept in `talon.train.driver`, it imported torch, the model and
-the plots there too, about 2 s of the controller's start-up (`python -X importtime -c "import
-talon.train.driver"`: 4.6 s, against 1.4 s for this module's imports).
+the plots there too: `python -c "import talon.train.driver"` took a median 6.2 s against 3.2 s for this
+module (5 runs each, interleaved, on 2 AMD EPYC cores).
 """
 
 from __future__ import annotations
