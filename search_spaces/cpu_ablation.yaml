@@ -1,5 +1,5 @@
 # The paper's ablation rows that matter at CPU scale, all on the stand-in backbone that `talon pretrain` made
-# (tiny_cpu: frozen `builtin:standin`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size), plus
+# (tiny_cpu: frozen `builtin:standin-body2`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size), plus
 # the full fine-tune baseline the paper argues against, and the frozen decoder-only row on a RANDOM backbone of
 # the same architecture (what the stand-in must beat). FIFO: every row trains to the end, as in the paper.
 # About 30 minutes on 2 cores: `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.

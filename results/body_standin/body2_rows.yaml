@@ -2,7 +2,7 @@
 name: body2_rows
 base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
-overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 1.0e-3, train.patience: 12, model.backbone.weights: results/body_standin/standin-body2.pth}
+overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 1.0e-3, train.patience: 12, model.backbone.weights: builtin:standin-body2}
 metric: val/E_P
 mode: min
 scheduler: {type: fifo}

@@ -1,6 +1,7 @@
 # The CPU preset (tests, the main job, CPU sweeps): TALON on the stand-in backbone that `talon pretrain` made
-# on random spacecraft (talon/backbones/standin.pth: a 6-block, 128-wide ViT of the DINOv3 architecture,
-# patch 16), frozen, with 4 pre-MHSA adapters (4 of 6 blocks, as 8 of 12 in the paper), 128-px crops, T = 4.
+# on random spacecraft (talon/backbones/standin-body2.pth: a 6-block, 128-wide ViT of the DINOv3 architecture,
+# patch 16; standin.pth trained 2 more epochs with body-frame normals beside its box corners, see its recipe
+# standin-body2.json), frozen, with 4 pre-MHSA adapters (4 of 6 blocks, as 8 of 12 in the paper), 128-px crops, T = 4.
 # Not the paper's model and not DINOv3's weights (none can be downloaded here); `model.backbone.weights: null`
 # gives the same architecture randomly initialised.
 model:
@@ -9,7 +10,10 @@ model:
     embed_dim: 128
     depth: 6
     num_heads: 4
-    weights: builtin:standin
+    # standin-body2, not standin: over train.seed 0-2 its frozen rows on the embedded data reach test mean E_P
+    # 2.40 (decoder-only) and 2.30 (TALON) against 2.62 and 2.56, and a probe of its frozen tokens tells the
+    # target's half turn 0.64 of the time against 0.54 (results/body_standin/, results/half_turn_probe/).
+    weights: builtin:standin-body2
   adapter:
     depth: 4
     # 64, not 32: on the embedded data (12 epochs, lr 1e-3, 1 worker x 4 clips) the trainable parts at 32

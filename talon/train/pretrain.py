@@ -36,7 +36,8 @@ if TYPE_CHECKING:
 
 PRESET = "pretrain_cpu"
 EXPERIMENT = "talon-pretrain"
-STANDIN = "standin"  # `builtin:standin` in a preset names BUILTIN_DIR / standin.pth
+STANDIN = "standin"  # `builtin:standin` names BUILTIN_DIR / standin.pth, the stand-in pretrained from scratch
+DEFAULT_OUT = BUILTIN_DIR / f"{STANDIN}.pth"
 REPORTED = ("val/loss_hm", "val/loss_dense", "val/E_R_deg", "val/E_t_norm", "val/E_P")  # those a run logs
 
 
@@ -101,11 +102,17 @@ class PretrainRun:
     preset: str = PRESET
     stop_after_epoch: int | None = None
 
-    def command(self) -> str:
-        """The `talon pretrain` line that regenerates this run."""
+    def command(self, out: Path) -> str:
+        """The `talon pretrain` line that regenerates this run into `out` (a shipped file by its repository
+        path; the default file and run name left out)."""
+        shipped = out.resolve().parent == BUILTIN_DIR.resolve()
+        where = [] if out.resolve() == DEFAULT_OUT.resolve() else [
+            f"--out {BUILTIN_DIR.parent.name}/{BUILTIN_DIR.name}/{out.name}" if shipped else f"--out {out}"]
+        name = [] if self.run_name == STANDIN else [f"--run-name {self.run_name}"]
         stop = [f"--stop-after-epoch {self.stop_after_epoch}"] if self.stop_after_epoch is not None else []
-        return " ".join(["talon pretrain", f"--sequences {self.data.sequences}", f"--frames {self.data.frames}",
-                         f"--image {self.data.image}", f"--data-seed {self.data.seed}", *stop, *self.overrides])
+        return " ".join(["talon pretrain", *where, *name, f"--sequences {self.data.sequences}",
+                         f"--frames {self.data.frames}", f"--image {self.data.image}", f"--data-seed {self.data.seed}",
+                         *stop, *self.overrides])
 
 
 def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
@@ -156,7 +163,7 @@ def publish(best_checkpoint: Path, latest_checkpoint: Path, out: Path, run: Pret
                     for row in latest.history],
         "mlflow": {"tracking_uri": store.tracking_uri, "experiment": EXPERIMENT, "run_id": run_id,
                    "run_name": run.run_name},
-        "regenerate": run.command(),
+        "regenerate": run.command(out),
     }
     card = out.with_suffix(".json")
     atomic_write_json(card, recipe)
@@ -167,7 +174,7 @@ def publish(best_checkpoint: Path, latest_checkpoint: Path, out: Path, run: Pret
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workdir", default="work", help="holds the data, shards, Ray storage and the MLflow store")
-    p.add_argument("--out", type=Path, default=BUILTIN_DIR / f"{STANDIN}.pth",
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
                    help="weights file to write; its recipe goes beside it as .json (default: the shipped stand-in)")
     p.add_argument("--run-name", default=STANDIN, help="stable MLflow / Ray run name; an existing one resumes")
     p.add_argument("--sequences", type=int, default=PretrainData.sequences, help="random crafts (one per sequence)")

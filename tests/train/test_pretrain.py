@@ -6,6 +6,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
@@ -14,8 +15,6 @@ from talon.config import from_yaml_text, load_config
 from talon.model.backbone import build_backbone
 from talon.model.weights import BUILTIN_DIR, load_backbone_weights
 from talon.train.pretrain import SMOKE_OVERRIDES
-
-SHIPPED = BUILTIN_DIR / "standin.pth"
 
 
 def _sha256(path: Path) -> str:
@@ -45,20 +44,32 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"] and recipe["best"]["val/loss_dense"] > 0
     assert recipe["data"]["frame_cues"] and recipe["data"]["synth"]["frame_cues"]
     assert (tmp_path / "work" / "data" / "random-craft-seed1000-12x2-128px-dense-framed").is_dir()
+    assert recipe["regenerate"].startswith(f"talon pretrain --out {out} --sequences 12 ")
     assert recipe["regenerate"].endswith("model.dense_head=true loss.dense_frame=body")
 
 
-def test_the_shipped_stand_in_matches_its_checksum_and_recipe() -> None:
-    recipe = json.loads(SHIPPED.with_suffix(".json").read_text())
-    assert recipe["file"] == SHIPPED.name and recipe["sha256"] == _sha256(SHIPPED)
-    assert SHIPPED.stat().st_size <= 10 * 2**20
+@pytest.mark.parametrize("name", ["standin", "standin-body2"])
+def test_each_shipped_stand_in_matches_its_checksum_and_recipe(name: str) -> None:
+    shipped = BUILTIN_DIR / f"{name}.pth"
+    recipe = json.loads(shipped.with_suffix(".json").read_text())
+    assert recipe["file"] == shipped.name and recipe["sha256"] == _sha256(shipped)
+    assert shipped.stat().st_size <= 10 * 2**20
     cfg = load_config(recipe["preset"], recipe["overrides"])
     # the recorded config reads back (settings added since take their defaults) as the preset and overrides give
-    assert from_yaml_text(recipe["config_yaml"], "standin.json") == cfg
+    assert from_yaml_text(recipe["config_yaml"], shipped.with_suffix(".json").name) == cfg
     assert recipe["data"]["synth"]["craft"] == "random" and recipe["steps"] > 0
-    # The CPU presets freeze exactly this architecture and name this file.
+    # regenerable here: the line writes this file, and the weights it starts from are shipped too
+    assert f"--out talon/backbones/{shipped.name}" in recipe["regenerate"] or name == "standin"
+    start = cfg.model.backbone.weights
+    assert start is None or (BUILTIN_DIR / f"{start.removeprefix('builtin:')}.pth").is_file()
+    load_backbone_weights(build_backbone(cfg.model.backbone), shipped, cfg.model.backbone)  # strict
+
+
+def test_the_cpu_presets_freeze_the_body_frame_stand_in() -> None:
     tiny = load_config("tiny_cpu")
-    assert tiny.model.backbone.weights == "builtin:standin" and not tiny.model.backbone.trainable
+    assert tiny.model.backbone.weights == "builtin:standin-body2" and not tiny.model.backbone.trainable
+    recipe = json.loads((BUILTIN_DIR / "standin-body2.json").read_text())
+    cfg = load_config(recipe["preset"], recipe["overrides"])
     arch = ("embed_dim", "depth", "num_heads", "patch_size", "mlp_ratio", "n_storage_tokens")
     assert all(getattr(tiny.model.backbone, a) == getattr(cfg.model.backbone, a) for a in arch)
-    load_backbone_weights(build_backbone(tiny.model.backbone), "builtin:standin", tiny.model.backbone)
+    load_backbone_weights(build_backbone(tiny.model.backbone), "builtin:standin-body2", tiny.model.backbone)

@@ -31,11 +31,12 @@ def test_paper_ablation_has_the_eight_rows_of_the_table():
 def test_cpu_ablation_holds_the_cpu_rows_on_the_stand_in():
     space = load_space(SPACES / "cpu_ablation.yaml")
     assert space.base == "tiny_cpu" and space.scheduler.type == "fifo"
+    # every row but the random one keeps the preset's weights (the stand-in)
     rows = {(r["model.adapter.placement"], r["loss.token.enabled"], r.get("model.backbone.trainable", False),
-             r.get("model.backbone.weights", "builtin:standin")) for r in space.configs}
-    assert rows == {("none", False, False, "builtin:standin"), ("pre_mhsa", False, False, "builtin:standin"),
-                    ("post_mhsa", True, False, "builtin:standin"), ("pre_mhsa", True, False, "builtin:standin"),
-                    ("none", False, True, "builtin:standin"), ("none", False, False, None)}
+             r.get("model.backbone.weights", "preset")) for r in space.configs}
+    assert rows == {("none", False, False, "preset"), ("pre_mhsa", False, False, "preset"),
+                    ("post_mhsa", True, False, "preset"), ("pre_mhsa", True, False, "preset"),
+                    ("none", False, True, "preset"), ("none", False, False, None)}
 
 
 def test_fidelity_space_flips_each_fidelity_switch_alone_against_the_cpu_talon_row():

@@ -51,7 +51,8 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlfl
     for key in ("val/E_P", "val/E_R_deg", "val/E_t_norm", "val/E_P_speedplus", "val/ADD_0.1d", "val/loss_hm"):
         assert [m.step for m in client.get_metric_history(run_id, key)] == [0, 1], key
     run = client.get_run(run_id)
-    assert run.data.params["model.adapter.depth"] == "4" and run.data.tags["backbone_weights"] == "builtin:standin"
+    assert run.data.params["model.adapter.depth"] == "4"
+    assert run.data.tags["backbone_weights"] == "builtin:standin-body2"
     assert run.data.params["optim.precision"] == "auto"
     assert run.data.params["optim.precision_resolved"] in {"bf16", "fp32"}
     assert run.info.status == "FINISHED"
