@@ -1,8 +1,9 @@
 # The paper's ablation rows that matter at CPU scale, all on the stand-in backbone that `talon pretrain` made
-# (tiny_cpu: frozen `builtin:standin-body2`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size), plus
-# the full fine-tune baseline the paper argues against, and the frozen decoder-only row on a RANDOM backbone of
+# (tiny_cpu: frozen `builtin:standin-body2`, 128-px crops, T = 4), on the embedded synthetic data (`demo` size),
+# plus the full fine-tune baseline the paper argues against, and the frozen decoder-only row on a RANDOM backbone of
 # the same architecture (what the stand-in must beat). FIFO: every row trains to the end, as in the paper.
-# About 30 minutes on 2 cores: `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.
+# About 30 minutes on 2 cores with AVX-512 BF16 (bf16), 58 on 2 AVX2-only cores (fp32):
+# `python ray_jobs/sweep.py --space search_spaces/cpu_ablation.yaml`.
 name: cpu_ablation
 base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}

@@ -1,7 +1,8 @@
 # The CPU preset (tests, the main job, CPU sweeps): TALON on the stand-in backbone that `talon pretrain` made
 # on random spacecraft (talon/backbones/standin-body2.pth: a 6-block, 128-wide ViT of the DINOv3 architecture,
 # patch 16; standin.pth trained 2 more epochs with body-frame normals beside its box corners, see its recipe
-# standin-body2.json), frozen, with 4 pre-MHSA adapters (4 of 6 blocks, as 8 of 12 in the paper), 128-px crops, T = 4.
+# standin-body2.json), frozen, with 4 pre-MHSA adapters (4 of 6 blocks, as 8 of 12 in the paper), 128-px crops,
+# T = 4.
 # Not the paper's model and not DINOv3's weights (none can be downloaded here); `model.backbone.weights: null`
 # gives the same architecture randomly initialised.
 model:

@@ -106,8 +106,8 @@ class PretrainRun:
         """The `talon pretrain` line that regenerates this run into `out` (a shipped file by its repository
         path; the default file and run name left out)."""
         shipped = out.resolve().parent == BUILTIN_DIR.resolve()
-        where = [] if out.resolve() == DEFAULT_OUT.resolve() else [
-            f"--out {BUILTIN_DIR.parent.name}/{BUILTIN_DIR.name}/{out.name}" if shipped else f"--out {out}"]
+        shown = Path(BUILTIN_DIR.parent.name, BUILTIN_DIR.name, out.name) if shipped else out
+        where = [] if out.resolve() == DEFAULT_OUT.resolve() else [f"--out {shown}"]
         name = [] if self.run_name == STANDIN else [f"--run-name {self.run_name}"]
         stop = [f"--stop-after-epoch {self.stop_after_epoch}"] if self.stop_after_epoch is not None else []
         return " ".join(["talon pretrain", *where, *name, f"--sequences {self.data.sequences}",

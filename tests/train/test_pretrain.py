@@ -13,7 +13,7 @@ from mlflow.tracking import MlflowClient
 from talon.cli import main
 from talon.config import from_yaml_text, load_config
 from talon.model.backbone import build_backbone
-from talon.model.weights import BUILTIN_DIR, load_backbone_weights
+from talon.model.weights import BUILTIN_DIR, load_backbone_weights, resolve_weights
 from talon.train.pretrain import SMOKE_OVERRIDES
 
 
@@ -61,7 +61,7 @@ def test_each_shipped_stand_in_matches_its_checksum_and_recipe(name: str) -> Non
     # regenerable here: the line writes this file, and the weights it starts from are shipped too
     assert f"--out talon/backbones/{shipped.name}" in recipe["regenerate"] or name == "standin"
     start = cfg.model.backbone.weights
-    assert start is None or (BUILTIN_DIR / f"{start.removeprefix('builtin:')}.pth").is_file()
+    assert start is None or resolve_weights(start).parent == BUILTIN_DIR
     load_backbone_weights(build_backbone(cfg.model.backbone), shipped, cfg.model.backbone)  # strict
 
 
