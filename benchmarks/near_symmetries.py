@@ -1,10 +1,10 @@
 """How much of a model's rotation error is a near-symmetry of the target? From an evaluation's per-frame poses.
 
-A target whose keypoints a rotation nearly maps onto themselves (the embedded spacecraft under a half turn
-about its boom axis, body z: bus and wings map onto themselves and only the antenna tip moves) gives a model
-two poses whose keypoints look alike (its look tells them apart: the bus's silver -x face, the star tracker on
-+x). A model that confuses them is wrong by that rotation, a rotation error near 180 deg, while finding the
-attitude up to it. This reads one `talon evaluate` output folder (its
+A target whose keypoints a rotation nearly maps onto themselves (the legacy target, `talon synth --target
+legacy`, under a half turn about its boom axis, body z: bus and wings map onto themselves and only the antenna
+tip moves) gives a model two poses whose keypoints look alike (its look tells them apart: the bus's silver -x
+face, the star tracker on +x). A model that confuses them is wrong by that rotation, a rotation error near 180
+deg, while finding the attitude up to it. This reads one `talon evaluate` output folder (its
 `per_frame.csv` and the keypoint model of the dataset its `summary.json` names), finds the axis rotations that
 map the keypoints onto themselves within `--tolerance` (relative to the model's extent,
 `talon.geometry.symmetry`), and prints, per such rotation `R_g`, the share of frames whose prediction is
@@ -31,7 +31,7 @@ from talon.data.formats import read_dataset
 from talon.geometry.metrics import WORST_E_R_DEG, equivalent_poses
 from talon.geometry.symmetry import symmetry_rotations
 
-TOLERANCE = 0.3  # of the keypoint model's extent: the embedded target's antenna tip moves 0.25 under its half turn
+TOLERANCE = 0.3  # of the keypoint model's extent: the legacy target's antenna tip moves 0.25 under its half turn
 BELOW_DEG = 30.0
 CHANCE_SAMPLES = 100_000
 

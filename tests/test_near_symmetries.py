@@ -1,5 +1,6 @@
-"""`benchmarks/near_symmetries.py`: the embedded target's near-symmetry, rotation errors folded by it on
-closed-form poses, and the reading of an evaluation folder. Its `--smoke-test` run is in `test_benchmarks.py`."""
+"""`benchmarks/near_symmetries.py`: the legacy target's near-symmetry (the default target has none), rotation
+errors folded by it on closed-form poses, and the reading of an evaluation folder. Its `--smoke-test` run is in
+`test_benchmarks.py`."""
 
 import csv
 import json
@@ -9,18 +10,26 @@ import pytest
 from bench import benchmark
 from scipy.spatial.transform import Rotation
 
+from talon.data.synthetic import SynthConfig, generate
 from talon.data.synthetic.spacecraft import build_spacecraft
 
 ns = benchmark("near_symmetries")
 HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0])
 
 
-def test_the_embedded_target_is_nearly_symmetric_only_under_the_half_turn_about_its_boom():
+def test_the_legacy_target_is_nearly_symmetric_only_under_the_half_turn_about_its_boom():
     """The half turn about z maps bus corners and wing tips onto each other (the tips' 0.015 m height aside) and
     moves the antenna tip from (0.25, 0.2) to (-0.25, -0.2): 0.640 m, 0.251 of the model's 2.55 m extent."""
-    points = build_spacecraft().keypoints
+    points = build_spacecraft("legacy").keypoints
     np.testing.assert_allclose(ns.symmetry_rotations(points, 0.26), [np.eye(3), HALF_TURN_Z])
     np.testing.assert_allclose(ns.symmetry_rotations(points, 0.24), [np.eye(3)])
+
+
+def test_no_axis_rotation_maps_the_default_target_near_itself():
+    """Every axis rotation moves a keypoint by more than half of their extent (1.84 m): the half turns about z and
+    x take the canted wing's tips to y = -1.84, far from any keypoint, and about y they drop from z = +0.71 to
+    -0.71, 1.4 m from the nearest."""
+    np.testing.assert_allclose(ns.symmetry_rotations(build_spacecraft().keypoints, 0.5), [np.eye(3)])
 
 
 def test_errors_are_folded_by_the_half_turn_and_a_failed_frame_stays_the_worst():
@@ -41,9 +50,10 @@ def test_errors_are_folded_by_the_half_turn_and_a_failed_frame_stays_the_worst()
     np.testing.assert_allclose(report.nearest, [1 / 3, 2 / 3])  # of the three successful frames
 
 
-def test_an_evaluation_folder_is_read_with_its_datasets_keypoints(tiny_dataset, tmp_path):
-    (tmp_path / "summary.json").write_text(json.dumps({"data": str(tiny_dataset), "format": "spades",
-                                                       "split": "val"}))
+def test_an_evaluation_folder_is_read_with_its_datasets_keypoints(tmp_path):
+    data = generate(tmp_path / "legacy", SynthConfig(target="legacy", sequences=3, frames=1, width=64, height=48),
+                    progress=False)
+    (tmp_path / "summary.json").write_text(json.dumps({"data": str(data), "format": "spades", "split": "val"}))
     q_gt = Rotation.random(2, random_state=2)
     q = (q_gt * Rotation.from_matrix(HALF_TURN_Z)).as_quat()
     fields = [*(f"q{c}_gt" for c in "xyzw"), *(f"q{c}" for c in "xyzw"), "pnp_ok"]

@@ -30,6 +30,7 @@ from talon.data.synthetic.render import ShadowMap, keypoint_visibility, render
 from talon.data.synthetic.sequence import SequenceRenderer
 from talon.data.synthetic.shading import Lighting
 from talon.data.synthetic.trajectory import make_trajectory
+from talon.errors import InputError
 from talon.geometry.camera import project
 from talon.geometry.rotations import is_unit
 
@@ -94,12 +95,16 @@ def test_box_corners_behind_the_bus_are_hidden():
     assert layer.mask[centre[1], centre[0]] and layer.radiance[centre[1], centre[0]].max() > 0.1
 
 
-def test_the_dish_shadows_the_bus_top_under_a_sun_overhead():
-    craft = build_spacecraft()
-    shadow = ShadowMap(craft, np.array([0.0, 0.0, 1.0]))  # sun along body +z: the dish hangs over the bus top
-    top = craft.keypoints[0, 2]  # bus corners sit at z = +-1.1 / 2
-    under_dish, open_sky = [0.45, 0.2, top], [-0.4, -0.35, top]
-    assert shadow(np.array([under_dish, open_sky]), np.ones(2)).tolist() == [True, False]
+def test_the_bus_shadows_the_inner_rim_of_the_dish_under_a_sun_overhead():
+    """The dish of the default target opens up (+z) from (0.3, -0.75, 0.2), z = 0.2 + 0.09 (r / 0.4)^2, below
+    the bus's top (z = 0.45 over y in [-0.5, 0.5]): under a sun along body +z its rim at y > -0.5 lies in the
+    bus's shadow, its outer part in the open."""
+    shadow = ShadowMap(build_spacecraft(), np.array([0.0, 0.0, 1.0]))
+    rim = np.array([[0.3, y, 0.2 + 0.09 * ((y + 0.75) / 0.4) ** 2] for y in (-0.42, -0.95)])
+    assert shadow(rim, np.ones(2)).tolist() == [True, False]
+    legacy = ShadowMap(build_spacecraft("legacy"), np.array([0.0, 0.0, 1.0]))  # its dish hangs over its bus top
+    under_dish, open_sky = [0.45, 0.2, 0.55], [-0.4, -0.35, 0.55]
+    assert legacy(np.array([under_dish, open_sky]), np.ones(2)).tolist() == [True, False]
 
 
 def test_poses_are_valid_and_ranges_span_the_configured_span():
@@ -128,7 +133,8 @@ def test_written_quaternions_are_unit_with_non_negative_w(tmp_path):
     q = np.array([[float(r[c]) for c in ("Qx", "Qy", "Qz", "Qw")] for r in rows])
     t = np.array([[float(r[c]) for c in ("Tx", "Ty", "Tz")] for r in rows])
     assert len(rows) == 18 and is_unit(q, 1e-9).all() and np.all(q[:, 3] >= 0) and np.all(t[:, 2] > 0)
-    assert all(len(r["visibility"]) == 13 and set(r["visibility"]) <= {"0", "1"} for r in rows)
+    # 14 keypoints: the bus's 8 corners, the wing's 2 outer corners, the feed tip and 3 antenna tips
+    assert all(len(r["visibility"]) == 14 and set(r["visibility"]) <= {"0", "1"} for r in rows)
 
 
 def test_hard_frames_come_at_the_configured_rate_and_look_hard():
@@ -162,7 +168,8 @@ def test_each_layout_writes_its_files(tmp_path, fmt):
     assert cam["Nu"] == 320 and cam["Nv"] == 180 and len(cam["distCoeffs"]) == 5
     assert np.allclose(cam["cameraMatrix"], [[314.65, 0.0, 160.0], [0.0, 314.65, 90.0], [0.0, 0.0, 1.0]])
     kp = json.loads((root / "keypoints.json").read_text())
-    assert len(kp["keypoints_3d"]) == len(kp["names"]) >= 8 and kp["diameter"] == pytest.approx(5.18, abs=0.01)
+    # The diameter: from the wing's outer -x corner (-0.6, 1.847, 0.681) to the far rim of the dish (0.45, -1.12, 0.29)
+    assert len(kp["keypoints_3d"]) == len(kp["names"]) == 14 and kp["diameter"] == pytest.approx(3.17, abs=0.01)
     card = json.loads((root / "dataset_card.json").read_text())
     assert card["format"] == fmt and card["seed"] == 4 and card["splits"] == splits
     assert set(card["config"]) == set(SynthConfig.model_fields) and card["counts"]["frames"] == 18
@@ -199,8 +206,11 @@ def test_each_layout_writes_its_files(tmp_path, fmt):
     if fmt == "bop":
         info = json.loads((root / "models" / "models_info.json").read_text())["1"]
         assert info["diameter"] == pytest.approx(kp["diameter"] * 1000)
-        assert info["size_y"] == pytest.approx(5100.0) and info["min_y"] == pytest.approx(-2550.0)
-    assert not list(root.rglob("*.tmp-*")) and not root.with_name(root.name + ".partial").exists()
+        # y: from the dish's rim (mast root -0.5, out 0.25, radius 0.4) to the wing's tip (hinge 0.62, 1.3 m
+        # canted 20 deg, the far edge of its 0.03 m thickness)
+        tip = 0.62 + 1.3 * np.cos(np.radians(20)) + 0.015 * np.sin(np.radians(20))
+        assert info["min_y"] == pytest.approx(-1150.0) and info["size_y"] == pytest.approx(1000 * (tip + 1.15))
+    assert not list(root.rglob("*.tmp-*")) and not list(root.parent.glob(f".{root.name}.*"))
 
 
 def test_labels_agree_between_layouts(tmp_path):
@@ -242,7 +252,7 @@ def test_bad_generate_arguments(tmp_path):
         generate(tmp_path / "u", "spades", colour="red", **SMALL)
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "x").write_text("x")
-    with pytest.raises(FileExistsError, match="out_dir"):
+    with pytest.raises(InputError, match="exists and is not empty; pass --overwrite"):
         generate(tmp_path / "full", "spades", **SMALL)
 
 
@@ -259,7 +269,7 @@ def test_a_crash_leaves_no_dataset_that_looks_complete(tmp_path, monkeypatch):
     monkeypatch.setattr(generator, "render_sequence_to", flaky)
     with pytest.raises(RuntimeError, match="disk on fire"):
         generate(tmp_path / "d", "spades", workers=1, progress=False, **SMALL)
-    assert not (tmp_path / "d").exists() and not (tmp_path / "d.partial").exists()
+    assert not list(tmp_path.iterdir())  # neither the dataset nor its temporary folder
 
 
 def test_cli_flags_reach_the_dataset(tmp_path, capsys):
@@ -267,10 +277,13 @@ def test_cli_flags_reach_the_dataset(tmp_path, capsys):
     add_cli_arguments(parser)
     args = parser.parse_args(["--out", str(tmp_path / "cli"), "--format", "bop", "--sequences", "3", "--frames", "2",
                               "--width", "320", "--height", "180", "--hard-rate", "0.5", "--focal", "300",
-                              "--tumble-rate-deg-s", "1", "2", "--workers", "1", "--quiet"])
+                              "--tumble-rate-deg-s", "1", "2", "--target", "legacy", "--workers", "1", "--quiet"])
     out = run_from_args(args)
     card = json.loads((out / "dataset_card.json").read_text())
     assert card["config"]["hard_rate"] == 0.5 and card["config"]["tumble_rate_deg_s"] == [1.0, 2.0]
+    # the legacy target: 8 bus corners, 4 wing tips and the antenna tip, 5.18 m across
+    assert card["config"]["target"] == "legacy" and card["keypoints"]["count"] == 13
+    assert card["diameter_m"] == pytest.approx(5.18, abs=0.01)
     assert card["camera"]["cameraMatrix"][0][0] == 300.0 and (out / "test.txt").is_file()
     assert str(out) in capsys.readouterr().out
 

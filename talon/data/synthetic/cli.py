@@ -6,13 +6,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from talon.data.synthetic.config import CRAFTS, FORMATS, PROFILES, SynthConfig
+from talon.data.synthetic.config import CRAFTS, FORMATS, PROFILES, TARGET_NAMES, SynthConfig
 from talon.data.synthetic.generator import generate_dataset
 from talon.settings import validated
 
 HELP = {
     "format": "layout to write",
-    "craft": "target: the default spacecraft; random: a new random craft per sequence, box-corner keypoints",
+    "craft": "target: the target spacecraft (--target or --mesh); random: a new random craft per sequence, "
+             "box-corner keypoints",
+    "target": "embedded target: tango_like (one canted wing, off-axis dish) or legacy (the first, two equal wings)",
+    "mesh": "the target from a mesh file instead (.ply, .obj, .glb, .gltf, .stl; colours map to materials)",
+    "keypoints": "JSON of the mesh's named 3D keypoints, in mesh units; unset: --num-keypoints sampled on it",
+    "scale": "metres per mesh unit (0.001 for a mesh in millimetres)",
+    "num_keypoints": "keypoints chosen by farthest-point sampling on the mesh's vertices, without --keypoints",
     "sequences": "number of sequences (split ~70/15/15 by sequence)",
     "frames": "frames per sequence",
     "seed": "dataset seed (sequence i draws from (seed, i))",
@@ -53,6 +59,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
             kwargs["choices"] = FORMATS
         elif name == "craft":
             kwargs["choices"] = CRAFTS
+        elif name == "target":
+            kwargs["choices"] = TARGET_NAMES
         elif isinstance(default, bool):
             kwargs.update(action=argparse.BooleanOptionalAction)
         elif name == "profiles":
@@ -61,7 +69,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
             kwargs.update(nargs=len(default), type=float,
                           metavar=("TRAIN", "VAL", "TEST") if len(default) == 3 else ("LOW", "HIGH"))
         else:
-            kwargs["type"] = float if name == "focal" else type(default)
+            kwargs["type"] = float if name == "focal" else str if default is None else type(default)
         parser.add_argument(flag, **kwargs)
     parser.add_argument("--workers", type=int, default=2, help="processes rendering sequences (default: 2)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")

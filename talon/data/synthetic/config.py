@@ -7,13 +7,16 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from talon.data.synthetic.spacecraft import DEFAULT_TARGET, TARGETS
 from talon.errors import InputError
 from talon.geometry.camera import SPADES_K, Camera
 from talon.settings import Count, NonNegative, Positive, Settings, Share, validated
 
 FORMATS = ("spark", "spades", "bop")
 PROFILES = ("approach", "retreat", "fly_around")
-CRAFTS = ("target", "random")  # the default spacecraft, or a new random craft per sequence (pretraining)
+CRAFTS = ("target", "random")  # the target (embedded or a mesh), or a new random craft per sequence (pretraining)
+TARGET_NAMES = tuple(TARGETS)
+MESH_KEYPOINTS = 11  # keypoints sampled on a mesh without a keypoint file (SPEED's Tango model has 11)
 SPADES_WIDTH = 1280
 
 Interval = tuple[NonNegative, NonNegative]  # (low, high) with low <= high, checked below
@@ -29,10 +32,18 @@ class SynthConfig(Settings):
     split's observed depth (`talon.geometry.metrics.depth_bin_edges`), recorded in the dataset card.
     `craft='random'` draws a new spacecraft per sequence, labelled with the canonical box's corners
     (`talon.data.synthetic.random_craft`): pretraining data that holds no keypoint label of the target.
+    The target is the embedded one named `target` (`talon.data.synthetic.spacecraft.TARGETS`), or the mesh
+    file `mesh` (`talon.data.synthetic.mesh`: `scale` metres per mesh unit; keypoints from the JSON file
+    `keypoints`, in mesh units, else `num_keypoints` by farthest-point sampling on its vertices).
     """
 
     format: Literal[FORMATS] = "spades"
     craft: Literal[CRAFTS] = "target"
+    target: Literal[TARGET_NAMES] = DEFAULT_TARGET
+    mesh: str | None = None
+    keypoints: str | None = None
+    scale: Positive = 1.0
+    num_keypoints: Annotated[int, Field(ge=4)] = MESH_KEYPOINTS
     sequences: Count = 20
     frames: Count = 100
     seed: Annotated[int, Field(ge=0)] = 0
@@ -71,6 +82,14 @@ class SynthConfig(Settings):
                 raise ValueError(f"{name}: must be (low, high) with low <= high, got {(low, high)}")
         if self.frame_cues and self.craft != "random":
             raise ValueError("frame_cues: shapes random craft; it needs craft='random'")
+        if self.mesh is not None and self.craft == "random":
+            raise ValueError("mesh: is a target; craft='random' draws its own crafts")
+        if self.mesh is not None and self.target != DEFAULT_TARGET:
+            raise ValueError(f"target: {self.target!r} is an embedded target; mesh replaces it, give one of them")
+        mesh_only = [name for name, given in (("keypoints", self.keypoints is not None), ("scale", self.scale != 1.0),
+                                              ("num_keypoints", self.num_keypoints != MESH_KEYPOINTS)) if given]
+        if mesh_only and self.mesh is None:
+            raise ValueError(f"{mesh_only[0]}: describes a mesh target; it needs mesh")
         if not np.isclose(sum(self.split_fractions), 1.0):
             raise ValueError(f"split_fractions: must sum to 1, got {self.split_fractions}")
         return self

@@ -1,15 +1,15 @@
 """`generate`: render every sequence (in parallel over sequences) and write a complete dataset atomically.
 
-The dataset is built in `<out>.partial` and renamed to `<out>` only once every image and label file and,
-last, `dataset_card.json` are written, so a crash never leaves a folder that looks complete. The same
-config gives byte-identical files whatever the number of workers.
+The dataset is built in a temporary folder beside `<out>` (`talon.io.staged_output`) and renamed to `<out>`
+only once every image and label file and, last, `dataset_card.json` are written, so a crash never leaves a
+folder that looks complete; an existing `<out>` is replaced only when it is an earlier dataset of `talon synth`.
+The same config gives byte-identical files whatever the number of workers.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
-import shutil
 import warnings
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -33,9 +33,10 @@ from talon.data.synthetic.layouts import (
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, keypoint_craft
 from talon.errors import InputError
 from talon.geometry.metrics import DEPTH_BINS, depth_bin_edges
-from talon.io import atomic_write_json, replace_dir
+from talon.io import atomic_write_json, staged_output
 
 GENERATOR_VERSION = "1.0"
+COMMAND = "talon synth"  # the writer named in the output folder's ledger (talon.io.LEDGER)
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -84,7 +85,7 @@ def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> 
         ok, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
         if not ok:
             raise RuntimeError(f"{seq} frame {frame.index}: JPEG encoding failed")
-        # Plain writes: the whole dataset is built in `<out>.partial` and renamed into place when complete.
+        # Plain writes: the whole dataset is built in a temporary folder and renamed into place when complete.
         path = image_path(root, cfg.format, split, seq, frame.index)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(jpeg.tobytes())
@@ -130,18 +131,14 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
     """Write the dataset described by `cfg` to `out_dir` and return its path.
 
     workers: processes rendering sequences in parallel (1 renders in this process). An existing non-empty
-    `out_dir` raises FileExistsError unless `overwrite`, and is replaced only once the new dataset is complete.
+    `out_dir` raises `InputError` unless `overwrite` and it holds only an earlier dataset of `talon synth`
+    (`talon.io.check_output`); it is replaced only once the new dataset is complete.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers <= 0:
         raise InputError(f"workers: must be a positive integer, got {workers!r}")
     out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise FileExistsError(f"out_dir {out}: exists and is not empty (pass overwrite=True to replace it)")
-    partial = out.with_name(out.name + ".partial")
-    if partial.exists():
-        shutil.rmtree(partial)  # left by a crashed run: never complete, safe to discard
-    partial.mkdir(parents=True)
-    try:
+    craft = keypoint_craft(cfg)  # first: a bad mesh or keypoint file fails before anything is written
+    with staged_output(out, COMMAND, overwrite=overwrite) as partial:
         splits = assign_splits(cfg.sequences, cfg.seed, cfg.split_fractions)
         empty = [split for split in SPLITS if not splits[split]]
         if empty:
@@ -165,13 +162,10 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
                         lab = fut.result()
                         labels[lab.sequence] = lab
                         bar.update()
-        write_layout(partial, cfg.format, cfg.camera, keypoint_craft(cfg), splits, labels)
+        write_layout(partial, cfg.format, cfg.camera, craft, splits, labels)
         # Last: the card marks a complete dataset.
         atomic_write_json(partial / CARD, _card(cfg, splits, labels))
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
-    return replace_dir(partial, out)
+    return out
 
 
 def generate(out_dir: str | Path, format: str | SynthConfig = "spades", sequences: int | None = None,
