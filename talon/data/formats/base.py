@@ -160,10 +160,18 @@ def make_frame(image: Path, index: int, q: np.ndarray, t: np.ndarray, camera: Ca
         raise DatasetError(f"{where}: image {image} not found")
     if t[2] <= 0:
         raise DatasetError(f"{where}: translation {t.tolist()} puts the target behind the camera")
-    R = quat_to_matrix(q)
-    uv = project(keypoints.points, R, t, camera)
-    depth = (keypoints.points @ R.T + t)[:, 2]
+    uv, visible, bbox = frame_labels(keypoints.points, quat_to_matrix(q), t, camera, source_visibility)
+    return Frame(image=image, index=index, q=q, t=t, keypoints_2d=uv, visibility=visible, bbox=bbox)
+
+
+def frame_labels(points: np.ndarray, R: np.ndarray, t: np.ndarray, camera: Camera,
+                 source_visibility: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 2D labels of the keypoint model `points (K, 3)` seen with pose `R (3, 3)`, `t (3,)`: keypoints
+    `(K, 2)` in pixels, visibility `(K,)` (in the image, in front of the camera, and `source_visibility`) and the
+    box `(x0, y0, x1, y1)`."""
+    uv = project(points, R, t, camera)
+    depth = (points @ R.T + t)[:, 2]
     visible = in_image(uv, camera) & (depth > 0) & source_visibility
     # The box spans every landmark (occluded ones still bound the spacecraft), clipped to the image.
     bbox = bbox_from_points(uv, camera.width, camera.height)
-    return Frame(image=image, index=index, q=q, t=t, keypoints_2d=uv, visibility=visible, bbox=bbox)
+    return uv, visible, bbox

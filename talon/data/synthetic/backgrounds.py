@@ -2,7 +2,9 @@
 
 Both are drawn once per sequence on canvases larger than the frame and sliced per frame at the sky shift of
 the camera's rotation (`Trajectory.sky_shift`), so the sky moves consistently with the pointing drift and the
-fly-around. Values are linear BGR radiance like the spacecraft's.
+fly-around. Values are linear BGR radiance like the spacecraft's. A crop rendered on its own
+(`talon.data.synthetic.crop_render`) takes the stars as points (`Stars.through`) and resamples the Earth canvas
+(`earth_affine`), with the same composition (`blend`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import cv2
 import numpy as np
 
 EARTH_SCALE = 2  # the Earth canvas is drawn at 1/2 resolution: it is smooth, and a quarter of the work
+STAR_BLUR = 0.6  # pixels: the stars' blur (about 1 px across)
 
 
 @dataclass(frozen=True)
@@ -31,7 +34,7 @@ class Sky:
         ox, oy = (-sx) % width, (-sy) % height
         stars = self.stars[oy:oy + height, ox:ox + width]
         if self.earth is None:
-            return cv2.cvtColor(stars, cv2.COLOR_GRAY2BGR)
+            return blend(stars, None, earth_gain)
         ex = (self.earth_origin[0] - sx) // EARTH_SCALE
         ey = (self.earth_origin[1] - sy) // EARTH_SCALE
         h, w = height // EARTH_SCALE + 2, width // EARTH_SCALE + 2
@@ -39,24 +42,87 @@ class Sky:
         # Upsample so that canvas pixel (ex, ey) lands on image (0, 0) (pixel centres at integers).
         up = cv2.resize(window, (w * EARTH_SCALE, h * EARTH_SCALE), interpolation=cv2.INTER_LINEAR)
         dx, dy = (self.earth_origin[0] - sx) % EARTH_SCALE, (self.earth_origin[1] - sy) % EARTH_SCALE
-        up = up[dy:dy + height, dx:dx + width]
-        alpha = up[:, :, 3:]
-        return stars[:, :, None] * (1.0 - alpha) + up[:, :, :3] * earth_gain
+        return blend(stars, up[dy:dy + height, dx:dx + width], earth_gain)
+
+
+
+def earth_affine(origin: tuple[int, int], shift: np.ndarray) -> np.ndarray:
+    """The `2 x 3` affine from image pixels to the pixels of an Earth canvas with `origin` (`earth_limb`) at sky
+    shift `shift (2,)`: where `Sky.frame` samples the canvas (pixel centres at integers), without its rounding of
+    the shift."""
+    ox, oy = np.asarray(origin, np.float64) - shift
+    return np.array([[1.0 / EARTH_SCALE, 0.0, (ox + 0.5) / EARTH_SCALE - 0.5],
+                     [0.0, 1.0 / EARTH_SCALE, (oy + 0.5) / EARTH_SCALE - 0.5]])
+
+
+def blend(stars: np.ndarray, earth: np.ndarray | None, earth_gain: float) -> np.ndarray:
+    """The background `(H, W, 3)`: stars `(H, W)` behind the Earth `(H, W, 4)` (BGR + coverage), or stars alone."""
+    if earth is None:
+        return cv2.cvtColor(stars, cv2.COLOR_GRAY2BGR)
+    return stars[:, :, None] * (1.0 - earth[:, :, 3:]) + earth[:, :, :3] * earth_gain
+
+
+@dataclass(frozen=True)
+class Stars:
+    """Point stars of a periodic `width x height` field: positions `x, y (N,)` in its pixels, `flux (N,)`."""
+
+    x: np.ndarray
+    y: np.ndarray
+    flux: np.ndarray
+    width: int
+    height: int
+
+    def canvas(self) -> np.ndarray:
+        """The field `(2H, 2W)` float32, tiled 2 x 2 (any shift is one slice), each star blurred by `STAR_BLUR`."""
+        base = np.zeros((self.height, self.width), np.float32)
+        # Bilinear splat of each star, wrapping at the edges so the field tiles seamlessly.
+        _splat(base, self.x, self.y, self.flux, wrap=True)
+        return cv2.GaussianBlur(np.tile(base, (2, 2)), (0, 0), STAR_BLUR)
+
+    def through(self, shift: np.ndarray, scale: float, offset: tuple[float, float], size: int) -> np.ndarray:
+        """The stars at sky shift `shift (2,)` (rounded, as `Sky.frame` slices) seen through the crop
+        `u_c = scale u + offset` of `size x size` pixels, `(size, size)` float32: each periodic copy that falls in
+        the crop, splatted with the flux a crop pixel averages (`flux * scale^2`) and blurred by `STAR_BLUR * scale`."""
+        out = np.zeros((size, size), np.float32)
+        sx, sy = int(round(shift[0])), int(round(shift[1]))
+        x, y = self.x + sx, self.y + sy  # image pixels of the copy k = 0 (`Sky.frame`: image u shows field u - s)
+        lo = (np.array([-2.0, -2.0]) - offset) / scale  # the crop's window in image pixels, with a margin
+        hi = (np.array([size + 1.0, size + 1.0]) - offset) / scale
+        kx = range(int(np.floor((lo[0] - sx) / self.width)) - 1, int(np.ceil((hi[0] - sx) / self.width)) + 1)
+        ky = range(int(np.floor((lo[1] - sy) / self.height)) - 1, int(np.ceil((hi[1] - sy) / self.height)) + 1)
+        for i in kx:
+            for j in ky:
+                u, v = scale * (x + i * self.width) + offset[0], scale * (y + j * self.height) + offset[1]
+                keep = (u > -2) & (u < size + 1) & (v > -2) & (v < size + 1)
+                _splat(out, u[keep], v[keep], self.flux[keep] * scale**2, wrap=False)
+        return cv2.GaussianBlur(out, (0, 0), STAR_BLUR * scale)
+
+
+def _splat(image: np.ndarray, x: np.ndarray, y: np.ndarray, flux: np.ndarray, wrap: bool) -> None:
+    """Add point fluxes at `(x, y)` to `image (H, W)` with bilinear weights, in place: wrapping at the edges, or
+    dropping what falls outside."""
+    h, w = image.shape
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        cols, rows = x0 + dx, y0 + dy
+        if wrap:
+            np.add.at(image, (rows % h, cols % w), (flux * wgt).astype(np.float32))
+        else:
+            inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+            np.add.at(image, (rows[inside], cols[inside]), (flux * wgt)[inside].astype(np.float32))
+
+
+def draw_stars(rng: np.random.Generator, width: int, height: int, density: float) -> Stars:
+    """A periodic `width x height` field of `density` stars per megapixel with power-law brightness."""
+    n = rng.poisson(density * width * height / 1e6)
+    x, y = rng.uniform(0, width, n), rng.uniform(0, height, n)
+    return Stars(x=x, y=y, flux=np.minimum(0.05 * rng.pareto(1.3, n) + 0.03, 4.0), width=width, height=height)
 
 
 def star_field(rng: np.random.Generator, width: int, height: int, density: float) -> np.ndarray:
     """Periodic star field `(2H, 2W)`: `density` stars per megapixel, power-law brightness, ~1 px blur."""
-    n = rng.poisson(density * width * height / 1e6)
-    x, y = rng.uniform(0, width, n), rng.uniform(0, height, n)
-    brightness = np.minimum(0.05 * rng.pareto(1.3, n) + 0.03, 4.0)
-    base = np.zeros((height, width), np.float32)
-    # Bilinear splat of each star, wrapping at the edges so the field tiles seamlessly.
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-        np.add.at(base, ((y0 + dy) % height, (x0 + dx) % width), (brightness * wgt).astype(np.float32))
-    tiled = np.tile(base, (2, 2))
-    return cv2.GaussianBlur(tiled, (0, 0), 0.6)
+    return draw_stars(rng, width, height, density).canvas()
 
 
 def _fractal_noise(rng: np.random.Generator, width: int, height: int, octaves: int = 5) -> np.ndarray:

@@ -17,7 +17,7 @@ from talon.data.synthetic.spacecraft import Spacecraft
 from talon.geometry.camera import Camera, in_image, project_camera_points, transform
 
 NEAR = 0.05  # metres: faces with a vertex closer than this are not drawn
-SHADOW_TEXELS = 256
+SHADOW_TEXELS = 256  # across the shadow map of a frame at the camera's resolution
 
 
 @dataclass(frozen=True)
@@ -50,16 +50,17 @@ class Layer:
 
 
 class ShadowMap:
-    """Orthographic depth map of the spacecraft seen from the sun, in the body frame."""
+    """Orthographic depth map of the spacecraft seen from the sun, in the body frame, `texels` across."""
 
-    def __init__(self, craft: Spacecraft, sun_body: np.ndarray) -> None:
+    def __init__(self, craft: Spacecraft, sun_body: np.ndarray, texels: int = SHADOW_TEXELS) -> None:
         mesh = craft.mesh
         self.sun = sun_body / np.linalg.norm(sun_body)
         e1 = np.cross(self.sun, [1.0, 0.0, 0.0] if abs(self.sun[0]) < 0.9 else [0.0, 1.0, 0.0])
         self.e1 = e1 / np.linalg.norm(e1)
         self.e2 = np.cross(self.sun, self.e1)
         self.radius = float(np.linalg.norm(mesh.vertices, axis=1).max()) * 1.02
-        self.texel = 2 * self.radius / SHADOW_TEXELS
+        self.texels = texels
+        self.texel = 2 * self.radius / texels
         nl = mesh.normals @ self.sun
         faces = np.flatnonzero((nl > 1e-3) | (mesh.two_sided & (np.abs(nl) > 1e-3)))
         xy = (mesh.vertices @ np.stack([self.e1, self.e2], axis=1) + self.radius) / self.texel  # (V, 2) texels
@@ -67,12 +68,12 @@ class ShadowMap:
         n1, n2, nL = mesh.normals[faces] @ self.e1, mesh.normals[faces] @ self.e2, nl[faces]
         c = (mesh.offsets[faces] + (n1 + n2) * self.radius) / nL
         planes = np.stack([-n1 * self.texel / nL, -n2 * self.texel / nL, c], axis=1)
-        self.height, _ = rasterize(xy[mesh.faces[faces]], planes, SHADOW_TEXELS, SHADOW_TEXELS)
+        self.height, _ = rasterize(xy[mesh.faces[faces]], planes, texels, texels)
 
     def __call__(self, points_body: np.ndarray, cos_sun: np.ndarray) -> np.ndarray:
         """Whether body points `(N, 3)` lie in shadow; `cos_sun (N,)` is `n . L` of their surface."""
         ij = np.clip(((points_body @ np.stack([self.e1, self.e2], axis=1) + self.radius) / self.texel).astype(int),
-                     0, SHADOW_TEXELS - 1)
+                     0, self.texels - 1)
         occluder = self.height[ij[:, 1], ij[:, 0]]
         # Bias against self-shadowing "acne": the map's height error grows with the slope tan(angle to the sun).
         slope = np.sqrt(np.clip(1.0 - cos_sun**2, 0.0, 1.0)) / np.maximum(cos_sun, 0.1)
@@ -80,8 +81,9 @@ class ShadowMap:
 
 
 def render(craft: Spacecraft, crinkle: CrinkleTexture, R: np.ndarray, t: np.ndarray, camera: Camera,
-           lighting: Lighting, shadows: bool = True) -> Layer:
-    """Rasterise and shade the spacecraft for pose `R (3, 3)`, `t (3,)` into the image box it covers."""
+           lighting: Lighting, shadows: bool = True, shadow_texels: int = SHADOW_TEXELS) -> Layer:
+    """Rasterise and shade the spacecraft for pose `R (3, 3)`, `t (3,)` into the image box it covers, with a
+    shadow map `shadow_texels` across."""
     mesh = craft.mesh
     verts = transform(mesh.vertices, R, t)  # (V, 3) camera frame
     normals = mesh.normals @ R.T  # (F, 3)
@@ -114,7 +116,7 @@ def render(craft: Spacecraft, crinkle: CrinkleTexture, R: np.ndarray, t: np.ndar
     radiance = np.zeros((*mask.shape, 3), np.float32)
     rows, cols = np.nonzero(mask)
     if rows.size:
-        shadow = ShadowMap(craft, R.T @ lighting.sun) if shadows and lighting.intensity > 0 else None
+        shadow = ShadowMap(craft, R.T @ lighting.sun, shadow_texels) if shadows and lighting.intensity > 0 else None
         radiance[rows, cols] = shade(face[rows, cols], cols + float(x0), rows + float(y0), key[rows, cols], normals,
                                      R, t, mesh, camera, lighting, crinkle, shadow)
     seen = np.zeros((*mask.shape, 3), np.float32)

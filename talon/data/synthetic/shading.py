@@ -66,7 +66,8 @@ def shade(face: np.ndarray, u: np.ndarray, v: np.ndarray, inv_depth: np.ndarray,
     foil = np.flatnonzero(tex == CRINKLE)
     if foil.size:
         tilt, albedo = crinkle.sample(uv[foil])
-        tangents_cam = mesh.tangents[face[foil]] @ R.T  # (n, 2, 3)
+        # Turned per face, then gathered per pixel: the same products (one per face, not one per pixel).
+        tangents_cam = (mesh.tangents @ R.T)[face[foil]]  # (n, 2, 3)
         n[foil] = _normalize(n[foil] + np.einsum("nk,nkc->nc", tilt, tangents_cam))
         diffuse[foil] *= albedo[:, None]
         specular[foil] *= albedo[:, None]

@@ -41,27 +41,38 @@ def tumble(rng: np.random.Generator, frames: int, fps: float, rate_deg_s: tuple[
     The initial angular velocity makes an angle drawn from `nutation_deg` with the major or the minor principal
     axis (the two stable spins), so the spin axis nutates and precesses as a real tumbling body's does."""
 
-    def omega_dot(w: np.ndarray) -> np.ndarray:
-        return np.cross(INERTIA * w, w) / INERTIA
+    # Plain floats, not 3-vectors of numpy: the integration is thousands of tiny steps, where numpy's per-call
+    # cost is all the cost. The operations and their order are numpy's (`np.cross`, then the RK4 sums), so the
+    # attitudes are the same to the last bit.
+    i0, i1, i2 = INERTIA.tolist()
+
+    def omega_dot(w: list[float]) -> tuple[float, float, float]:
+        """Euler's equations, `I w' = (I w) x w`, for a diagonal inertia `I`."""
+        a0, a1, a2 = i0 * w[0], i1 * w[1], i2 * w[2]
+        return (a1 * w[2] - a2 * w[1]) / i0, (a2 * w[0] - a0 * w[2]) / i1, (a0 * w[1] - a1 * w[0]) / i2
 
     axis = np.eye(3)[rng.choice([2, 1])]
     beta, phi = np.radians(rng.uniform(*nutation_deg)), rng.uniform(0, 2 * np.pi)
     others = np.eye(3)[[i for i in range(3) if axis[i] == 0]]
     direction = np.cos(beta) * axis + np.sin(beta) * (np.cos(phi) * others[0] + np.sin(phi) * others[1])
-    w = np.radians(rng.uniform(*rate_deg_s)) * direction * rng.choice([-1.0, 1.0])
+    w = (np.radians(rng.uniform(*rate_deg_s)) * direction * rng.choice([-1.0, 1.0])).tolist()
     R = random_rotations(1, rng)[0]
     dt = 1.0 / (fps * SUBSTEPS)
+    half, sixth = dt / 2, dt / 6
+    mids = []  # the rate at each substep's midpoint: w evolves on its own, whatever the attitude
+    for _ in range(frames * SUBSTEPS):
+        k1 = omega_dot(w)
+        k2 = omega_dot([w[i] + half * k1[i] for i in range(3)])
+        k3 = omega_dot([w[i] + half * k2[i] for i in range(3)])
+        k4 = omega_dot([w[i] + dt * k3[i] for i in range(3)])
+        mids.append([w[i] + half * k2[i] for i in range(3)])
+        w = [w[i] + sixth * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(3)]
+    steps = Rotation.from_rotvec(np.array(mids) * dt).as_matrix()  # (F * SUBSTEPS, 3, 3)
     out = np.empty((frames, 3, 3))
     for f in range(frames):
         out[f] = R
-        for _ in range(SUBSTEPS):
-            k1 = omega_dot(w)
-            k2 = omega_dot(w + dt / 2 * k1)
-            k3 = omega_dot(w + dt / 2 * k2)
-            k4 = omega_dot(w + dt * k3)
-            w_mid = w + dt / 2 * k2
-            w = w + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            R = R @ Rotation.from_rotvec(w_mid * dt).as_matrix()  # body-frame rate: dR/dt = R [w]x
+        for step in steps[f * SUBSTEPS:(f + 1) * SUBSTEPS]:
+            R = R @ step  # body-frame rate: dR/dt = R [w]x
     return out
 
 
