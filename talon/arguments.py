@@ -1,9 +1,30 @@
-"""Command lines whose dotted `key=value` overrides may stand anywhere among the options."""
+"""Command lines whose dotted `key=value` overrides may stand anywhere among the options, whose errors are one
+line, and the argument types they share."""
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from typing import NoReturn
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An `ArgumentParser` (and, through `add_subparsers`, its sub-commands) whose errors are one line,
+    `prog: error: message (see prog --help)`, with exit status 2 and no usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def port(text: str) -> int:
+    """An argument type: a TCP port number, 1-65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 1-65535, got {text!r}")
+    return value
 
 
 def parse_command_line(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> argparse.Namespace:

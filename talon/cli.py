@@ -8,9 +8,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from talon.arguments import parse_command_line
+from talon.arguments import OneLineParser, parse_command_line
 from talon.data.formats import FORMATS, read_dataset
-from talon.errors import reporting_input_errors
+from talon.errors import InputError, reporting_input_errors
 from talon.signals import Stopped, exit_status, stopping_on_signals
 
 
@@ -99,7 +99,7 @@ def _stream(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from talon.data.synthetic import add_cli_arguments
 
-    parser = argparse.ArgumentParser(prog="talon", description=__doc__)
+    parser = OneLineParser(prog="talon", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("synth", help="generate the synthetic spacecraft dataset in a published layout")
@@ -188,12 +188,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+TRACKED = frozenset({"train", "pretrain", "sweep", "report", "evaluate", "export", "serve", "demo"})
+"""The verbs that talk to MLflow: an unreachable tracking server is refused before they start."""
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The verb, once the options every verb shares are checked: a work folder, a reachable MLflow server."""
+    workdir = getattr(args, "workdir", None)
+    if workdir is not None and Path(workdir).exists() and not Path(workdir).is_dir():
+        raise InputError(f"--workdir {workdir}: exists and is not a folder")
+    if args.command in TRACKED:
+        from talon.tracking import check_tracking_uri
+
+        check_tracking_uri()
+    return args.func(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_command_line(build_parser(), argv)
     prog = f"talon {args.command}"
     with stopping_on_signals():
         try:
-            return reporting_input_errors(prog, lambda: args.func(args))
+            return reporting_input_errors(prog, lambda: _run(args))
         except (Stopped, KeyboardInterrupt) as stop:
             print(f"{prog}: stopped ({stop or 'SIGINT'})", file=sys.stderr)
             return exit_status(stop)

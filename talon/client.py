@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.sync.client import ClientConnection, connect
 
 from talon.data.dense import SUFFIX as DENSE_SUFFIX
@@ -54,15 +54,20 @@ def stream_url(url: str) -> str:
 class StreamClient:
     """One streaming session: opens on construction (the server's `ready` message is `self.ready`), `send`
     answers one frame, `close` (or the `with` block's end) ends it. `token` goes in the Authorization header, or
-    with `token_in_message` in the opening message, as a browser sends it."""
+    with `token_in_message` in the opening message, as a browser sends it. A `url` where no pose service
+    answers raises `InputError` naming it."""
 
     def __init__(self, url: str, camera: Mapping[str, Any], box: list[float] | None = None,
                  token: str | None = None, options: Mapping[str, Any] | None = None, timeout: float = 60.0,
                  token_in_message: bool = False) -> None:
         headers = {"Authorization": f"Bearer {token}"} if token and not token_in_message else None
         self.timeout = timeout
-        self.ws: ClientConnection = connect(stream_url(url), additional_headers=headers, open_timeout=timeout,
-                                            max_size=None, compression=None, proxy=None)
+        address = stream_url(url)
+        try:
+            self.ws: ClientConnection = connect(address, additional_headers=headers, open_timeout=timeout,
+                                                max_size=None, compression=None, proxy=None)
+        except (OSError, InvalidHandshake) as err:  # refused, unresolvable, timed out, or not the stream's route
+            raise InputError(f"--url {url}: no pose service stream answers at {address} ({err})") from err
         opening: dict[str, Any] = {"camera": dict(camera), "box": box, "options": dict(options or {})}
         if token and token_in_message:
             opening["token"] = token
@@ -133,6 +138,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`talon stream`; the server closing the stream (a camera or frame it refuses) is an `InputError`."""
+    try:
+        return _stream(args)
+    except StreamClosed as err:
+        raise InputError(f"--url {args.url}: {err}") from err
+
+
+def _stream(args: argparse.Namespace) -> int:
+    if args.fps < 0:
+        raise InputError(f"--fps: expected 0 or more, got {args.fps}")
     files = frame_files(args.frames)
     camera = read_camera(args.camera)
     period = 1.0 / args.fps if args.fps > 0 else 0.0

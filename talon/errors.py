@@ -16,9 +16,10 @@ class InputError(ValueError):
 
 
 def reporting_input_errors(prog: str, run: Callable[[], int]) -> int:
-    """`run()`, with an `InputError` (or a missing file) shown as `prog: error: ...` and exit status 2."""
+    """`run()`, with an `InputError` (or a missing file) shown as one line `prog: error: ...` and exit status 2."""
     try:
         return run()
     except (InputError, FileNotFoundError) as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
+        message = " ".join(line.strip() for line in str(err).splitlines() if line.strip())  # one line, always
+        print(f"{prog}: error: {message}", file=sys.stderr)
         return 2

@@ -122,6 +122,17 @@ def _download(artifact_uri: str, target: Path, tracking_uri: str | None, backend
         raise
 
 
+def _has_export(run_id: str, tracking_uri: str | None) -> bool:
+    """Whether the training run `run_id` holds the export `talon export` logs (`EXPORT_ARTIFACT`)."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    try:
+        return bool(MlflowClient(tracking_uri=tracking_uri).list_artifacts(run_id, EXPORT_ARTIFACT))
+    except MlflowException as err:
+        raise InputError(f"run {run_id} in {tracking_uri}: cannot list its artifacts: {err.message}") from err
+
+
 def _export_run(folder: Path) -> str | None:
     from talon.export.manifest import read_manifest
 
@@ -143,8 +154,8 @@ def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | N
     if uri.startswith("models:/"):
         name, version, source, run_id = _registry_version(uri, tracking_uri)
         if backend != "torch":
-            if run_id is None:
-                raise InputError(f"model {uri!r}: version {version} names no training run to hold its export")
+            if run_id is None or not _has_export(run_id, tracking_uri):
+                raise InputError(f"model {uri!r}: this model has no ONNX export; run `talon export` first")
             source = f"runs:/{run_id}/{EXPORT_ARTIFACT}"
         key = hashlib.sha256(f"{tracking_uri}|{name}|{version}".encode()).hexdigest()[:12]
         folder = _download(source, cache / f"{name}-v{version}-{key}{kind}", tracking_uri, backend)

@@ -9,13 +9,18 @@ the project keeps no copy of them. On a multi-node cluster every node needs them
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import pyarrow as pa
 import pyarrow.fs as pafs
-from ray.train import Checkpoint
 
 from talon.errors import InputError
-from talon.io import staged_dir
+from talon.io import LEDGER, foreign_entry, staged_dir
+
+if TYPE_CHECKING:  # not imported at run time: Ray Data's loader actors read shards here and need no Ray Train
+    from ray.train import Checkpoint
 
 
 def is_remote(uri: str) -> bool:
@@ -27,11 +32,20 @@ def open_location(location: str | Path) -> tuple[pafs.FileSystem, str]:
     """The filesystem and the path within it of a local path or a URI."""
     loc = str(location)
     if is_remote(loc):
-        try:
+        try:  # an unknown scheme is ArrowInvalid; S3 with no endpoint resolves the bucket's region: OSError
             return pafs.FileSystem.from_uri(loc)
-        except (pafs.ArrowInvalid, OSError) as err:
-            raise InputError(f"{loc}: not a storage URI pyarrow can open: {err}") from err
+        except (pa.ArrowInvalid, OSError) as err:
+            raise InputError(f"{loc}: cannot open this storage URI ({err}); for S3 set AWS_ENDPOINT_URL and the "
+                             "credentials, or give a local folder") from err
     return pafs.LocalFileSystem(), str(Path(loc.removeprefix("file://")).resolve())
+
+
+def file_info(fs: pafs.FileSystem, path: str, location: str | Path) -> pafs.FileInfo:
+    """`fs.get_file_info(path)`; an object store that cannot be reached raises `InputError` naming `location`."""
+    try:
+        return fs.get_file_info(path)
+    except OSError as err:
+        raise InputError(f"{location}: cannot reach this storage: {err}") from err
 
 
 def join(location: str | Path, *names: str) -> str:
@@ -42,7 +56,7 @@ def join(location: str | Path, *names: str) -> str:
 def read_bytes(location: str | Path) -> bytes:
     """The whole file at `location`; a missing one raises FileNotFoundError naming it."""
     fs, path = open_location(location)
-    if fs.get_file_info(path).type != pafs.FileType.File:
+    if file_info(fs, path, location).type != pafs.FileType.File:
         raise FileNotFoundError(f"{location}: no such file")
     with fs.open_input_stream(path) as stream:
         return stream.read()
@@ -51,10 +65,26 @@ def read_bytes(location: str | Path) -> bytes:
 def list_files(location: str | Path) -> list[str]:
     """The files under `location`, as paths relative to it (empty when there is nothing there)."""
     fs, root = open_location(location)
-    if fs.get_file_info(root).type != pafs.FileType.Directory:
+    if file_info(fs, root, location).type != pafs.FileType.Directory:
         return []
     infos = fs.get_file_info(pafs.FileSelector(root, recursive=True))
     return sorted(i.path[len(root):].lstrip("/") for i in infos if i.type == pafs.FileType.File)
+
+
+def check_remote_output(location: str, command: str) -> None:
+    """`talon.io.check_output` for an object-store `location`: refused, naming the first file there that
+    `command` did not write, unless it is empty or holds only an earlier output of `command`."""
+    files = list_files(location)
+    ledger = None
+    if LEDGER in files:
+        try:
+            ledger = json.loads(read_bytes(join(location, LEDGER)))
+        except ValueError:
+            ledger = None
+    foreign = foreign_entry(files, ledger, command)
+    if foreign is not None:
+        raise InputError(f"--out {location}: holds {foreign}, which `{command}` did not write; refusing to replace "
+                         "it (choose another --out)")
 
 
 def upload_folder(local: Path, location: str, last: str | None = None, prune: bool = False) -> None:
@@ -74,11 +104,19 @@ def upload_folder(local: Path, location: str, last: str | None = None, prune: bo
 
 def storage_uri(storage: str | None, workdir: Path) -> str:
     """The storage to give Ray: `storage` as given when it is a URI, an absolute local folder otherwise
-    (default `<workdir>/ray_results`). A URI pyarrow cannot open is refused here, naming it."""
+    (default `<workdir>/ray_results`). A URI pyarrow cannot open or reach is refused here, naming it."""
     if storage is None:
         return str((Path(workdir) / "ray_results").resolve())
-    fs, path = open_location(storage)
-    return path if isinstance(fs, pafs.LocalFileSystem) else storage
+    try:
+        fs, path = open_location(storage)
+    except InputError as err:
+        raise InputError(f"--storage {err}") from err
+    if isinstance(fs, pafs.LocalFileSystem):
+        return path
+    bucket = path.split("/", 1)[0]  # reachable, and its bucket there, before anything starts
+    if file_info(fs, bucket, f"--storage {storage}").type == pafs.FileType.NotFound:
+        raise InputError(f"--storage {storage}: no bucket {bucket!r} there; create it first")
+    return storage
 
 
 def local_checkpoint(checkpoint: Checkpoint, cache: Path) -> Path:

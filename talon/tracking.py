@@ -20,6 +20,8 @@ from mlflow.entities import Metric, Param, RunStatus
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
+from talon.network import check_listening
+
 MAX_PARAM_LENGTH = 6000
 BATCH = 100
 
@@ -172,6 +174,14 @@ def wait_until_reachable(store: Store, run_id: str, timeout_s: float, poll_s: fl
                       "for it to log the run's end", flush=True)
                 warned = True
             time.sleep(poll_s)
+
+
+def check_tracking_uri(tracking_uri: str | None = None) -> None:
+    """Refuse (`InputError`) an http(s) tracking URI (default `MLFLOW_TRACKING_URI`) where no server listens,
+    before a command starts: MLflow's client would retry it for minutes."""
+    uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
+    if uri and uri.startswith(("http://", "https://")):
+        check_listening(uri, "MLflow tracking URI", "start the server, or point MLFLOW_TRACKING_URI at one that runs")
 
 
 class TrackingUnavailable(RuntimeError):

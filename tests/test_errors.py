@@ -39,14 +39,14 @@ def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_
                              "1", "--width", "320", "--height", "180"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while not (tmp_path / "data.partial" / "train").exists() and time.monotonic() < deadline:
+    while not list(tmp_path.glob(".data.*.partial/train")) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=15)
     assert proc.returncode == 128 + signal.SIGTERM
     assert err.strip().endswith("talon synth: stopped (SIGTERM)") and "Traceback" not in err
-    assert not out.exists() and not (tmp_path / "data.partial").exists()
+    assert not out.exists() and not list(tmp_path.iterdir())  # no temporary folder left behind
 
 
 def test_sigterm_stops_a_training_run_its_ray_and_marks_the_run_killed(tmp_path):

@@ -36,10 +36,11 @@ from talon.data.dense import BACKGROUND, dense_path, read_dense, require_dense
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
 from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
-from talon.io import atomic_write_json, file_sha256
-from talon.storage import is_remote, join, open_location, read_bytes, upload_folder
+from talon.io import atomic_write_json, check_output, file_sha256
+from talon.storage import check_remote_output, is_remote, join, open_location, read_bytes, upload_folder
 
 MANIFEST = "manifest.json"
+COMMAND = "talon shard"
 SHARD_VERSION = 2
 # One frame per row group, pixels uncompressed: a clip reads exactly its T frames (strides of up to 16 would
 # otherwise decompress whole groups of neighbours), and raw pixels barely compress anyway.
@@ -145,6 +146,7 @@ def write_shards(ds: Dataset, out: Path | str, spec: ShardSpec, workers: int = 2
         if manifest["key"] == key:
             return manifest
         raise ShardError(f"{out}: holds shards of other inputs (manifest key differs); choose another --out")
+    check_output(out, COMMAND)  # no manifest: only an empty folder is taken, nothing of anyone's is replaced
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     manifest = _build(ds, spec, key, tmp, workers)
@@ -169,6 +171,7 @@ def _write_remote(ds: Dataset, out: str, spec: ShardSpec, key: str, workers: int
         if manifest["key"] == key:
             return manifest
         raise ShardError(f"{out}: holds shards of other inputs (manifest key differs); choose another --out")
+    check_remote_output(out, COMMAND)
     with tempfile.TemporaryDirectory(prefix="talon-shards-") as tmp:
         manifest = _build(ds, spec, key, Path(tmp) / "shards", workers)
         upload_folder(Path(tmp) / "shards", out, last=MANIFEST)
@@ -257,9 +260,26 @@ def read_shard(path: Path | str) -> pa.Table:
 def decode_images(table: pa.Table, size: int, source: Path | str = "<table>", column: str = "image",
                   channels: int = 3) -> np.ndarray:
     """A pixel column of shard rows read from `source` as `(N, S, S, channels)` uint8: `image` RGB, or `dense`
-    with `channels=CHANNELS` (`talon.data.dense`)."""
-    blobs = table.column(column).to_pylist()
-    bad = [i for i, b in enumerate(blobs) if len(b) != size * size * channels]
-    if bad:
-        raise ShardError(f"{source}: rows {bad[:5]}: {column} bytes are not {size}x{size}x{channels}")
-    return np.frombuffer(b"".join(blobs), np.uint8).reshape(len(blobs), size, size, channels)
+    with `channels=CHANNELS` (`talon.data.dense`). A read-only view of the column's Arrow data buffer (no copy, no
+    Python bytes per row): every row must hold exactly `S * S * channels` bytes, and none may be null."""
+    blobs = table.column(column).combine_chunks()  # one chunk: its rows lie back to back in one data buffer
+    width = size * size * channels
+    if not len(blobs):
+        return np.zeros((0, size, size, channels), np.uint8)
+    _, offsets, data = blobs.buffers()
+    offsets = np.frombuffer(offsets, np.int64 if pa.types.is_large_binary(blobs.type) else np.int32)
+    offsets = offsets[blobs.offset:blobs.offset + len(blobs) + 1]  # (N + 1,): row i is bytes offsets[i]:offsets[i+1]
+    bad = np.flatnonzero((np.diff(offsets) != width) | np.asarray(blobs.is_null()))
+    if bad.size:
+        raise ShardError(f"{source}: rows {bad[:5].tolist()}: {column} bytes are not {size}x{size}x{channels}")
+    pixels = np.frombuffer(data, np.uint8)[offsets[0]:offsets[-1]]
+    return pixels.reshape(len(blobs), size, size, channels)
+
+
+def label_column(table: pa.Table, name: str) -> np.ndarray:
+    """A scalar or fixed-size-list column of shard rows as a writable array, `(N,)` or `(N, width)` (`crop`,
+    `keypoints`, ...), converted by Arrow in bulk: no Python object per value."""
+    col = table.column(name).combine_chunks()
+    values = col.flatten() if pa.types.is_fixed_size_list(col.type) else col  # flatten: the array's own rows only
+    out = values.to_numpy(zero_copy_only=False).copy()  # copied: the augmentation edits labels in place
+    return out.reshape(len(col), col.type.list_size) if pa.types.is_fixed_size_list(col.type) else out

@@ -8,6 +8,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from talon.arguments import OneLineParser
 from talon.data.formats import FORMATS
 from talon.errors import InputError, reporting_input_errors
 from talon.evaluate import CROP_MODES, MODES
@@ -89,8 +90,14 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None, prog: str = "ray_jobs/evaluate.py", actors: int = 2) -> int:
     """The evaluation command line: `ray_jobs/evaluate.py` (Ray actors by default), or `talon evaluate`'s
     (`actors=0`: in-process) for callers such as the demo."""
-    parser = argparse.ArgumentParser(prog=prog, description="Evaluate a TALON model.")
+    parser = OneLineParser(prog=prog, description="Evaluate a TALON model.")
     add_arguments(parser, actors=actors)
     args = parser.parse_args(argv)
 
-    return reporting_input_errors(parser.prog, lambda: run(args))
+    def job() -> int:
+        from talon.tracking import check_tracking_uri  # an unreachable MLflow server: refused before anything starts
+
+        check_tracking_uri()
+        return run(args)
+
+    return reporting_input_errors(parser.prog, job)

@@ -3,17 +3,15 @@
 The camera of every sequence comes from the evaluated dataset (zero-shot cross-domain evaluation needs nothing
 else), the keypoint model must be the one the model was trained with (its heads predict those points; another
 one is an error that says so). The output folder is built under a temporary name and renamed, so a crash leaves
-either the previous evaluation or the new one, never half of one; a folder that is not an earlier evaluation is
-never replaced. The MLflow run is nested under the training run when the model's run is in this store
-(`talon.training_run_id` tag either way), otherwise it goes to the `talon-eval` experiment.
+either the previous evaluation or the new one, never half of one; a folder holding anything but an earlier
+evaluation is never replaced (`talon.io.check_output`). The MLflow run is nested under the training run when
+the model's run is in this store (`talon.training_run_id` tag either way), otherwise it goes to the `talon-eval`
+experiment.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
-import shutil
-import uuid
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,9 +37,9 @@ from talon.evaluate.predict import (
 from talon.evaluate.results import HEADLINE, finite, frame_table, summary, write_csv, write_predictions, write_summary
 from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
-from talon.io import replace_dir
+from talon.io import check_output, staged_output
 from talon.model_source import ModelSource, resolve_model
-from talon.storage import is_remote, list_files, upload_folder
+from talon.storage import check_remote_output, is_remote, upload_folder
 from talon.tracking import (
     Store,
     end_run,
@@ -56,6 +54,7 @@ from talon.tracking import (
 
 KEYPOINT_TOLERANCE_M = 1e-6
 EVAL_EXPERIMENT = "talon-eval"
+COMMAND = "talon evaluate"  # the writer named in the output folder's ledger (talon.io.LEDGER)
 
 
 class EvaluationError(InputError):
@@ -148,27 +147,6 @@ def _default_out(job: EvalJob, source: ModelSource, dataset: Dataset) -> Path:
     return Path(job.workdir) / "evaluations" / f"{model}_{Path(dataset.root).name}_{job.split}_{job.crop}{mode}"
 
 
-def _is_evaluation(folder: Path) -> bool:
-    try:
-        saved = json.loads((folder / "summary.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(saved, dict) and {"crop", "per_sequence", "frames"} <= saved.keys()
-
-
-def _check_out(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not _is_evaluation(out))):
-        raise EvaluationError(f"--out {out}: exists and is not an earlier evaluation (no evaluation summary.json); "
-                              "refusing to replace it")
-
-
-def _check_remote_out(uri: str) -> None:
-    files = list_files(uri)
-    if files and "summary.json" not in files:
-        raise EvaluationError(f"--out {uri}: holds other files and no evaluation summary.json; refusing to "
-                              "replace them")
-
-
 Predict = Callable[[ModelSource, Dataset, bool], Iterable[SequencePrediction]]
 """`(source, dataset, online) -> predictions` of every sequence, offline windows or (`online`) causal ones."""
 
@@ -186,8 +164,8 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
     uri = str(job.out) if job.out is not None and is_remote(str(job.out)) else None
     out = Path(job.out) if job.out is not None and uri is None else _default_out(job, source, dataset)
     if uri is not None:
-        _check_remote_out(uri)
-    _check_out(out)
+        check_remote_output(uri, COMMAND)
+    check_output(out, COMMAND)
     info = {"model": job.model, "model_version": source.version, "training_run_id": source.run_id,
             "data": str(Path(job.data).resolve()), "format": job.format, "split": job.split, "crop": job.crop,
             "crop_effective": "full frames (model trained on full frames)" if spec.full_frames else job.crop,
@@ -201,10 +179,7 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
     result = results[runs[0]]
     if len(runs) == 2:
         result = {**result, ONLINE_KEY: results[True], DELTA_KEY: online_delta(results[False], results[True])}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.partial"
-    tmp.mkdir()  # mode from the umask, like any new folder (mkdtemp's would be private)
-    try:
+    with staged_output(out, COMMAND) as tmp:
         for online, table in tables.items():
             folder = tmp / "online" if online and len(runs) == 2 else tmp
             folder.mkdir(exist_ok=True)
@@ -212,10 +187,6 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
             write_predictions(table, folder / "predictions.npz")
             write_summary(result if folder == tmp else results[online], folder)
             all_plots(table, dataset, folder / "plots")
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     if uri is not None:  # the summary last: a reader who finds it finds the rest
         upload_folder(out, uri, last="summary.json", prune=True)
     run_id = log_evaluation(store, job, source, dataset, result, out) if job.mlflow else None

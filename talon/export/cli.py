@@ -6,25 +6,27 @@
    and its own report against torch fp32, `DIR/parity-int8.json|md` (an INT8 model that drifts says so there);
 4. the folder is logged as the `onnx` artifact of the model's training run, where `--backend onnx` of
    `talon evaluate` and `talon serve` finds it for a registry URI.
-Everything is written in a temporary folder beside `DIR` and renamed at the end: `DIR` is complete or absent.
+Everything is written in a temporary folder beside `DIR` and renamed at the end: `DIR` is complete or absent. An
+existing `DIR` is replaced only when it is an earlier export (`talon.io.check_output`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
-import uuid
 from pathlib import Path
 
 from talon.data.formats import FORMATS, read_dataset
 from talon.errors import InputError
 
+COMMAND = "talon export"  # the writer named in the output folder's ledger (talon.io.LEDGER)
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="checkpoint folder or MLflow URI (models:/talon@champion, ...)")
     p.add_argument("--format", default="onnx", choices=("onnx",), help="export format")
-    p.add_argument("--out", required=True, type=Path, help="export folder to create (replaced if it exists)")
+    p.add_argument("--out", required=True, type=Path, help="export folder to create (an earlier export there is "
+                   "replaced; a folder holding anything else is refused)")
     p.add_argument("--data", required=True, type=Path, help="dataset root for the parity check")
     p.add_argument("--data-format", default="spades", choices=FORMATS)
     p.add_argument("--split", default="val", help="split of --data for the parity check")
@@ -52,24 +54,22 @@ def run(args: argparse.Namespace) -> int:
     from talon.export.parity import parity_report, recorded_run
     from talon.export.quantize import add_int8
     from talon.inference import PoseEstimator
-    from talon.io import replace_dir
+    from talon.io import check_output, staged_output
     from talon.model_source import resolve_model
     from talon.tracking import Store, log_artifact
 
     for flag in ("sequences", "calibration_sequences"):
         if getattr(args, flag) < 1:
             raise InputError(f"--{flag.replace('_', '-')}: expected 1 or more, got {getattr(args, flag)}")
+    out = Path(args.out).resolve()
+    check_output(out, COMMAND)
     store = Store.for_workdir(args.workdir)
     source = resolve_model(args.model, store.tracking_uri)
     fp32 = {"optim.precision": "fp32"}  # the reference: torch in fp32, whatever this host would pick
     reference = PoseEstimator.from_checkpoint(source.folder, fp32)
     dataset = read_dataset(args.data, args.data_format, args.split)
     check_keypoints(reference.keypoints, dataset, args.model)
-    out = Path(args.out).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.partial"
-    tmp.mkdir()
-    try:
+    with staged_output(out, COMMAND) as tmp:
         print(f"exporting {args.model} ({source.folder}) to ONNX", flush=True)
         export_onnx(source, tmp)
         predictions, recorder = recorded_run(reference, dataset, args.sequences)
@@ -86,10 +86,6 @@ def run(args: argparse.Namespace) -> int:
                                                    dataset)
         for name, report in reports.items():
             _write_report(tmp, name, report)
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     for name, report in reports.items():
         kp = report["keypoints_abs_diff"]
         print(f"{name}: {report['backend']} vs torch fp32 on {report['clips']} clips: keypoints worst "

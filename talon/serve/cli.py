@@ -4,9 +4,11 @@ SIGTERM, either of which shuts Serve down and exits 0 (a stopped service is not 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 import typing
 
+from talon.arguments import port
 from talon.serve.options import ServeOptions
 from talon.settings import validated
 from talon.signals import Stopped
@@ -28,7 +30,7 @@ def _flag_type(name: str) -> type:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help=FIELDS["model"].description)
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (loopback unless you mean otherwise)")
-    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--port", type=port, default=8000, help="HTTP port, 1-65535 (default: %(default)s)")
     for name in FLAGS:
         field = FIELDS[name]
         choices = typing.get_args(field.annotation) if typing.get_origin(field.annotation) is typing.Literal else None
@@ -46,10 +48,17 @@ def options_from_args(args: argparse.Namespace) -> ServeOptions:
 def run(args: argparse.Namespace) -> int:
     from ray import serve
 
+    from talon.model_source import resolve_model
+    from talon.network import check_bindable
     from talon.serve.deployment import pose_app
+    from talon.tracking import check_tracking_uri
     from talon.train.session import connect
 
     options = options_from_args(args)
+    if not os.environ.get("RAY_ADDRESS"):  # on a cluster the HTTP proxies listen on its nodes, not here
+        check_bindable(args.host, args.port)
+    check_tracking_uri(options.tracking_uri)
+    resolve_model(options.model, options.tracking_uri, options.cache_dir, options.backend)  # before Serve starts
     connect()
     try:  # a signal while Serve starts (its replicas may already answer) stops it the same way
         serve.start(http_options={"host": args.host, "port": args.port})

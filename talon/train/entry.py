@@ -6,10 +6,11 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from talon.arguments import parse_command_line
+from talon.arguments import OneLineParser, parse_command_line
 from talon.config import load_config
 from talon.data.embedded import SMOKE, ensure_synthetic
 from talon.data.formats import FORMATS
+from talon.errors import InputError, reporting_input_errors
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,6 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from talon.storage import storage_uri
     from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
     from talon.train.session import connect
 
@@ -38,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
         overrides = ["optim.epochs=2", "optim.warmup_epochs=1", "train.num_workers=2", *overrides]
     cfg = load_config(args.config, overrides)
     workdir = Path(args.workdir)
+    if args.data and not Path(args.data).is_dir():
+        raise InputError(f"--data {args.data}: no such dataset folder")
+    storage_uri(args.storage, workdir)  # a storage URI that cannot be opened or reached is refused before Ray starts
     data = Path(args.data) if args.data else ensure_synthetic(workdir, SMOKE, fmt=args.format)
     run_name = args.run_name or Path(args.config).stem + ("-smoke" if args.smoke_test else "")
     job = TrainJob(cfg=cfg, workdir=workdir, data=data, format=args.format, run_name=run_name,
@@ -56,6 +61,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ray_jobs/train.py", description="Train TALON on Ray (one run).")
+    parser = OneLineParser(prog="ray_jobs/train.py", description="Train TALON on Ray (one run).")
     add_arguments(parser)
-    return run(parse_command_line(parser, argv))
+    args = parse_command_line(parser, argv)
+
+    def job() -> int:
+        from talon.tracking import check_tracking_uri  # an unreachable MLflow server: refused before anything starts
+
+        check_tracking_uri()
+        return run(args)
+
+    return reporting_input_errors(parser.prog, job)

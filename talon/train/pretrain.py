@@ -29,7 +29,7 @@ from talon.config import BUILTIN_DIR, dump_yaml, load_config
 from talon.data.formats.base import CARD
 from talon.data.synthetic import SynthConfig, generate
 from talon.errors import InputError
-from talon.io import atomic_write_json, file_sha256
+from talon.io import atomic_write_json, check_file_output, file_sha256
 
 if TYPE_CHECKING:
     from talon.tracking import Store
@@ -38,6 +38,7 @@ PRESET = "pretrain_cpu"
 EXPERIMENT = "talon-pretrain"
 STANDIN = "standin"  # `builtin:standin` names BUILTIN_DIR / standin.pth, the stand-in pretrained from scratch
 DEFAULT_OUT = BUILTIN_DIR / f"{STANDIN}.pth"
+COMMAND = "talon pretrain"
 REPORTED = ("val/loss_hm", "val/loss_dense", "val/E_R_deg", "val/E_t_norm", "val/E_P")  # those a run logs
 
 
@@ -117,10 +118,12 @@ class PretrainRun:
 
 def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     """Generate the data, train, export the best checkpoint's backbone to `out` and write its recipe beside it;
-    returns the recipe."""
+    returns the recipe. An existing `out` (or recipe) is overwritten only when it is an earlier output of
+    `talon pretrain`, checked before anything starts."""
     from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
     from talon.train.session import connect
 
+    check_file_output(out, Path(out).with_suffix(".json"), COMMAND)
     cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
         raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
@@ -130,7 +133,7 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, frame_cues=named))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
-                   experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",
+                   experiment=EXPERIMENT, cpus_per_worker=1.0, metric="val/loss_hm",
                    stop_after_epoch=run.stop_after_epoch)
     connect()
     store, run_id = start_tracking(job)

@@ -19,7 +19,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from talon.config import load_config
-from talon.io import atomic_write_text
+from talon.io import atomic_write_text, check_output, staged_output
 from talon.model.adapter import adapted_blocks
 from talon.plots import save_figure
 from talon.tracking import Store, children, log_artifact, log_metrics
@@ -32,6 +32,8 @@ METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
 # The settings the fixed columns already show.
 SHOWN = frozenset({"model.adapter.placement", "model.adapter.depth", "model.backbone.depth", "loss.token.enabled",
                    "data.crop", "model.backbone.weights", "model.backbone.trainable"})
+COMMAND = "talon report"  # the writer named in the report folder's ledger (talon.io.LEDGER), sweeps' too
+FLAG = "--workdir"  # the report folder is <workdir>/reports/<sweep>
 SAMPLED = "sampled."  # the prefix of a trial's own settings among its params (talon.train.tune)
 SETTING_AT = COLUMNS.index("Backbone") + 1  # where the Setting column goes, when there is one
 
@@ -176,12 +178,15 @@ def curves_plot(table: Table, path: Path, title: str) -> Path:
 def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> dict[str, Path]:
     """Write `ablation.md`, `ablation.csv` and `curves.png` into `folder` and log them to the parent run, with the
     table as an MLflow table (`report/ablation.json`, shown in the UI's artifact view) and the champion's best-epoch
-    metrics as the parent's own, so that the runs table shows the sweep's result on its row."""
+    metrics as the parent's own, so that the runs table shows the sweep's result on its row. The folder is
+    written whole and replaces only an earlier report (`check_report_folder`)."""
     folder = Path(folder)
-    files = {"md": atomic_write_text(folder / "ablation.md", table.markdown()),
-             "csv": atomic_write_text(folder / "ablation.csv", table.csv())}
-    if table.rows:
-        files["png"] = curves_plot(table, folder / "curves.png", f"{table.metric} per epoch")
+    with staged_output(folder, COMMAND, flag=FLAG) as tmp:
+        written = {"md": atomic_write_text(tmp / "ablation.md", table.markdown()),
+                   "csv": atomic_write_text(tmp / "ablation.csv", table.csv())}
+        if table.rows:
+            written["png"] = curves_plot(table, tmp / "curves.png", f"{table.metric} per epoch")
+    files = {kind: folder / path.name for kind, path in written.items()}
     for path in files.values():
         log_artifact(store, parent_run_id, path, "report")
     if table.rows:
@@ -190,3 +195,9 @@ def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> 
     if best is not None:
         log_metrics(store, parent_run_id, best.values, step=best.best_epoch)
     return files
+
+
+def check_report_folder(folder: Path) -> None:
+    """Refuse (`InputError`, naming the first foreign entry) a report folder that holds anything but an earlier
+    report, before a sweep or report starts rather than at its end."""
+    check_output(folder, COMMAND, flag=FLAG)

@@ -6,6 +6,7 @@ import os
 
 import ray
 
+from talon.network import check_listening
 from talon.signals import keep_handlers
 from talon.train.head import LOCAL_CPUS, free_port, local_train_env
 
@@ -18,6 +19,8 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
         return
     with keep_handlers():  # SIGTERM stops a command cleanly (talon.signals), not through Ray's stack dump
         if os.environ.get("RAY_ADDRESS"):
+            check_listening(os.environ["RAY_ADDRESS"], "RAY_ADDRESS", "start a cluster there (`ray start --head`) "
+                            "or unset it to run on a local Ray")
             ray.init(log_to_driver=True)
         else:
             # The dashboard serves the state API that Ray Train's controller polls; bind it to loopback.

@@ -6,8 +6,8 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from talon.arguments import parse_command_line
-from talon.errors import InputError
+from talon.arguments import OneLineParser, parse_command_line
+from talon.errors import InputError, reporting_input_errors
 from talon.settings import parse_overrides
 from talon.train.space import load_space
 
@@ -29,6 +29,8 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
+    from talon.storage import storage_uri
+    from talon.train.report import check_report_folder
     from talon.train.session import connect  # Ray loads here, not for `--help`
     from talon.train.tune import Sweep, run_sweep
 
@@ -43,6 +45,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         overrides = {"optim.epochs": SMOKE_EPOCHS, **overrides}
     sweep = Sweep(space=space, workdir=args.workdir, overrides=overrides,
                   experiment=args.experiment, alias=args.alias, storage=args.storage)
+    storage_uri(args.storage, args.workdir)  # a storage URI that cannot be opened or reached: refused before Ray
+    check_report_folder(args.workdir / "reports" / space.name)
     connect()
     out = run_sweep(sweep, resume=args.resume)
     print(f"\nsweep {space.name}: {len(out['table'].rows)} trials, {out['errors']} errored "
@@ -65,8 +69,9 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_report_command(args: argparse.Namespace) -> int:
     from talon.tracking import Store, ensure_experiment, find_run
-    from talon.train.report import ablation_table, log_report
+    from talon.train.report import ablation_table, check_report_folder, log_report
 
+    check_report_folder(args.workdir / "reports" / args.sweep)
     store = Store.for_workdir(args.workdir)
     experiment_id = ensure_experiment(store, args.experiment)
     parent = find_run(store, experiment_id, f"sweep/{args.sweep}")
@@ -81,6 +86,14 @@ def run_report_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ray_jobs/sweep.py", description="Sweep a TALON search space on Ray Tune.")
+    parser = OneLineParser(prog="ray_jobs/sweep.py", description="Sweep a TALON search space on Ray Tune.")
     add_sweep_arguments(parser)
-    return run_sweep_command(parse_command_line(parser, argv))
+    args = parse_command_line(parser, argv)
+
+    def job() -> int:
+        from talon.tracking import check_tracking_uri  # an unreachable MLflow server: refused before anything starts
+
+        check_tracking_uri()
+        return run_sweep_command(args)
+
+    return reporting_input_errors(parser.prog, job)

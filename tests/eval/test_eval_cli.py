@@ -15,6 +15,7 @@ import pytest
 from talon.cli import main as talon_main
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
+from talon.io import LEDGER
 from talon.tracking import Store
 from talon.train.head import BIN, ray_env
 
@@ -92,6 +93,8 @@ def test_an_evaluation_to_an_s3_uri_uploads_the_folder_it_wrote(model, tiny_data
 
     client = boto3.client("s3")
     uri = s3.uri("evaluations", "sharp")
+    earlier = {"command": "talon evaluate", "entries": ["plots", "plots/stale.png", "summary.json"]}
+    client.put_object(Bucket=s3.bucket, Key=f"evaluations/sharp/{LEDGER}", Body=json.dumps(earlier).encode())
     client.put_object(Bucket=s3.bucket, Key="evaluations/sharp/summary.json", Body=b"{}")  # an earlier one
     client.put_object(Bucket=s3.bucket, Key="evaluations/sharp/plots/stale.png", Body=b"old")
     args = ["evaluate", "--model", str(model), "--data", str(tiny_dataset), "--split", "val", "--out", uri,
@@ -109,4 +112,5 @@ def test_an_evaluation_to_an_s3_uri_uploads_the_folder_it_wrote(model, tiny_data
 
     client.put_object(Bucket=s3.bucket, Key="evaluations/other/notes.txt", Body=b"keep me")
     assert talon_main([*args[:-4], s3.uri("evaluations", "other"), *args[-3:]]) == 2
-    assert "--out s3://talon-test/evaluations/other: holds other files" in capsys.readouterr().err
+    assert "--out s3://talon-test/evaluations/other: holds notes.txt, which `talon evaluate` did not write" in (
+        capsys.readouterr().err)

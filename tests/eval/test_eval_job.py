@@ -16,6 +16,7 @@ from oracle import Oracle
 from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.data.formats.base import KeypointModel
+from talon.errors import InputError
 from talon.evaluate.job import EvalJob, EvaluationError, check_keypoints, run_evaluation
 from talon.evaluate.predict import CropSpec, predict_sequence
 from talon.evaluate.results import CSV_COLUMNS
@@ -101,7 +102,7 @@ def test_a_folder_that_is_not_an_evaluation_is_never_replaced(trained, tiny_data
     (tmp_path / "notes.txt").write_text("mine")
     job = EvalJob(model=str(folder), data=tiny_dataset, format="spades", split="val", out=tmp_path, workdir=work,
                   mlflow=False)
-    with pytest.raises(EvaluationError, match="not an earlier evaluation"):
+    with pytest.raises(InputError, match="holds notes.txt and is not an earlier output of `talon evaluate`"):
         run_evaluation(job, oracle_predict)
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 
@@ -120,7 +121,7 @@ def test_another_keypoint_model_is_an_error_that_says_so(trained, tiny_dataset, 
     dataset = read_dataset(tiny_dataset, "spades", "val")
     fewer = KeypointModel(points=dataset.keypoints.points[:-1], names=dataset.keypoints.names[:-1],
                           diameter=dataset.keypoints.diameter)
-    with pytest.raises(EvaluationError, match=r"has 12 keypoints, the model M was trained with 13"):
+    with pytest.raises(EvaluationError, match=r"has 13 keypoints, the model M was trained with 14"):
         check_keypoints(read_keypoints(folder), dataclasses.replace(dataset, keypoints=fewer), "M")
 
 

@@ -72,7 +72,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
             kwargs["type"] = float if name == "focal" else str if default is None else type(default)
         parser.add_argument(flag, **kwargs)
     parser.add_argument("--workers", type=int, default=2, help="processes rendering sequences (default: 2)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier dataset of talon synth at --out "
+                        "(a folder holding anything else is still refused)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
