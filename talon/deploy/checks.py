@@ -1,175 +1,80 @@
-"""The project's own rules for `deploy/k8s/`, beyond what the schemas say.
+"""The project's rules for rendered objects, where no schema reaches: each returns `(json_path, message)`
+findings, paths as in `schemas` (`$.spec.headGroupSpec.template`).
 
-Each check takes one parsed manifest document and returns `(json_path, message)` pairs; paths are written
-`$.spec.headGroupSpec.template` (`$` is the document). Rules:
-
-- security: every pod spec (any object with a `containers` list) runs as non-root with no privilege
-  escalation, and every container has CPU and memory requests and limits; env vars whose names look secret
-  come from `valueFrom`; no Secret carries data (Secrets are created with kubectl, never committed);
-- KubeRay: each worker group has `minReplicas <= replicas <= maxReplicas`; the in-tree autoscaler's container
-  is limited and non-root too;
-- RayService: `serveConfigV2` passes Ray Serve's `ServeDeploySchema`, each application's `args` pass
-  `ServeOptions`, its `import_path` resolves to a callable, and it equals `deploy/serve_config.yaml` except
-  for `CLUSTER_VALUES` and the hardware of its replicas (`HARDWARE_ARGS`); replicas that ask for GPUs need a
-  worker group whose pods have at least that many (`nvidia.com/gpu`);
-- RayJob: `runtimeEnvYAML` has only Ray's runtime_env fields, the entrypoint's script exists in the repository,
-  and a sweep's arguments parse, its search space loads and its overrides apply to the space's preset.
+- `check_security`: every container of every pod template runs as non-root without privilege escalation and
+  has CPU and memory requests and limits (a part of Pod Security `restricted`); env vars whose names
+  look secret come from `valueFrom`; no Secret carries data (Secrets are created with kubectl).
+- `check_serve_config`: a RayService's `serveConfigV2` (a string to the CRD) passes Ray Serve's
+  `ServeDeploySchema`, each application's `args` pass this package's `ServeOptions`, its `import_path`
+  resolves to a callable, and a replica's `gpus_per_replica` fits the pods of some worker group.
+- `check_runtime_env`: a RayJob's `runtimeEnvYAML` (a string to the CRD) holds only Ray's runtime_env fields.
+- `check_images`: across the Ray objects of one rendering, every Ray container runs one image (an overlay that
+  patches a container and forgets kustomize's `images:` leaves the placeholder name behind); the reference is
+  the image most of them run.
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import re
-import shlex
-from collections.abc import Iterator
-from pathlib import Path
+from collections import Counter
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import yaml
 
-Finding = tuple[str, str]
+from talon.deploy.schemas import Finding, json_path
+
 SECRET_NAME = re.compile(r"TOKEN|PASSWORD|SECRET|CREDENTIAL|ACCESS_KEY|PRIVATE_KEY")
-MLFLOW_URI = "http://mlflow.talon.svc:5000"  # the Service of deploy/k8s/mlflow.yaml, from inside the namespace
-# The only values a RayService's serveConfigV2 may change in deploy/serve_config.yaml, and what they must be.
-CLUSTER_VALUES = {"$.http_options.host": "0.0.0.0", "$.applications[talon].args.tracking_uri": MLFLOW_URI}
-# Arguments a cluster may set to its own hardware (any value ServeOptions accepts): how many replicas, and the
-# CPUs and GPUs of each (the GPU variant, deploy/k8s/gpu-serve).
-HARDWARE_ARGS = ("replicas", "cpus_per_replica", "gpus_per_replica")
 GPU = "nvidia.com/gpu"
+RAY_KINDS = ("RayCluster", "RayJob", "RayService")
 
 
-def join(path: str, key: str | int) -> str:
-    """`$.a` + `b` -> `$.a.b`; `$.a` + 0 -> `$.a[0]`."""
-    return f"{path}[{key}]" if isinstance(key, int) else f"{path}.{key}"
-
-
-def pod_specs(node: Any, path: str = "$") -> Iterator[tuple[str, dict]]:
-    """Every pod spec inside a document (Deployment templates, Ray group templates, submitter templates)."""
+def pod_specs(node: Any, path: tuple[str | int, ...] = ()) -> Iterator[tuple[tuple[str | int, ...], dict]]:
+    """Every pod spec (a mapping with a `containers` list) inside an object, with its path as parts."""
     if isinstance(node, dict):
         if isinstance(node.get("containers"), list):
             yield path, node
         for key, value in node.items():
-            yield from pod_specs(value, join(path, key))
+            yield from pod_specs(value, (*path, key))
     elif isinstance(node, list):
         for i, value in enumerate(node):
-            yield from pod_specs(value, join(path, i))
+            yield from pod_specs(value, (*path, i))
 
 
-def _limited(resources: Any, path: str) -> list[Finding]:
-    resources = resources if isinstance(resources, dict) else {}
-    return [
-        (join(join(join(path, "resources"), part), key), "missing: CPU and memory need requests and limits")
+def _container_findings(where: tuple[str | int, ...], container: dict[str, Any], pod: dict[str, Any]) -> list[Finding]:
+    """One container's security context, resources and env, with the pod's security context as its default."""
+    own = container.get("securityContext") or {}
+    resources = container.get("resources") or {}
+    found: list[Finding] = []
+    if not own.get("runAsNonRoot", pod.get("runAsNonRoot")):
+        found.append((json_path([*where, "securityContext", "runAsNonRoot"]), "must be true (pod or container)"))
+    if own.get("allowPrivilegeEscalation") is not False:
+        found.append((json_path([*where, "securityContext", "allowPrivilegeEscalation"]), "must be false"))
+    found += [
+        (json_path([*where, "resources", part, key]), "missing: CPU and memory need requests and limits")
         for part in ("requests", "limits")
         for key in ("cpu", "memory")
         if key not in (resources.get(part) or {})
     ]
+    found += [
+        (json_path([*where, "env", j]), f"{env['name']} must come from valueFrom, not a value in the manifest")
+        for j, env in enumerate(container.get("env") or [])
+        if SECRET_NAME.search(env.get("name", "")) and "value" in env
+    ]
+    return found
 
 
-def check_security(doc: dict) -> list[Finding]:
-    """Non-root pods, limited containers, secrets only by reference (see the module docstring)."""
+def check_security(obj: dict[str, Any]) -> list[Finding]:
+    """Non-root, unprivileged, limited containers; secrets only by reference (see the module docstring)."""
     found: list[Finding] = []
-    if doc.get("kind") == "Secret" and (doc.get("data") or doc.get("stringData")):
+    if obj.get("kind") == "Secret" and (obj.get("data") or obj.get("stringData")):
         found.append(("$.data", "secret values do not belong in manifests: create the Secret with kubectl"))
-    for path, spec in pod_specs(doc):
-        pod = spec.get("securityContext") or {}
+    for path, spec in pod_specs(obj):
         for group in ("initContainers", "containers"):
             for i, container in enumerate(spec.get(group) or []):
-                where = join(join(path, group), i)
-                own = container.get("securityContext") or {}
-                if not own.get("runAsNonRoot", pod.get("runAsNonRoot")):
-                    found.append((join(where, "securityContext.runAsNonRoot"), "must be true (pod or container)"))
-                if own.get("runAsUser", pod.get("runAsUser")) == 0:
-                    found.append((join(where, "securityContext.runAsUser"), "must not be 0"))
-                if own.get("allowPrivilegeEscalation") is not False:
-                    found.append((join(where, "securityContext.allowPrivilegeEscalation"), "must be false"))
-                found += _limited(container.get("resources"), where)
-                for j, env in enumerate(container.get("env") or []):
-                    if SECRET_NAME.search(env.get("name", "")) and "value" in env:
-                        found.append(
-                            (
-                                join(join(where, "env"), j),
-                                f"{env['name']} must come from valueFrom (secretKeyRef), not a value in the manifest",
-                            )
-                        )
+                found += _container_findings((*path, group, i), container, spec.get("securityContext") or {})
     return found
-
-
-def ray_cluster_specs(doc: dict) -> Iterator[tuple[str, dict]]:
-    """The RayCluster spec(s) of a RayCluster, RayJob or RayService, with their paths."""
-    spec = doc.get("spec") or {}
-    inner = {
-        "RayCluster": ("$.spec", spec),
-        "RayJob": ("$.spec.rayClusterSpec", spec.get("rayClusterSpec")),
-        "RayService": ("$.spec.rayClusterConfig", spec.get("rayClusterConfig")),
-    }.get(doc.get("kind", ""))
-    if inner and isinstance(inner[1], dict):
-        yield inner
-
-
-def check_ray_cluster(doc: dict) -> list[Finding]:
-    """Worker group replica bounds and the autoscaler container's limits and security context."""
-    found: list[Finding] = []
-    for path, spec in ray_cluster_specs(doc):
-        for i, group in enumerate(spec.get("workerGroupSpecs") or []):
-            low, high = group.get("minReplicas", 0), group.get("maxReplicas", 0)
-            count = group.get("replicas", low)
-            if all(isinstance(n, int) for n in (low, high, count)) and not low <= count <= high:
-                found.append(
-                    (
-                        join(join(path, "workerGroupSpecs"), i),
-                        f"needs minReplicas <= replicas <= maxReplicas, got {low}, {count}, {high}",
-                    )
-                )
-        if spec.get("enableInTreeAutoscaling"):
-            options = spec.get("autoscalerOptions") or {}
-            where = join(path, "autoscalerOptions")
-            found += _limited(options.get("resources"), where)
-            context = options.get("securityContext") or {}
-            if not context.get("runAsNonRoot") or context.get("allowPrivilegeEscalation") is not False:
-                found.append(
-                    (join(where, "securityContext"), "needs runAsNonRoot: true and allowPrivilegeEscalation: false")
-                )
-    return found
-
-
-def flatten(node: Any, path: str = "$") -> dict[str, Any]:
-    """Leaves by path; applications are keyed by name (`$.applications[talon].args.model`)."""
-    if isinstance(node, dict):
-        return {k: v for key, value in node.items() for k, v in flatten(value, join(path, key)).items()}
-    if isinstance(node, list) and path == "$.applications":
-        return {k: v for app in node for k, v in flatten(app, f"{path}[{app.get('name')}]").items()}
-    return {path: node}
-
-
-def serve_config_differences(cluster: dict, project: dict) -> list[Finding]:
-    """Where `cluster` (a serveConfigV2) departs from `project` (deploy/serve_config.yaml) beyond
-    `CLUSTER_VALUES` and `HARDWARE_ARGS`, and where it does not hold the values `CLUSTER_VALUES` requires."""
-    ours, theirs = flatten(cluster), flatten(project)
-    hardware = {f"$.applications[{app.get('name')}].args.{arg}" for app in cluster.get("applications") or []
-                for arg in HARDWARE_ARGS}
-    found = [
-        (key, f"is {ours[key]!r} but must be {value!r} in the cluster")
-        for key, value in CLUSTER_VALUES.items()
-        if ours.get(key) != value
-    ]
-    for key in sorted(set(ours) | set(theirs)):
-        if key in CLUSTER_VALUES or key in hardware or ours.get(key) == theirs.get(key):
-            continue
-        if key not in theirs:
-            found.append((key, "is not in deploy/serve_config.yaml"))
-        elif key not in ours:
-            found.append((key, f"is missing (deploy/serve_config.yaml has {theirs[key]!r})"))
-        else:
-            found.append((key, f"is {ours[key]!r} but deploy/serve_config.yaml has {theirs[key]!r}"))
-    return found
-
-
-def _at(path: str, loc: tuple[str | int, ...]) -> str:
-    """A pydantic error location under `path`: ("applications", 0, "name") -> `path.applications[0].name`."""
-    for part in loc:
-        path = join(path, part)
-    return path
 
 
 def _resolve(import_path: str) -> str | None:
@@ -184,107 +89,78 @@ def _resolve(import_path: str) -> str | None:
     return None if callable(target) else f"{import_path!r} is not callable"
 
 
-def check_serve_config(doc: dict, repo: Path) -> list[Finding]:
-    """A RayService's serveConfigV2 (see the module docstring)."""
+def _pod_gpus(group: dict[str, Any]) -> float:
+    """The `nvidia.com/gpu` limits of a worker group's pod, summed over its containers."""
+    containers = ((group.get("template") or {}).get("spec") or {}).get("containers") or []
+    return sum(float(((c.get("resources") or {}).get("limits") or {}).get(GPU, 0)) for c in containers)
+
+
+def check_serve_config(obj: dict[str, Any]) -> list[Finding]:
+    """A RayService's serveConfigV2 (see the module docstring); other kinds have none."""
+    if obj.get("kind") != "RayService":
+        return []
     from pydantic import ValidationError
     from ray.serve.schema import ServeDeploySchema
 
     from talon.serve.options import ServeOptions
 
-    path = "$.spec.serveConfigV2"
-    text = (doc.get("spec") or {}).get("serveConfigV2")
-    if not isinstance(text, str):
-        return [(path, "missing: the Serve config as a YAML string")]
+    root = ("spec", "serveConfigV2")
+    spec = obj.get("spec") or {}
     try:
-        config = yaml.safe_load(text)
+        config = yaml.safe_load(spec.get("serveConfigV2") or "")
         ServeDeploySchema.model_validate(config)
     except yaml.YAMLError as err:
-        return [(path, f"does not parse: {err}")]
+        return [(json_path(root), f"does not parse: {err}")]
     except ValidationError as err:
-        return [(_at(path, e["loc"]), e["msg"]) for e in err.errors()]
-    found = []
+        return [(json_path([*root, *e["loc"]]), e["msg"]) for e in err.errors()]
+    groups = (spec.get("rayClusterConfig") or {}).get("workerGroupSpecs") or []
+    most = max((_pod_gpus(g) for g in groups), default=0.0)
+    found: list[Finding] = []
     for i, app in enumerate(config["applications"]):
-        where = f"{path}.applications[{i}]"
+        where = (*root, "applications", i)
+        args = app.get("args") or {}
         try:
-            ServeOptions.model_validate(app.get("args") or {})
+            ServeOptions.model_validate(args)
         except ValidationError as err:
-            found += [(_at(join(where, "args"), e["loc"]), e["msg"]) for e in err.errors()]
+            found += [(json_path([*where, "args", *e["loc"]]), e["msg"]) for e in err.errors()]
         if (problem := _resolve(app["import_path"])) is not None:
-            found.append((join(where, "import_path"), problem))
-        found += _gpu_placement(doc, where, (app.get("args") or {}).get("gpus_per_replica", 0))
-    project = yaml.safe_load((repo / "deploy" / "serve_config.yaml").read_text())
-    return found + [(path + key[1:], message) for key, message in serve_config_differences(config, project)]
+            found.append((json_path([*where, "import_path"]), problem))
+        gpus = args.get("gpus_per_replica") or 0
+        if isinstance(gpus, int | float) and gpus > most:
+            found.append((json_path([*where, "args", "gpus_per_replica"]),
+                          f"is {gpus:g} but no worker group's pods have that many {GPU} (limits)"))
+    return found
 
 
-def _gpu_placement(doc: dict, where: str, gpus: float) -> list[Finding]:
-    """A replica of `gpus` GPUs needs a worker group whose pods' containers have at least that many."""
-    if not gpus:
+def check_runtime_env(obj: dict[str, Any]) -> list[Finding]:
+    """A RayJob's runtimeEnvYAML (see the module docstring); other kinds have none."""
+    if obj.get("kind") != "RayJob":
         return []
-    groups = ((doc.get("spec") or {}).get("rayClusterConfig") or {}).get("workerGroupSpecs") or []
-    offered = [sum(float(((c.get("resources") or {}).get("limits") or {}).get(GPU, 0))
-                   for c in ((g.get("template") or {}).get("spec") or {}).get("containers") or []) for g in groups]
-    if max(offered, default=0.0) >= gpus:
-        return []
-    return [(f"{where}.args.gpus_per_replica",
-             f"is {gpus:g} but no worker group's pods have that many {GPU} (limits): the replica can never start")]
-
-
-def _sweep_parser() -> argparse.ArgumentParser:
-    from talon.train.sweep_cli import add_sweep_arguments
-
-    parser = argparse.ArgumentParser(prog="ray_jobs/sweep.py", exit_on_error=False)
-    add_sweep_arguments(parser)
-    return parser
-
-
-ENTRY_PARSERS = {"ray_jobs/sweep.py": _sweep_parser}
-
-
-def check_ray_job(doc: dict, repo: Path) -> list[Finding]:
-    """A RayJob's runtime_env and entrypoint (see the module docstring)."""
     from ray.runtime_env import RuntimeEnv
 
-    from talon.config import load_config
-    from talon.settings import ConfigError, parse_overrides
-    from talon.train.space import load_space
-
-    spec, found = doc.get("spec") or {}, []
+    where = "$.spec.runtimeEnvYAML"
     try:
-        runtime_env = yaml.safe_load(spec.get("runtimeEnvYAML") or "{}")
+        runtime_env = yaml.safe_load((obj.get("spec") or {}).get("runtimeEnvYAML") or "{}")
     except yaml.YAMLError as err:
-        runtime_env = f"does not parse: {err}"
+        return [(where, f"does not parse: {err}")]
     if not isinstance(runtime_env, dict):
-        found.append(("$.spec.runtimeEnvYAML", runtime_env if isinstance(runtime_env, str) else "must be a mapping"))
-    else:
-        found += [
-            (f"$.spec.runtimeEnvYAML.{key}", "is not a runtime_env field")
-            for key in runtime_env
-            if key not in RuntimeEnv.known_fields
-        ]
-        env = runtime_env.get("env_vars") or {}
-        if not isinstance(env, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in env.items()):
-            found.append(("$.spec.runtimeEnvYAML.env_vars", "names and values must be strings"))
-    try:
-        words = shlex.split(spec.get("entrypoint") or "")
-    except ValueError:  # unbalanced quotes
-        words = []
-    if len(words) < 2 or words[0] != "python":
-        return found + [("$.spec.entrypoint", "must be `python SCRIPT [ARGS...]`")]
-    script, args = words[1], words[2:]
-    if not (repo / script).is_file():
-        return found + [("$.spec.entrypoint", f"{script} is not a file of the repository")]
-    if script not in ENTRY_PARSERS:
-        return found
-    try:
-        parsed, unknown = ENTRY_PARSERS[script]().parse_known_args(args)
-    except argparse.ArgumentError as err:
-        return found + [("$.spec.entrypoint", f"{script}: {err}")]
-    if unknown:
-        found.append(("$.spec.entrypoint", f"{script}: unknown arguments {unknown}"))
-    if parsed.space is not None:
-        try:
-            space = load_space(repo / parsed.space)
-            load_config(space.base, {**space.overrides, **parse_overrides(parsed.overrides)})
-        except (ConfigError, OSError) as err:
-            found.append(("$.spec.entrypoint", f"{script}: {err}"))
-    return found
+        return [(where, "must be a mapping")]
+    known = RuntimeEnv.known_fields
+    return [(f"{where}.{key}", "is not a runtime_env field") for key in runtime_env if key not in known]
+
+
+def ray_images(obj: dict[str, Any]) -> list[tuple[str, str]]:
+    """`(json_path, image)` of every container in a Ray object's pod templates; empty for other kinds."""
+    if obj.get("kind") not in RAY_KINDS:
+        return []
+    return [(json_path([*path, "containers", i, "image"]), c.get("image", ""))
+            for path, spec in pod_specs(obj) for i, c in enumerate(spec["containers"])]
+
+
+def check_images(objects: Sequence[dict[str, Any]]) -> list[list[Finding]]:
+    """Per object of one rendering, the Ray containers whose image is not the one most Ray containers run."""
+    images = [ray_images(obj) for obj in objects]
+    counts = Counter(image for found in images for _, image in found)
+    common = counts.most_common(1)[0][0] if counts else None
+    return [[(path, f"runs {image!r}, not {common!r} as the other Ray containers do")
+             for path, image in found if image != common] for found in images]

@@ -1,51 +1,48 @@
-"""KubeRay's CRDs as strict JSON Schemas, so an unknown field fails as `kubectl apply --validate=strict` would.
+"""One rendered Kubernetes object against its schema, strictly: an unknown field, a wrong type or a missing
+required field is an error, as with `kubectl apply --validate=strict`.
 
-Conventions (`../shared/kuberay-crds/README.md`): the schema of a kind is the `openAPIV3Schema` of the CRD
-version `v1` whose `spec.names.kind` is that kind; `x-kubernetes-int-or-string: true` becomes
-`anyOf: [{type: integer}, {type: string}]`; `nullable: true` also admits null; an object schema that lists
-`properties` and has neither `additionalProperties` nor `x-kubernetes-preserve-unknown-fields: true` is
-closed (`additionalProperties: false`). Not covered: CEL rules (`x-kubernetes-validations`) and list-map key
-uniqueness (`x-kubernetes-list-map-keys`); the API server checks those.
+`ray.io` kinds are checked against the KubeRay v1.7.0 CRDs shipped in this package (`crds/`): the schema of a
+kind is the `openAPIV3Schema` of the CRD version `v1` whose `spec.names.kind` is that kind, as JSON Schema
+(`strict_schema`). Built-in kinds are checked against the Kubernetes OpenAPI schemas bundled in
+`kubernetes-validate` (offline; it reports the first error of an object). Not covered: the CRDs' CEL rules
+(`x-kubernetes-validations`), list-map key uniqueness and the KubeRay operator's own checks; a server-side
+`kubectl apply --dry-run=server` does those.
+
+A finding is `(json_path, message)`, the path written `$.spec.workerGroupSpecs[0].minReplicas` (`$` is the
+object).
 """
 
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass
+import difflib
+from collections.abc import Sequence
 from functools import lru_cache
-from pathlib import Path
+from importlib import resources
 from typing import Any
 
 import jsonschema
+import kubernetes_validate
 import yaml
 
-from talon.errors import InputError
-
-CRDS_ENV = "TALON_KUBERAY_CRDS"
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_CRDS = REPO.parent / "shared" / "kuberay-crds"
+Finding = tuple[str, str]
+KUBERNETES_VERSION = "1.33"
 CRD_FILES = ("ray.io_rayclusters.yaml", "ray.io_rayjobs.yaml", "ray.io_rayservices.yaml")
-VERSION = "v1"
+CRD_VERSION = "v1"
 INT_OR_STRING = [{"type": "integer"}, {"type": "string"}]
 
 
-def crd_folder(explicit: str | Path | None = None) -> Path:
-    """The folder of KubeRay CRDs: `explicit`, else `$TALON_KUBERAY_CRDS`, else `../shared/kuberay-crds`
-    beside the repository. Raises `FileNotFoundError` naming what is missing and how to point at it."""
-    folder = Path(explicit or os.environ.get(CRDS_ENV) or DEFAULT_CRDS)
-    missing = [name for name in CRD_FILES if not (folder / name).is_file()]
-    if missing:
-        raise FileNotFoundError(
-            f"KubeRay CRDs: {folder} lacks {', '.join(missing)}; set {CRDS_ENV} (or --crds) to a folder "
-            f"holding them. Get them from your cluster with `kubectl get crd rayclusters.ray.io rayjobs.ray.io "
-            f"rayservices.ray.io -o yaml` (one file per CRD, named as above), or from the `crds/` folder of "
-            f"KubeRay's Helm chart (kuberay-operator) for the version in use (this project targets v1.7.0)"
-        )
-    return folder
+def json_path(parts: Sequence[str | int], root: str = "$") -> str:
+    """`["spec", "workerGroupSpecs", 0]` -> `$.spec.workerGroupSpecs[0]`."""
+    for part in parts:
+        root = f"{root}[{part}]" if isinstance(part, int) else f"{root}.{part}"
+    return root
 
 
 def strict_schema(schema: Any) -> Any:
-    """A copy of an OpenAPI v3 (structural) schema as JSON Schema, closed where the API server is strict."""
+    """A copy of an OpenAPI v3 (structural) schema as JSON Schema: `x-kubernetes-int-or-string: true` becomes
+    `anyOf: [{type: integer}, {type: string}]`, `nullable: true` also admits null, and an object schema that lists
+    `properties` with neither `additionalProperties` nor `x-kubernetes-preserve-unknown-fields: true` is closed
+    (`additionalProperties: false`), as the API server's strict field validation treats it."""
     if not isinstance(schema, dict):
         return schema
     out: dict[str, Any] = {}
@@ -63,39 +60,62 @@ def strict_schema(schema: Any) -> Any:
         out["anyOf"] = INT_OR_STRING
     if out.get("nullable") and isinstance(out.get("type"), str):
         out["type"] = [out["type"], "null"]
-    if (
-        "properties" in out
-        and "additionalProperties" not in out
-        and not out.get("x-kubernetes-preserve-unknown-fields")
-    ):
+    preserved = out.get("x-kubernetes-preserve-unknown-fields")
+    if "properties" in out and "additionalProperties" not in out and not preserved:
         out["additionalProperties"] = False
     return out
 
 
-@dataclass(frozen=True)
-class CrdSchemas:
-    """One validator per kind, with the `apiVersion` (`ray.io/v1`) the kind is served under."""
-
-    validators: dict[str, jsonschema.protocols.Validator]
-    api_versions: dict[str, str]
-
-    def validator(self, kind: str) -> jsonschema.protocols.Validator | None:
-        return self.validators.get(kind)
-
-
-@lru_cache(maxsize=4)
-def load_crds(folder: Path) -> CrdSchemas:
-    """Read every CRD file of `folder` (see `crd_folder`) once per process."""
+@lru_cache(maxsize=1)
+def crd_validators() -> dict[tuple[str, str], jsonschema.protocols.Validator]:
+    """A validator per `(apiVersion, kind)` of the shipped KubeRay CRDs (`("ray.io/v1", "RayCluster")`), read once
+    per process."""
+    folder = resources.files("talon.deploy") / "crds"
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-    validators, api_versions = {}, {}
+    validators = {}
     for name in CRD_FILES:
-        crd = yaml.load((folder / name).read_text(), Loader=loader)
-        spec = crd["spec"]
-        served = [v for v in spec["versions"] if v["name"] == VERSION]
-        if not served:
-            raise InputError(f"{folder / name}: no version {VERSION!r} in the CRD")
-        kind = spec["names"]["kind"]
-        schema = strict_schema(served[0]["schema"]["openAPIV3Schema"])
-        validators[kind] = jsonschema.Draft7Validator(schema)
-        api_versions[kind] = f"{spec['group']}/{VERSION}"
-    return CrdSchemas(validators, api_versions)
+        spec = yaml.load((folder / name).read_text(encoding="utf-8"), Loader=loader)["spec"]
+        (served,) = [v for v in spec["versions"] if v["name"] == CRD_VERSION]
+        key = (f"{spec['group']}/{CRD_VERSION}", spec["names"]["kind"])
+        validators[key] = jsonschema.Draft7Validator(strict_schema(served["schema"]["openAPIV3Schema"]))
+    return validators
+
+
+def error_findings(error: jsonschema.ValidationError) -> list[Finding]:
+    """One schema error as findings that name the field: an unknown field (with the closest known one) or a
+    missing required field at its own path, anything else at the path of the offending value."""
+    path = list(error.absolute_path)
+    if error.validator == "additionalProperties" and error.validator_value is False:
+        known = list((error.schema or {}).get("properties", {}))
+        found = []
+        for field in sorted(set(error.instance) - set(known)):
+            close = difflib.get_close_matches(field, known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            found.append((json_path([*path, field]), f"unknown field {field!r}{hint}"))
+        return found
+    if error.validator == "required":
+        return [(json_path([*path, field]), f"missing required field {field!r}")
+                for field in error.validator_value if field not in error.instance]
+    return [(json_path(path), error.message)]
+
+
+def schema_findings(obj: dict[str, Any], kubernetes_version: str = KUBERNETES_VERSION) -> list[Finding]:
+    """`obj` against the schema of its `apiVersion` and `kind`; empty when it conforms. A `ray.io` kind that the
+    CRDs do not define, or a built-in kind the bundled schemas lack, is a finding at `$.kind`."""
+    kind, api_version = obj.get("kind"), obj.get("apiVersion")
+    if not isinstance(kind, str) or not isinstance(api_version, str):
+        return [("$", "needs string `apiVersion` and `kind`")]
+    if api_version.split("/")[0] == "ray.io":
+        validator = crd_validators().get((api_version, kind))
+        if validator is None:
+            known = ", ".join(" ".join(key) for key in crd_validators())
+            return [("$.kind", f"{api_version} {kind} is not a kind of the KubeRay v1.7.0 CRDs ({known})")]
+        errors = sorted(validator.iter_errors(obj), key=lambda e: [str(p) for p in e.absolute_path])
+        return [finding for error in errors for finding in error_findings(error)]
+    try:
+        kubernetes_validate.validate(obj, kubernetes_version, strict=True)
+    except kubernetes_validate.ValidationError as err:
+        return error_findings(err)
+    except kubernetes_validate.SchemaNotFoundError as err:
+        return [("$.kind", err.message)]
+    return []

@@ -1,7 +1,7 @@
-# `kubectl apply -k deploy/k8s -l talon.io/stage=<base|sweep|serve>` applies one stage (README.md: base first,
-# then the sweep, then the endpoint once the sweep has registered a model). Every manifest of this folder is
-# listed here (tests/deploy checks it). `images` points the manifests' `talon` image at your registry:
-#   (cd deploy/k8s && kustomize edit set image talon=REGISTRY/talon:TAG)
+# `kubectl apply -k deploy/k8s/base -l talon.io/stage=<base|sweep|serve>` applies one stage (README.md: base
+# first, then the sweep, then the endpoint once the sweep has registered a model); the overlays in ../overlays/
+# build on this folder. `images` points the manifests' `talon` image at your registry:
+#   (cd deploy/k8s/base && kustomize edit set image talon=REGISTRY/talon:TAG)
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 resources:
