@@ -143,7 +143,7 @@ def test_a_file_of_another_keypoint_model_is_refused(export, tmp_path, tiny_data
     kp = manifest.keypoints.model_copy(update={"names": manifest.keypoints.names[:5],
                                                "points_3d": manifest.keypoints.points_3d[:5]})
     write_manifest(bad, manifest.model_copy(update={"keypoints": kp}))
-    with pytest.raises(ExportError, match=r"coords has shape \[4, 13, 2\].*says \[4, 5, 2\]"):
+    with pytest.raises(ExportError, match=r"coords has shape \[4, 14, 2\].*says \[4, 5, 2\]"):
         load_export(bad)
     (bad / "export.json").write_text("{not json")
     with pytest.raises(ExportError, match="export manifest is not valid JSON"):
