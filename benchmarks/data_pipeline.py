@@ -1,6 +1,6 @@
 """Data pipeline figures: shard throughput (frames/s written by `talon shard`, both cores) and clips/s the Ray
 Data clip stream delivers to one consumer with nothing else running. Training-side figures (clips/s consumed,
-share of step time waiting for data) come from `benchmarks/train_throughput.py`.
+share of step time waiting for data) come from `benchmarks/train_step.py`.
 
 Synthetic data (procedural spacecraft), generated into a temporary folder unless `--data` is given."""
 

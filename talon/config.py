@@ -147,6 +147,10 @@ class DataConfig(Settings):
     """How frames become model inputs: crop, size, clip length, training strides and jitter. Which dataset is
     read is a property of the run (`--data`, `--format`, a search space's `dataset`), not of the model."""
 
+    # Where training clips come from: `shards`, the dataset's pre-rendered training split; `render`, a new random
+    # sequence of the dataset's generator config per clip, rendered at crop size (`talon.data.render_source`).
+    # Validation reads the shards either way.
+    source: Literal["shards", "render"] = "shards"
     image_size: Count = 512
     clip_len: Count = 8
     train_strides: Annotated[tuple[Count, ...], Field(min_length=1)] = (4, 8, 12, 16)
@@ -209,6 +213,12 @@ class TalonConfig(Settings):
         if self.data.image_size % patch:
             raise ValueError(f"data.image_size: {self.data.image_size} is not a multiple of {patch} "
                              "(model.backbone.patch_size)")
+        return self
+
+    @model_validator(mode="after")
+    def _render_source(self) -> TalonConfig:
+        if self.data.source == "render" and self.model.dense_head:
+            raise ValueError("data.source: 'render' renders no dense labels; model.dense_head needs 'shards'")
         return self
 
 

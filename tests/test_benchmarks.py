@@ -19,7 +19,7 @@ SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py")
 # These join the session's Ray. The Serve benchmarks start their own instead: a Serve controller is one per
 # cluster, and the serve tests' controller, still shutting down on a loaded machine, refused their deployment
 # ("Prefix / is being used by application 'talon'") once in CI.
-RAY_SCRIPTS = {"data_pipeline.py", "train_throughput.py"}
+RAY_SCRIPTS = {"data_pipeline.py", "train_step.py"}
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)

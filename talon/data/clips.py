@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 
 from talon.config import DataConfig
 from talon.data.dense import BACKGROUND, CHANNELS, turn_dense
-from talon.data.shards import ROW_GROUP, ShardError, decode_images, read_manifest
+from talon.data.shards import ROW_GROUP, ShardError, decode_images, label_column, read_manifest
 from talon.geometry.crop import CropTransform, normalize, square_crop, turn, turn_matrix
 from talon.storage import join, open_location
 
@@ -116,6 +116,9 @@ class ClipLoader:
     """Ray Data `map_batches` callable: clip references -> pixels and labels, `(n, T, ...)` arrays."""
 
     def __init__(self, folder: str, augment: Augment | None = None, seed: int = 0) -> None:
+        # One OpenCV thread: a loader actor owns half a CPU beside the training workers, which own the cores; OpenCV's
+        # default pool (every core) would oversubscribe them.
+        cv2.setNumThreads(1)
         self.folder = folder  # a path or an object-store URI
         manifest = read_manifest(self.folder)
         self.size = manifest["size"]
@@ -137,12 +140,12 @@ class ClipLoader:
             raise ShardError(f"{path}: cannot read shard: {err}") from err
         take = [groups.index(f // ROW_GROUP) * ROW_GROUP + f % ROW_GROUP for f in frames]
         table = table.take(take)
-        cols = {name: np.asarray(table.column(name).to_pylist()) for name in
+        cols = {name: label_column(table, name) for name in
                 ("frame", "crop", "q", "t", "K", "dist", "image_size", "keypoints", "visibility")}
         cols["image"] = decode_images(table, self.size, path)
         if self.dense:
             cols["dense"] = decode_images(table, self.size, path, column="dense", channels=CHANNELS)
-        cols["sequence"] = np.asarray(table.column("sequence").to_pylist(), dtype=self.id_dtype)
+        cols["sequence"] = table.column("sequence").to_numpy().astype(self.id_dtype)
         cols["rotation"] = np.zeros(len(frames))  # radians; the augmentation's turn of the crop (`_augment`)
         return cols
 

@@ -146,10 +146,15 @@ class LossTerms:
 
     NAMES = ("loss", "loss_kp", "loss_hm", "loss_tok", "loss_smooth", "loss_dense")  # the keys of `as_dict`
 
+    def stacked(self) -> Tensor:
+        """The terms in `NAMES` order as one detached float32 `(6,)` tensor on their device (a loop sums it over
+        steps without a host sync per step)."""
+        terms = (self.total, self.kp, self.hm, self.tok, self.smooth, self.dense)
+        return torch.stack([v.detach().float().reshape(()) for v in terms])
+
     def as_dict(self) -> dict[str, float]:
         """`{'loss': ..., 'loss_kp': ..., ...}` (`NAMES`) as floats for logging."""
-        terms = (self.total, self.kp, self.hm, self.tok, self.smooth, self.dense)
-        return {k: float(v.detach()) for k, v in zip(self.NAMES, terms, strict=True)}
+        return dict(zip(self.NAMES, self.stacked().tolist(), strict=True))
 
 
 def adapter_token_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: TokenLossConfig) -> Tensor:

@@ -37,3 +37,6 @@ train:
   num_workers: 1
   use_gpu: false
   patience: 15
+  # One Ray Data stream, one loader actor pool, for the whole fit (the default 10 epochs start a second at epoch
+  # 10 of the main job's 12).
+  epochs_per_stream: 150

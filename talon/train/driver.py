@@ -42,8 +42,8 @@ from talon.tracking import (
     wait_until_reachable,
 )
 from talon.train.checkpoint import TRACKING_FILE, read_state, write_tracking
-from talon.train.loop import train_loop_per_worker
 from talon.train.report_callback import MlflowReportCallback
+from talon.train.worker_main import train_loop_per_worker
 
 DEFAULT_EXPERIMENT = "talon"
 MODEL_NAME = "talon"

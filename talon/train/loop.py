@@ -15,6 +15,7 @@ import math
 import os
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,6 +29,7 @@ import torch.distributed as dist
 
 from talon.config import TalonConfig, from_yaml_text
 from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
+from talon.data.render_source import render_config, render_dataset
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
@@ -61,6 +63,33 @@ def _mean_across_ranks(values: dict[str, float], device: torch.device) -> dict[s
     return dict(zip(keys, t.tolist(), strict=True))
 
 
+class Started(Iterator):
+    """`items` with its first item fetched at once in a thread: a Ray Data stream's pipeline (its loader actors)
+    starts executing on the first `next`, so this one starts now, beside whatever the caller does next. Later
+    items are fetched in the caller's thread, after the first."""
+
+    def __init__(self, items: Iterator) -> None:
+        self.items, self.first = items, []  # `first`: the item, or the exception fetching it raised
+        self.thread: threading.Thread | None = threading.Thread(target=self._fetch, daemon=True)
+        self.thread.start()
+
+    def _fetch(self) -> None:
+        try:
+            self.first.append(next(self.items))
+        except BaseException as err:  # StopIteration included: re-raised in the caller's thread
+            self.first.append(err)
+
+    def __next__(self) -> Any:
+        if self.thread is None:
+            return next(self.items)
+        self.thread.join()
+        self.thread = None
+        first = self.first.pop()
+        if isinstance(first, BaseException):
+            raise first
+        return first
+
+
 def _gather(obj: Any) -> list[Any]:
     if dist.is_available() and dist.is_initialized():
         out: list[Any] = [None] * dist.get_world_size()
@@ -74,6 +103,7 @@ class Worker:
 
     def __init__(self, config: dict[str, Any]) -> None:
         self.cfg: TalonConfig = from_yaml_text(config["config_yaml"], source="train_loop_config")
+        torch.set_num_threads(int(config.get("torch_threads", 1)))  # the cores this worker owns (`TrainJob`)
         self.train_dir, self.val_dir = config["train_shards"], config["val_shards"]  # folders or URIs
         self.fault = config.get("fault") or {}
         self.stop_after = config.get("stop_after_epoch")
@@ -94,11 +124,15 @@ class Worker:
         self.model: TalonModel = model
         self.ddp = ray.train.torch.prepare_model(model) if self.world > 1 else model.to(self.device)
         self.optimizer = build_optimizer(model, self.cfg.optim)
+        # Counted once: every epoch draws the same number of clips (`train_clips`), and validation the same clips.
+        self.clips_per_epoch, self.val_clips = len(self._train_clips(0)), self._val_clips()
         self.scheduler = build_scheduler(self.optimizer, self.cfg.optim,
-                                         len(self._train_clips(0)) // self.cfg.train.batch_size)
+                                         self.clips_per_epoch // self.cfg.train.batch_size)
         torch.manual_seed(self.cfg.train.seed + 1000 * (self.rank + 1))  # per-rank dropout streams
         self.state = TrainState()
         self.nonfinite = NonFiniteSteps(NONFINITE_LIMIT)
+        self.first_step_at: float | None = None  # unix time the first step of this process ended (`time/`)
+        self.report_s = math.nan  # seconds the last epoch's checkpoint and report took
         checkpoint = ray.train.get_checkpoint()
         if checkpoint is not None:
             with checkpoint.as_directory() as folder:
@@ -121,11 +155,16 @@ class Worker:
         epochs = range(first_epoch, end)
         d, t = self.cfg.data, self.cfg.train
         augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
-        train = clip_dataset(self.train_dir, epochs_of({e: self._train_clips(e) for e in epochs}), augment=augment,
-                             seed=t.seed, concurrency=t.loader_actors)
-        val = clip_dataset(self.val_dir, epochs_of({e: self._val_clips() for e in epochs}), concurrency=t.loader_actors)
+        clips = epochs_of({e: self._train_clips(e) for e in epochs})
+        if d.source == "render":  # every clip a new sequence rendered at crop size (`talon.data.render_source`)
+            train = render_dataset(self.train_dir, clips, render_config(self.train_dir, t.seed), augment=augment,
+                                   seed=t.seed, concurrency=t.loader_actors)
+        else:
+            train = clip_dataset(self.train_dir, clips, augment=augment, seed=t.seed, concurrency=t.loader_actors)
+        val = clip_dataset(self.val_dir, epochs_of(dict.fromkeys(epochs, self.val_clips)), concurrency=t.loader_actors)
         stream = {"batch_size": t.batch_size, "batch_format": "numpy", "prefetch_batches": t.prefetch_batches}
-        return iter(train.iter_batches(**stream)), iter(val.iter_batches(**stream)), end
+        # The validation stream starts now, beside the first training steps, not when the first epoch ends.
+        return iter(train.iter_batches(**stream)), Started(iter(val.iter_batches(**stream))), end
 
     def _maybe_fail(self, epoch: int, step: int) -> None:
         """Fault injection for tests: die once, mid-epoch, on the configured rank and epoch."""
@@ -136,37 +175,32 @@ class Worker:
             os._exit(1)
 
     def train_epoch(self, epoch: int, stream: Iterator) -> dict[str, float]:
-        clips = self._train_clips(epoch)
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.ddp.train()
-        sums = dict.fromkeys(LossTerms.NAMES, 0.0)
+        # Summed on the device in float64 (as Python floats would be), read once at the end: no sync per step.
+        sums = torch.zeros(len(LossTerms.NAMES), dtype=torch.float64, device=self.device)
         waited, started, applied_steps = 0.0, time.perf_counter(), 0
-        steps = len(clips) // self.cfg.train.batch_size
+        steps = self.clips_per_epoch // self.cfg.train.batch_size
         for step in range(1, steps + 1):
             before = time.perf_counter()
             batch = next(stream)
             waited += time.perf_counter() - before
             self._maybe_fail(epoch, step)
-            clip, keypoints, visibility = to_tensors(batch, self.device)
-            with autocast(self.precision, self.device):
-                out = self.ddp(clip)
-            terms = talon_loss(out, keypoints, visibility, self.cfg.loss, lam_tok, self.symmetries,
-                               dense_labels(batch, self.device, self.cfg.loss.dense_frame))
-            self.optimizer.zero_grad(set_to_none=True)
-            terms.total.backward()
-            applied = apply_gradients(self.model, self.optimizer, self.cfg.optim.grad_clip)
+            terms, applied = optimizer_step(self.model, self.ddp, self.optimizer, batch, self.cfg, lam_tok,
+                                            self.symmetries, self.precision, self.device)
+            if self.first_step_at is None:
+                self.first_step_at = time.time()
             self.nonfinite.record(applied, f"epoch {epoch}, step {step}", self.precision)
             if self.cfg.optim.lr_step == "step":
                 self.scheduler.step()
             if applied:
                 self.state.step += 1
                 applied_steps += 1
-                for k, v in terms.as_dict().items():
-                    sums[k] += v
+                sums += terms.stacked()
             seconds = time.perf_counter() - started
             if (self.rank == 0 and step % max(1, steps // PROGRESS_LINES) == 0 and step < steps
                     and seconds * steps / step > PROGRESS_EPOCH_S):
-                loss = sums["loss"] / applied_steps if applied_steps else math.nan
+                loss = sums[0].item() / applied_steps if applied_steps else math.nan  # NAMES[0]: the total
                 say(f"epoch {epoch}: step {step}/{steps}, train/loss={loss:.4g}, {step - applied_steps} non-finite "
                     f"steps skipped, {seconds / step:.3f} s/step, {seconds * (steps - step) / step / 60:.1f} min left "
                     "in the epoch")
@@ -175,17 +209,18 @@ class Worker:
         if self.cfg.optim.lr_step == "epoch":
             self.scheduler.step()
         # An epoch with every step skipped still reports every key (NaN), as Tune and the other ranks expect.
-        means = {f"train/{k}": v / applied_steps if applied_steps else math.nan for k, v in sums.items()}
+        means = {f"train/{k}": v / applied_steps if applied_steps else math.nan
+                 for k, v in zip(LossTerms.NAMES, sums.tolist(), strict=True)}
         means["train/nonfinite_steps"] = float(steps - applied_steps)
         # Throughput of this rank (summed over ranks below) and the share of the epoch spent waiting for data.
-        means.update({"train/clips_per_s": len(clips) / elapsed, "train/data_wait_frac": waited / elapsed})
+        means.update({"train/clips_per_s": self.clips_per_epoch / elapsed, "train/data_wait_frac": waited / elapsed})
         means = _mean_across_ranks(means, self.device)
         means["train/clips_per_s"] *= self.world
         return {**means, "train/lambda_tok": lam_tok, "train/lr": lr}
 
     @torch.no_grad()
     def validate(self, epoch: int, stream: Iterator) -> dict[str, float]:
-        n_batches = len(self._val_clips()) // self.cfg.train.batch_size
+        n_batches = len(self.val_clips) // self.cfg.train.batch_size
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.model.eval()
         frames: list[dict] = []
@@ -240,14 +275,23 @@ class Worker:
         for epoch in range(self.state.epoch + 1, self.cfg.optim.epochs):
             if epoch == chunk_end:
                 train_stream, val_stream, chunk_end = self._streams(epoch)
-            metrics = {"epoch": epoch, **self.train_epoch(epoch, train_stream), **self.validate(epoch, val_stream)}
+            started = time.perf_counter()
+            metrics = {"epoch": epoch, **self.train_epoch(epoch, train_stream)}
+            trained = time.perf_counter()
+            metrics.update(self.validate(epoch, val_stream))
+            # Where the epoch's time went (the previous epoch's report: this one's is not over yet), and when the
+            # first step ended (start-up: `benchmarks/train_step.py`).
+            metrics.update({"time/train_s": trained - started, "time/val_s": time.perf_counter() - trained,
+                            "time/report_s": self.report_s, "time/first_step_at": self.first_step_at})
             self._early_stopping(metrics)
             self.state.epoch = epoch
             self.state.history.append({k: float(v) for k, v in metrics.items()})
             if self.rank == 0:
                 say(f"epoch {epoch}: " + ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()
                                                      if k in (*REPORTED, "train/loss", "val/loss_hm")))
+            reporting = time.perf_counter()
             self.checkpoint_and_report(epoch, metrics)
+            self.report_s = time.perf_counter() - reporting
             if self.state.stopped_early or (self.stop_after is not None and epoch >= self.stop_after):
                 break
 
@@ -262,6 +306,23 @@ class Worker:
         metrics["val/best_loss_hm"] = self.state.best_val_loss_hm
 
 
+def optimizer_step(model: TalonModel, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                   batch: dict[str, np.ndarray], cfg: TalonConfig, lam_tok: float, symmetries: torch.Tensor | None,
+                   precision: str, device: torch.device) -> tuple[LossTerms, bool]:
+    """One training step on a clip batch (`talon.data.clips`, numpy `(B, T, ...)`): forward through `ddp` (the
+    DDP wrapper, or `model` itself on one rank), the loss at token weight `lam_tok`, backward, and the optimiser's
+    update unless a gradient is non-finite. Returns the loss terms and whether the update was applied. The loop
+    and `benchmarks/train_step.py` both run exactly this."""
+    clip, keypoints, visibility = to_tensors(batch, device)
+    with autocast(precision, device):
+        out = ddp(clip)
+    terms = talon_loss(out, keypoints, visibility, cfg.loss, lam_tok, symmetries,
+                       dense_labels(batch, device, cfg.loss.dense_frame))
+    optimizer.zero_grad(set_to_none=True)
+    terms.total.backward()
+    return terms, apply_gradients(model, optimizer, cfg.optim.grad_clip)
+
+
 def rng_state() -> dict[str, torch.Tensor]:
     """This process's torch RNG streams (dropout draws from the CUDA one on a GPU)."""
     state = {"cpu": torch.get_rng_state()}
@@ -269,8 +330,3 @@ def rng_state() -> dict[str, torch.Tensor]:
         state["cuda"] = torch.cuda.get_rng_state()
     return state
 
-
-def train_loop_per_worker(config: dict[str, Any]) -> None:
-    """Ray Train entry point; `config` carries the resolved config YAML, shard folders and the MLflow run."""
-    torch.set_num_threads(int(config.get("torch_threads", 1)))
-    Worker(config).run()

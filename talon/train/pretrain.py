@@ -133,7 +133,7 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, frame_cues=named))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
-                   experiment=EXPERIMENT, cpus_per_worker=1.0, metric="val/loss_hm",
+                   experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",
                    stop_after_epoch=run.stop_after_epoch)
     connect()
     store, run_id = start_tracking(job)

@@ -55,6 +55,30 @@ def test_pixels_and_labels_round_trip(dataset, shards):
             np.testing.assert_array_equal(img, ref)
 
 
+def test_columns_are_read_in_bulk_as_to_pylist_would_read_them(shards):
+    """`decode_images` views the Arrow buffer (no copy), also of a sliced, re-chunked table, and refuses a row of the
+    wrong length; `label_column` gives writable arrays equal to the Python lists'."""
+    import pyarrow as pa
+
+    from talon.data.shards import label_column
+
+    table = read_shard(shard_paths(shards)[0])
+    tail = pa.concat_tables([table.slice(1, 2), table.slice(3)])  # an offset into a chunk, and two chunks
+    for part in (table, tail):
+        images = decode_images(part, 64)
+        joined = b"".join(part.column("image").to_pylist())
+        np.testing.assert_array_equal(images, np.frombuffer(joined, np.uint8).reshape(-1, 64, 64, 3))
+        for name in ("frame", "crop", "keypoints", "visibility"):
+            column = label_column(part, name)
+            np.testing.assert_array_equal(column, np.asarray(part.column(name).to_pylist()))
+            assert column.flags.writeable, name
+    assert not decode_images(table, 64).flags.owndata  # a view of Arrow's memory
+    short = table.set_column(table.schema.get_field_index("image"), "image",
+                             pa.array([b"\0" * 10] + table.column("image").to_pylist()[1:], pa.binary()))
+    with pytest.raises(ShardError, match=r"rows \[0\]: image bytes are not 64x64x3"):
+        decode_images(short, 64)
+
+
 def test_keypoints_map_back_onto_the_original_image(dataset, shards):
     table = read_shard(shard_paths(shards)[0])
     for f, row in zip(dataset.sequences[0].frames, table.to_pylist(), strict=True):

@@ -80,7 +80,7 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlfl
 def test_a_new_stream_per_epoch_trains_exactly_as_one_stream_for_all(reference_run, tiny_dataset, tmp_path):
     """The stream rollover: with `train.epochs_per_stream=1` every epoch starts a new Ray Data stream; the clips
     are a pure function of (seed, epoch), so the weights equal those of the reference run's one stream for both
-    epochs (the preset's `train.epochs_per_stream` is 10)."""
+    epochs (the preset's `train.epochs_per_stream` covers the whole fit)."""
     assert load_config("tiny_cpu").train.epochs_per_stream >= 2
     job = reference_job(tmp_path, tiny_dataset, "stream-1", "train.epochs_per_stream=1")
     a, b = (_weights(o.latest_checkpoint) for o in (fit(job, *start_tracking(job)), reference_run))
