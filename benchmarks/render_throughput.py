@@ -10,7 +10,8 @@ Render: `talon.data.render_source.RenderLoader` on one batch of the preset's cli
 embedded default is made with (SPADES' 1280 x 720 camera, 8-frame sequences), with the training augmentation
 (what the stream hands the loop), and without it. One thread (OpenCV; numpy's work here is single-threaded), so
 the figure is per core.
-Train: `talon.train.loop.optimizer_step` on a random batch of the same shapes, at `train.torch_threads`.
+Train: `talon.train.loop.optimizer_step` on a random batch of the same shapes, on one thread (a Train worker's
+default, `TrainJob.torch_threads`).
 The two run in turns (`_timing.medians_in_turns`), so the machine's drift falls on both alike; each figure is
 the median over `--repeats`, and the ratio is what the issue's target (at least 4) is about. Each is given in
 wall-clock time and in this process's CPU time (what a core delivers when other jobs share the machine).
@@ -40,6 +41,7 @@ from talon.data.synthetic import SynthConfig, generate
 from talon.model.losses import token_weight
 from talon.model.talon import build_model
 from talon.precision import describe, resolve_precision
+from talon.train.driver import TrainJob
 from talon.train.loop import optimizer_step
 from talon.train.optim import build_optimizer
 
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     cv2.setNumThreads(1)
     cfg = load_config(args.config)
     d, t = cfg.data, cfg.train
-    torch.set_num_threads(t.torch_threads)
+    torch.set_num_threads(TrainJob.torch_threads)
     frames_per_batch = t.batch_size * d.clip_len
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -122,7 +124,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"render (1 thread, augmentation included): {seconds['render'] * 1e3 / frames_per_batch:.1f} ms/frame, "
           f"{rendered:.1f} frames/s per core (without the augmentation: "
           f"{frames_per_batch / seconds['render only']:.1f} frames/s)")
-    print(f"train step ({t.torch_threads} thread(s)): {seconds['train'] * 1e3:.1f} ms/step, {consumed:.1f} frames/s")
+    print(f"train step ({TrainJob.torch_threads} thread(s)): {seconds['train'] * 1e3:.1f} ms/step, {consumed:.1f} frames/s")
     print(f"render / train: {rendered / consumed:.2f}x (target: at least 4x)")
     # CPU seconds are what a core gives: on a machine shared with other jobs the wall clock also counts the waits.
     cpu_rendered, cpu_consumed = frames_per_batch / cpu_s["render"], frames_per_batch / cpu_s["train"]

@@ -105,11 +105,16 @@ def test_the_onnx_backend_answers_with_the_torch_poses(onnx_url, clip, local_fp3
     # One epoch's keypoints fit no pose (residuals of tens of pixels), and there PnP turns onnxruntime's 1e-5 px
     # differences from torch into percents of the pose. So the keypoints must be torch's within 1e-3 px, and the
     # poses those that PnP gives from the served keypoints themselves.
+    # A confidence is the mass within a disc about the keypoint (`talon.model.dsnt.mass_near`): a heatmap pixel
+    # whose centre lies within float error of the disc's edge may fall on either side, so the two may differ by one
+    # pixel's probability, about 1 / (Hw Ww) on a one-epoch model's near-flat maps.
     frames = r.json()["frames"]
     torch_poses = _in_process(local_fp32, clip, slice(0, T + 3), boxes=False)
+    heatmap_side = local_fp32.cfg.data.image_size // local_fp32.cfg.model.backbone.patch_size * 8  # 3 2x ups
     for got, want in zip(frames, torch_poses, strict=True):
         np.testing.assert_allclose(np.array(got["keypoints"])[:, :2], want.keypoints_px, atol=1e-3)
-        np.testing.assert_allclose(np.array(got["keypoints"])[:, 2], want.confidence, atol=1e-4)
+        np.testing.assert_allclose(np.array(got["keypoints"])[:, 2], want.confidence,
+                                   atol=1e-4 + 1.5 / heatmap_side**2)
         assert got["pnp_ok"] == want.ok
     _assert_same_poses(frames, recover_poses_px(frames, clip.camera, local_fp32.keypoints.points))
 
