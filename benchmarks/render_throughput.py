@@ -124,7 +124,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"render (1 thread, augmentation included): {seconds['render'] * 1e3 / frames_per_batch:.1f} ms/frame, "
           f"{rendered:.1f} frames/s per core (without the augmentation: "
           f"{frames_per_batch / seconds['render only']:.1f} frames/s)")
-    print(f"train step ({TrainJob.torch_threads} thread(s)): {seconds['train'] * 1e3:.1f} ms/step, {consumed:.1f} frames/s")
+    print(f"train step ({TrainJob.torch_threads} thread(s)): {seconds['train'] * 1e3:.1f} ms/step, "
+          f"{consumed:.1f} frames/s")
     print(f"render / train: {rendered / consumed:.2f}x (target: at least 4x)")
     # CPU seconds are what a core gives: on a machine shared with other jobs the wall clock also counts the waits.
     cpu_rendered, cpu_consumed = frames_per_batch / cpu_s["render"], frames_per_batch / cpu_s["train"]
