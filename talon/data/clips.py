@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -224,10 +225,12 @@ def clips_per_block(folder: Path | str, clip_len: int) -> int:
 
 
 def clip_dataset(folder: Path | str, clips: list[dict], augment: Augment | None = None, seed: int = 0,
-                 concurrency: int = 1, clips_per_task: int | None = None):
+                 concurrency: int = 1, clips_per_task: int | None = None, loader: type[ClipLoader] = ClipLoader,
+                 loader_kwargs: dict[str, Any] | None = None):
     """A Ray Data stream of loaded clips, in order (so a rank's batches are reproducible). `clips` may span
     several epochs (`epochs_of`): one stream for a whole run saves the pipeline start-up at every epoch.
-    `clips_per_task` defaults to `clips_per_block`."""
+    `clips_per_task` defaults to `clips_per_block`. `loader` (a `ClipLoader`, built with `loader_kwargs` besides
+    the folder, augmentation and seed) turns each batch of clip references into clips."""
     import ray.data
 
     if clips_per_task is None:
@@ -239,6 +242,7 @@ def clip_dataset(folder: Path | str, clips: list[dict], augment: Augment | None 
     items = [{"clip_id": c["clip_id"], "file": c["file"], "frames": c["frames"], "counted": c["counted"],
               "epoch": c.get("epoch", 0)} for c in clips]
     return ray.data.from_items(items, override_num_blocks=max(1, len(items) // clips_per_task)).map_batches(
-        ClipLoader, fn_constructor_kwargs={"folder": str(folder), "augment": augment, "seed": seed},
+        loader, fn_constructor_kwargs={"folder": str(folder), "augment": augment, "seed": seed,
+                                       **(loader_kwargs or {})},
         batch_size=clips_per_task, batch_format="numpy", compute=ray.data.ActorPoolStrategy(size=concurrency),
         num_cpus=0.5)

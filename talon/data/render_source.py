@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from talon.data.clips import Augment, ClipLoader, clips_per_block
+from talon.data.clips import Augment, ClipLoader, clip_dataset
 from talon.data.formats.base import CARD, read_json
 from talon.data.shards import ShardError, keypoint_model, read_manifest, schema
 from talon.data.synthetic.config import SynthConfig
@@ -119,17 +119,8 @@ def render_dataset(folder: Path | str, clips: list[dict], synth: SynthConfig, au
     """A Ray Data stream of rendered clips in order, for the clip references `clips` (`talon.data.clips`:
     `clip_id`, `frames`, `counted`, `epoch`) of the training shards at `folder`: `clip_dataset`'s stream with
     every clip a new sequence (`render_index`) of `synth` (`render_config`)."""
-    import ray.data
-
     if not clips:
         raise ShardError(f"{folder}: no training clips to render")
-    per_task = clips_per_block(folder, len(clips[0]["frames"]))
-    ctx = ray.data.DataContext.get_current()
-    ctx.execution_options.preserve_order = True
-    ctx.enable_progress_bars = False  # one line per epoch from the loop is the progress report
-    items = [{"clip_id": c["clip_id"], "file": render_sequence_id(render_index(c.get("epoch", 0), c["clip_id"])),
-              "frames": c["frames"], "counted": c["counted"], "epoch": c.get("epoch", 0)} for c in clips]
-    return ray.data.from_items(items, override_num_blocks=max(1, len(items) // per_task)).map_batches(
-        RenderLoader, fn_constructor_kwargs={"folder": str(folder), "synth": synth, "augment": augment, "seed": seed},
-        batch_size=per_task, batch_format="numpy", compute=ray.data.ActorPoolStrategy(size=concurrency),
-        num_cpus=0.5)
+    rendered = [{**c, "file": render_sequence_id(render_index(c.get("epoch", 0), c["clip_id"]))} for c in clips]
+    return clip_dataset(folder, rendered, augment=augment, seed=seed, concurrency=concurrency, loader=RenderLoader,
+                        loader_kwargs={"synth": synth})
