@@ -1,8 +1,8 @@
 """Seconds per clip of the exported network against torch: torch eager bf16 and fp32, onnxruntime fp32 and INT8.
 
 Every cell runs the network object the service itself uses (`talon.inference.TorchNetwork`,
-`talon.export.runtime.OnnxNetwork`) on one float32 clip `(B, T, 3, S, S)`. The backbones have RANDOM weights (the
-architecture sets the cost); the INT8 file is calibrated on random clips, which changes its activation ranges,
+`talon.inference.onnx_backend.OnnxNetwork`) on one float32 clip `(B, T, 3, S, S)`. The backbones have RANDOM weights
+(the architecture sets the cost); the INT8 file is calibrated on random clips, which changes its activation ranges,
 not its speed. The cells' repeats run in turns (one call of each backend per round), so that the machine's drift
 falls on all of them alike. The same run measures the CPU's GEMM peaks (fp32 2048^2, bf16 1024^2), and each cell
 is reported against the peak of the precision it computes in (INT8 against fp32's: no INT8 peak is measured).
@@ -37,8 +37,8 @@ from talon.config import TalonConfig, load_config
 from talon.data.formats.base import KeypointModel
 from talon.export.onnx import export_onnx
 from talon.export.quantize import add_int8
-from talon.export.runtime import OnnxNetwork, load_export
 from talon.inference import Network, TorchNetwork
+from talon.inference.onnx_backend import OnnxNetwork, load_export
 from talon.model.talon import build_model
 from talon.model_source import ModelSource, random_init_checkpoint
 from talon.precision import describe

@@ -22,7 +22,6 @@ applications:
       max_frames: 64
       max_payload_mb: 50
       max_batch_clips: 16        # model windows of T frames per forward pass, across concurrent requests
-      batch_wait_s: 0.01
       max_ongoing_requests: 16   # at least max_batch_clips
       replicas: 1
       cpus_per_replica: 1

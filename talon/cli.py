@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from talon.arguments import OneLineParser, parse_command_line
@@ -26,6 +28,14 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _inspect_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset root folder")
+    p.add_argument("--format", required=True, choices=FORMATS)
+    p.add_argument("--split", default="train")
+    p.add_argument("--preview", help="write a PNG contact sheet of labelled frames here")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
 def _params(args: argparse.Namespace) -> int:
     from talon.config import load_config
     from talon.model.summary import format_table, parameter_table
@@ -36,11 +46,11 @@ def _params(args: argparse.Namespace) -> int:
     return 0
 
 
-def _synth(args: argparse.Namespace) -> int:
-    from talon.data.synthetic import run_from_args
-
-    run_from_args(args)
-    return 0
+def _params_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="vitb16_paper", help="preset name or YAML path")
+    p.add_argument("--keypoints", type=int, default=11, help="number of keypoints K (decoder output)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. model.adapter.depth=4")
 
 
 def _shard(args: argparse.Namespace) -> int:
@@ -54,67 +64,7 @@ def _shard(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo(args: argparse.Namespace) -> int:
-    from talon.demo import run_demo
-
-    return run_demo(Path(args.workdir), smoke_test=args.smoke_test)
-
-
-def _train(args: argparse.Namespace) -> int:
-    from talon.train.entry import run
-
-    return run(args)
-
-
-def _pretrain(args: argparse.Namespace) -> int:
-    from talon.train.pretrain import run
-
-    return run(args)
-
-
-def _evaluate(args: argparse.Namespace) -> int:
-    from talon.evaluate.cli import run
-
-    return run(args)
-
-
-def _export(args: argparse.Namespace) -> int:
-    from talon.export.cli import run
-
-    return run(args)
-
-
-def _serve(args: argparse.Namespace) -> int:
-    from talon.serve.cli import run
-
-    return run(args)
-
-
-def _stream(args: argparse.Namespace) -> int:
-    from talon.client import run
-
-    return run(args)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from talon.data.synthetic import add_cli_arguments
-
-    parser = OneLineParser(prog="talon", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("synth", help="generate the synthetic spacecraft dataset in a published layout")
-    add_cli_arguments(p)
-    p.set_defaults(func=_synth)
-
-    p = sub.add_parser("inspect", help="read a dataset split and print its summary (and a labelled preview)")
-    p.add_argument("--data", required=True, help="dataset root folder")
-    p.add_argument("--format", required=True, choices=FORMATS)
-    p.add_argument("--split", default="train")
-    p.add_argument("--preview", help="write a PNG contact sheet of labelled frames here")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(func=_inspect)
-
-    p = sub.add_parser("shard", help="decode, crop and resize a split once into Parquet clip shards")
+def _shard_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset root folder")
     p.add_argument("--format", required=True, choices=FORMATS)
     p.add_argument("--split", default="train")
@@ -126,70 +76,94 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dense", action="store_true", help="also carry each frame's dense labels (<frame>.dense.png, "
                    "written by talon synth --dense), for model.dense_head")
     p.add_argument("--workers", type=int, default=2, help="processes (one sequence each at a time)")
-    p.set_defaults(func=_shard)
 
-    p = sub.add_parser("params", help="trainable / frozen / total parameters per part of a configuration")
-    p.add_argument("--config", default="vitb16_paper", help="preset name or YAML path")
-    p.add_argument("--keypoints", type=int, default=11, help="number of keypoints K (decoder output)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. model.adapter.depth=4")
-    p.set_defaults(func=_params)
 
-    from talon.train.entry import add_arguments as add_train_arguments
+def _synth(args: argparse.Namespace) -> int:
+    from talon.data.synthetic import run_from_args
 
-    p = sub.add_parser("train", help="train one run on Ray (local or the cluster of `ray job submit`)")
-    add_train_arguments(p)
-    p.set_defaults(func=_train)
+    run_from_args(args)
+    return 0
 
-    from talon.train.pretrain import add_arguments as add_pretrain_arguments
 
-    p = sub.add_parser("pretrain", help="pretrain the stand-in DINOv3-architecture backbone on random spacecraft")
-    add_pretrain_arguments(p)
-    p.set_defaults(func=_pretrain)
+def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    from talon.evaluate.cli import add_arguments
 
-    from talon.train.sweep_cli import add_report_arguments, add_sweep_arguments, run_report_command, run_sweep_command
+    add_arguments(p, actors=0)  # `talon evaluate` runs in this process unless told `--actors N`
 
-    p = sub.add_parser("sweep", help="sweep a search space on Ray Tune (ASHA), nested MLflow runs, ablation table")
-    add_sweep_arguments(p)
-    p.set_defaults(func=run_sweep_command)
 
-    p = sub.add_parser("report", help="the ablation table of a sweep from its MLflow runs (markdown, CSV, plot)")
-    add_report_arguments(p)
-    p.set_defaults(func=run_report_command)
+def _demo(args: argparse.Namespace) -> int:
+    from talon.demo import run_demo
 
-    from talon.evaluate.cli import add_arguments as add_evaluate_arguments
+    return run_demo(Path(args.workdir), smoke_test=args.smoke_test)
 
-    p = sub.add_parser("evaluate", help="a model on a dataset split: per-frame CSV, summary, plots, MLflow run")
-    add_evaluate_arguments(p, actors=0)
-    p.set_defaults(func=_evaluate)
 
-    from talon.export.cli import add_arguments as add_export_arguments
-
-    p = sub.add_parser("export", help="a trained model to ONNX (and INT8), with a parity report against torch")
-    add_export_arguments(p)
-    p.set_defaults(func=_export)
-
-    from talon.serve.cli import add_arguments as add_serve_arguments
-
-    p = sub.add_parser("serve", help="the pose HTTP service (Ray Serve, FastAPI) for a registered model or checkpoint")
-    add_serve_arguments(p)
-    p.set_defaults(func=_serve)
-
-    from talon.client import add_arguments as add_stream_arguments
-
-    p = sub.add_parser("stream", help="stream a folder of frames to the service's WS /v1/stream, print each pose")
-    add_stream_arguments(p)
-    p.set_defaults(func=_stream)
-
-    p = sub.add_parser("demo", help="the main job on the embedded default (synthetic data, local work folder)")
+def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workdir", default="work", help="folder for data, runs and MLflow store")
     p.add_argument("--smoke-test", action="store_true", help="a tiny dataset, for tests")
-    p.set_defaults(func=_demo)
+
+
+Handler = Callable[[argparse.Namespace], int]
+Arguments = Callable[[argparse.ArgumentParser], None]
+
+
+@dataclass(frozen=True)
+class Verb:
+    """One sub-command: `talon NAME` with `help` in `talon --help`. `arguments` and `handler` are functions, or
+    `"module:function"` names imported only when the verb is parsed or run (so that `talon --help` and
+    `build_parser` load neither Ray nor torch); `tracked` verbs talk to MLflow, and an unreachable tracking server
+    is refused before they start."""
+
+    name: str
+    help: str
+    arguments: Arguments | str
+    handler: Handler | str
+    tracked: bool = False
+
+    def resolve(self, ref: Arguments | Handler | str) -> Callable:
+        """`ref` itself, or the function its `"module:function"` name names (imported now)."""
+        if not isinstance(ref, str):
+            return ref
+        module, _, attr = ref.partition(":")
+        return getattr(importlib.import_module(module), attr)
+
+
+VERBS = (
+    Verb("synth", "generate the synthetic spacecraft dataset in a published layout",
+         "talon.data.synthetic:add_cli_arguments", _synth),
+    Verb("inspect", "read a dataset split and print its summary (and a labelled preview)", _inspect_arguments,
+         _inspect),
+    Verb("shard", "decode, crop and resize a split once into Parquet clip shards", _shard_arguments, _shard),
+    Verb("params", "trainable / frozen / total parameters per part of a configuration", _params_arguments, _params),
+    Verb("train", "train one run on Ray (local or the cluster of `ray job submit`)",
+         "talon.train.entry:add_arguments", "talon.train.entry:run", tracked=True),
+    Verb("pretrain", "pretrain the stand-in DINOv3-architecture backbone on random spacecraft",
+         "talon.train.pretrain:add_arguments", "talon.train.pretrain:run", tracked=True),
+    Verb("sweep", "sweep a search space on Ray Tune (ASHA), nested MLflow runs, ablation table",
+         "talon.train.sweep_cli:add_sweep_arguments", "talon.train.sweep_cli:run_sweep_command", tracked=True),
+    Verb("report", "the ablation table of a sweep from its MLflow runs (markdown, CSV, plot)",
+         "talon.train.sweep_cli:add_report_arguments", "talon.train.sweep_cli:run_report_command", tracked=True),
+    Verb("evaluate", "a model on a dataset split: per-frame CSV, summary, plots, MLflow run",
+         _evaluate_arguments, "talon.evaluate.cli:run", tracked=True),
+    Verb("export", "a trained model to ONNX (and INT8), with a parity report against torch",
+         "talon.export.cli:add_arguments", "talon.export.cli:run", tracked=True),
+    Verb("serve", "the pose HTTP service (Ray Serve, FastAPI) for a registered model or checkpoint",
+         "talon.serve.cli:add_arguments", "talon.serve.cli:run", tracked=True),
+    Verb("stream", "stream a folder of frames to the service's WS /v1/stream, print each pose",
+         "talon.client:add_arguments", "talon.client:run"),
+    Verb("demo", "the main job on the embedded default (synthetic data, local work folder)", _demo_arguments, _demo,
+         tracked=True),
+)
+"""Every verb of `talon`, in the order `talon --help` lists them."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="talon", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for verb in VERBS:
+        p = sub.add_parser(verb.name, help=verb.help)
+        verb.resolve(verb.arguments)(p)
+        p.set_defaults(verb=verb)
     return parser
-
-
-TRACKED = frozenset({"train", "pretrain", "sweep", "report", "evaluate", "export", "serve", "demo"})
-"""The verbs that talk to MLflow: an unreachable tracking server is refused before they start."""
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -197,11 +171,12 @@ def _run(args: argparse.Namespace) -> int:
     workdir = getattr(args, "workdir", None)
     if workdir is not None and Path(workdir).exists() and not Path(workdir).is_dir():
         raise InputError(f"--workdir {workdir}: exists and is not a folder")
-    if args.command in TRACKED:
+    verb: Verb = args.verb
+    if verb.tracked:
         from talon.tracking import check_tracking_uri
 
         check_tracking_uri()
-    return args.func(args)
+    return verb.resolve(verb.handler)(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

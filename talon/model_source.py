@@ -55,7 +55,7 @@ class ModelSource:
         """The training config and keypoint model, from the checkpoint or from the export's manifest."""
         if self.backend == "torch":
             return read_config(self.folder, overrides), read_keypoints(self.folder)
-        from talon.export.manifest import read_manifest
+        from talon.inference.manifest import read_manifest
 
         manifest = read_manifest(self.folder)
         return manifest.config(), manifest.keypoint_model()
@@ -134,7 +134,7 @@ def _has_export(run_id: str, tracking_uri: str | None) -> bool:
 
 
 def _export_run(folder: Path) -> str | None:
-    from talon.export.manifest import read_manifest
+    from talon.inference.manifest import read_manifest
 
     return read_manifest(folder).source.run_id
 

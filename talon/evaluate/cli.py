@@ -12,7 +12,7 @@ from talon.arguments import OneLineParser
 from talon.data.formats import FORMATS
 from talon.errors import InputError, reporting_input_errors
 from talon.evaluate import CROP_MODES, MODES
-from talon.export import BACKENDS
+from talon.inference import BACKENDS
 from talon.settings import parse_overrides
 
 if TYPE_CHECKING:

@@ -2,7 +2,6 @@
 
 The file is the whole network, backbone to DSNT: clip `(B, T, 3, S, S)` float32 RGB in [0, 1] -> normalised
 keypoints `(B, T, K, 2)` and confidences `(B, T, K)`. PnP stays outside, in OpenCV, as in `talon.inference`,
-which runs an export through `talon.export.runtime.OnnxNetwork` with the same crops, windows and PnP as torch.
+which runs an export through its ONNX backend (`talon.inference.onnx_backend`) with the same crops, windows and
+PnP as torch. The folder's format, `export.json`, is `talon.inference.manifest`: this package writes it.
 """
-
-BACKENDS = ("torch", "onnx", "onnx-int8")  # `--backend`: the checkpoint in torch, or its exported fp32 / INT8 file

@@ -49,11 +49,11 @@ def _write_report(folder: Path, name: str, report: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from talon.evaluate.job import check_keypoints
-    from talon.export.manifest import ARTIFACT_PATH
     from talon.export.onnx import export_onnx
     from talon.export.parity import parity_report, recorded_run
     from talon.export.quantize import add_int8
     from talon.inference import PoseEstimator
+    from talon.inference.manifest import ARTIFACT_PATH
     from talon.io import check_output, staged_output
     from talon.model_source import resolve_model
     from talon.tracking import Store, log_artifact

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from talon.config import dump_yaml
-from talon.export.manifest import FP32_FILE, Backbone, ExportManifest, FileEntry, Keypoints, Source, write_manifest
+from talon.inference.manifest import FP32_FILE, Backbone, ExportManifest, FileEntry, Keypoints, Source, write_manifest
 from talon.io import file_sha256
 from talon.model.talon import TalonModel
 from talon.model_source import ModelSource

@@ -71,7 +71,7 @@ def quantize_int8(fp32: Path, out: Path, clips: Sequence[np.ndarray], input_name
 def add_int8(folder: Path, clips: Sequence[np.ndarray], calibration: str) -> Path:
     """Quantize the fp32 file of export `folder` on `clips` and record the INT8 file in its manifest, with
     `calibration` saying where the clips came from; returns the INT8 file."""
-    from talon.export.manifest import FP32_FILE, INT8_FILE, FileEntry, read_manifest, write_manifest
+    from talon.inference.manifest import FP32_FILE, INT8_FILE, FileEntry, read_manifest, write_manifest
     from talon.io import file_sha256
 
     out = quantize_int8(Path(folder) / FP32_FILE, Path(folder) / INT8_FILE, clips)

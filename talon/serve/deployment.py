@@ -2,12 +2,13 @@
 and its application builders (`build_app` is the Serve config's `import_path: talon.serve:build_app`).
 
 Each request is read and checked (`talon.serve.requests`), cropped and cut into windows of `T` frames by the
-shared `PoseEstimator`; its model calls go through one `@serve.batch` queue, so windows of concurrent requests
-share a forward pass (up to `max_batch_clips` windows; `max_ongoing_requests` must be at least that, or the
-replica could never fill a batch). `WS /v1/stream` holds streaming sessions (`talon.serve.stream`) and `/ui` is
-a live viewer of them. Auth: with `TALON_API_TOKEN` set in the replica's environment, `/v1/*` needs
-`Authorization: Bearer <token>` (a stream may carry it in its opening message); `/healthz`, `/ui`, `/docs` and
-`/openapi.json` stay open (they reveal no model data).
+shared `PoseEstimator`; its model calls go to the replica's one batcher, the model thread of `SharedNetwork`,
+so the windows of concurrent requests and streams share a forward pass (up to `max_batch_clips` windows).
+Serve's `@serve.batch` in front of it measured no better under `benchmarks/serve_load.py` and is not used.
+`WS /v1/stream` holds streaming sessions (`talon.serve.stream`) and `/ui` is a live viewer of them. Auth: with
+`TALON_API_TOKEN` set in the replica's environment, `/v1/*` needs `Authorization: Bearer <token>` (a stream may
+carry it in its opening message); `/healthz`, `/ui`, `/docs` and `/openapi.json` stay open (they reveal no model
+data).
 """
 
 import asyncio
@@ -15,6 +16,7 @@ import hmac
 import logging
 import math
 import os
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -22,7 +24,7 @@ import numpy as np
 import torch
 from fastapi import Depends, Request, WebSocket
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi_offline import FastAPIOffline
 from ray import serve
@@ -38,7 +40,7 @@ from talon.serve.shared_network import SharedNetwork
 from talon.serve.stream import StreamHub, StreamLimits
 
 logger = logging.getLogger("ray.serve")
-UI = Path(__file__).parent / "ui"  # the live viewer: static HTML and JS, no build step
+UI = resources.files("talon.serve") / "ui"  # the live viewer (package data): static HTML and JS, no build step
 TOKEN_ENV = "TALON_API_TOKEN"
 # The scheme OpenAPI documents; without a token (or with another scheme) the route sees None and answers 401.
 Bearer = Annotated[HTTPAuthorizationCredentials | None,
@@ -65,8 +67,12 @@ async def _request_error(_: Request, err: RequestError) -> JSONResponse:
                         headers=headers)
 
 
+# `POST /v1/pose` reads its body by hand: one operation that takes JSON or multipart/form-data is outside what
+# FastAPI's declared parameters express (a body is JSON or form, fastapi/fastapi#990), and the 413 for a body
+# over the limit comes before it is buffered (FastAPI reads the whole body before validating). The route declares
+# both encodings in `openapi_extra`; this adds the JSON encoding's model, which no declared parameter names.
 def _openapi() -> dict:
-    """FastAPI's schema plus the request body (read by hand to accept both JSON and multipart)."""
+    """FastAPI's schema plus the request body's model (`PoseRequest` and the models it holds)."""
     if app.openapi_schema is None:
         schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
         request = PoseRequest.model_json_schema(ref_template="#/components/schemas/{model}")
@@ -78,10 +84,6 @@ def _openapi() -> dict:
 
 
 app.openapi = _openapi
-
-
-def _clip_count(items: list[np.ndarray]) -> int:
-    return sum(len(clips) for clips in items)
 
 
 def response_body(estimate: PoseEstimate, model: dict, decode_s: float) -> dict:
@@ -113,7 +115,8 @@ def replica_network(options: ServeOptions, folder: Path) -> SharedNetwork:
     torch operation of the replica (`talon.serve.shared_network`)."""
     overrides = {"model.backbone.weights": options.backbone_weights} if options.backbone_weights else {}
     device = replica_device(options)
-    return SharedNetwork(lambda: PoseEstimator.load(folder, options.backend, overrides, options.threads, device))
+    return SharedNetwork(lambda: PoseEstimator.load(folder, options.backend, overrides, options.threads, device),
+                         max_rows=options.max_batch_clips)
 
 
 @serve.deployment
@@ -132,8 +135,6 @@ class PoseService:
         if windows > self.options.max_batch_clips:
             raise InputError(f"max_batch_clips: {self.options.max_batch_clips} is below the {windows} windows of "
                              f"T={self.estimator.clip_len} that max_frames={self.options.max_frames} needs")
-        self._predict_batch.set_max_batch_size(self.options.max_batch_clips)
-        self._predict_batch.set_batch_wait_timeout_s(self.options.batch_wait_s)
         self.limits = Limits(self.options.max_frames, int(self.options.max_payload_mb * 1e6), self.options.threads)
         self.token = os.environ.get(TOKEN_ENV) or None
         self.model_ref = {"name": self.source.name, "version": self.source.version, "uri": self.source.uri}
@@ -158,14 +159,10 @@ class PoseService:
         if not hmac.compare_digest(given.encode(), self.token.encode()):
             raise RequestError.one(401, "authorization", "missing or wrong bearer token")
 
-    @serve.batch(max_batch_size=16, batch_wait_timeout_s=0.01, batch_size_fn=_clip_count)
-    async def _predict_batch(self, batch: list[np.ndarray]) -> list[ModelOutput]:
-        """Windows `(W_i, T, S, S, 3)` of several requests -> one forward pass (in a thread, so the event loop
-        keeps reading requests) -> each request's outputs."""
-        out = await asyncio.to_thread(self.estimator.predict, np.concatenate(batch))
-        ends = np.cumsum([len(clips) for clips in batch])
-        return [ModelOutput(coords=out.coords[e - len(c):e], confidence=out.confidence[e - len(c):e])
-                for c, e in zip(batch, ends, strict=True)]
+    async def _predict(self, clips: np.ndarray) -> ModelOutput:
+        """A request's windows `(W, T, S, S, 3)` -> the model's outputs, batched on the model thread with the
+        calls of concurrent requests and streams; awaited from a thread so the event loop reads on."""
+        return await asyncio.to_thread(self.estimator.predict, clips)
 
     @app.post("/v1/pose", response_model=PoseResponse, responses=ERRORS, openapi_extra={"requestBody": {
         "required": True, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/PoseRequest"}},
@@ -174,7 +171,7 @@ class PoseService:
         """Poses of posted frames: JSON (`PoseRequest`) or multipart/form-data (`frames` files, `camera` JSON)."""
         self._authorize(credentials)
         data = await parse_pose_request(request, self.limits)
-        estimate = await self.estimator.estimate(data.images, data.camera, data.boxes, predict=self._predict_batch)
+        estimate = await self.estimator.estimate(data.images, data.camera, data.boxes, predict=self._predict)
         return JSONResponse(response_body(estimate, self.model_ref, data.decode_s))
 
     @app.get("/v1/model", response_model=ModelInfo, responses=ERRORS)
@@ -199,13 +196,13 @@ class PoseService:
         await self.streams.serve(websocket)
 
     @app.get("/ui", include_in_schema=False)
-    async def viewer(self) -> FileResponse:
+    async def viewer(self) -> Response:
         """The live viewer page (open: static files; the API calls it makes carry the user's token)."""
-        return FileResponse(UI / "index.html", media_type="text/html")
+        return Response((UI / "index.html").read_bytes(), media_type="text/html")
 
     @app.get("/ui/viewer.js", include_in_schema=False)
-    async def viewer_script(self) -> FileResponse:
-        return FileResponse(UI / "viewer.js", media_type="text/javascript")
+    async def viewer_script(self) -> Response:
+        return Response((UI / "viewer.js").read_bytes(), media_type="text/javascript")
 
     @app.get("/healthz")
     async def healthz(self) -> dict:

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from talon.export import BACKENDS
+from talon.inference import BACKENDS
 
 
 class ServeOptions(BaseModel):
@@ -25,8 +25,8 @@ class ServeOptions(BaseModel):
     cache_dir: str | None = Field(default=None, description="download cache (default ~/.cache/talon/models)")
     max_frames: int = Field(default=64, ge=1, description="frames per request")
     max_payload_mb: float = Field(default=50.0, gt=0, description="request body limit in MB (10^6 bytes)")
-    max_batch_clips: int = Field(default=16, ge=1, description="model windows of T frames per forward pass")
-    batch_wait_s: float = Field(default=0.01, ge=0, description="how long a batch waits for more windows")
+    max_batch_clips: int = Field(default=16, ge=1, description="model windows of T frames per forward pass, "
+                                 "across concurrent requests and streams")
     max_ongoing_requests: int = Field(default=16, ge=1, description="concurrent requests per replica")
     replicas: int = Field(default=1, ge=1)
     cpus_per_replica: float = Field(default=1.0, gt=0)

@@ -1,7 +1,7 @@
 """One network shared by a replica's requests and streams: calls from their threads run one at a time, in batches.
 
-Each `WS /v1/stream` session pushes its frames from a worker thread of its own (and `/v1/pose` runs its batches
-in another). Left alone, N sessions run N
+Each `WS /v1/stream` session pushes its frames from a worker thread of its own, and each `/v1/pose` request its
+windows from another: this is the replica's one batcher. Left alone, N sessions run N
 model calls at once, each on torch's whole thread pool, and oversubscribe the replica's cores (four 10 fps
 streams on 2 cores took 9.4x the in-process time per frame). `SharedNetwork` puts every call on one queue that
 one model thread drains: the calls waiting when it looks are grouped by kind (`prefix`, `suffix`, the whole
@@ -30,7 +30,7 @@ import statistics
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
@@ -40,7 +40,7 @@ import torch
 
 from talon.inference import ModelOutput, Network, PoseEstimator, Tokens, join_tokens
 
-MAX_BATCH = 16  # calls of one kind and shape run together at most (bounds one call's memory and latency)
+MAX_ROWS = 16  # rows (windows) of one kind and shape run together at most (bounds a pass's memory and latency)
 PASS_HISTORY = 1000  # recent passes of each kind whose seconds `pass_ms` summarises
 
 
@@ -55,6 +55,20 @@ def _concat(parts: list[Any]) -> Any:
     return torch.cat(parts) if isinstance(parts[0], torch.Tensor) else np.concatenate(parts)
 
 
+def _chunks(calls: list[tuple[_Call, Any]], max_rows: int) -> Iterator[list[tuple[_Call, Any]]]:
+    """`calls` in order, in runs of at most `max_rows` input rows; a call with more rows runs alone."""
+    chunk: list[tuple[_Call, Any]] = []
+    rows = 0
+    for call, x in calls:
+        if chunk and rows + len(x) > max_rows:
+            yield chunk
+            chunk, rows = [], 0
+        chunk.append((call, x))
+        rows += len(x)
+    if chunk:
+        yield chunk
+
+
 def _split(out: torch.Tensor | ModelOutput, sizes: list[int]) -> list[Any]:
     """One batched result back into per-call results of `sizes` rows."""
     bounds = np.cumsum([0, *sizes])
@@ -66,12 +80,13 @@ def _split(out: torch.Tensor | ModelOutput, sizes: list[int]) -> list[Any]:
 
 class SharedNetwork:
     """A `talon.inference.SplitNetwork` (or a plain `Network`: `splits` says which) whose calls, from any thread,
-    run on one model thread, batched with the calls of the same kind and shape that are waiting. `load()` runs
+    run on one model thread, batched with the calls of the same kind and shape that are waiting, up to `max_rows`
+    rows (a `/v1/pose` request's windows, a stream's one window) per pass. `load()` runs
     first, on the model thread; what it raises, the constructor raises. `estimator` is the loaded estimator with
     its calls on the model thread."""
 
-    def __init__(self, load: Callable[[], PoseEstimator], max_batch: int = MAX_BATCH) -> None:
-        self.max_batch = max_batch
+    def __init__(self, load: Callable[[], PoseEstimator], max_rows: int = MAX_ROWS) -> None:
+        self.max_rows = max_rows
         self.calls: queue.Queue[_Call] = queue.Queue()
         self.batches = 0  # model calls run, and the caller calls they served (the batching ratio)
         self.served = 0
@@ -129,8 +144,8 @@ class SharedNetwork:
                     continue
                 groups.setdefault(key, []).append((call, x))
             for (kind, _), calls in groups.items():
-                for start in range(0, len(calls), self.max_batch):
-                    self._run(kind, calls[start:start + self.max_batch])
+                for chunk in _chunks(calls, self.max_rows):
+                    self._run(kind, chunk)
 
     def _run(self, kind: str, calls: list[tuple[_Call, Any]]) -> None:
         """One batched pass over `(call, its input)` pairs; whatever it raises goes to its callers, and the model

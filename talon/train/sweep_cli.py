@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from importlib import resources
 from pathlib import Path
 
 from talon.arguments import OneLineParser, parse_command_line
@@ -11,7 +12,7 @@ from talon.errors import InputError, reporting_input_errors
 from talon.settings import parse_overrides
 from talon.train.space import load_space
 
-SMOKE_SPACE = Path(__file__).resolve().parents[2] / "search_spaces" / "smoke.yaml"
+SMOKE_SPACE = resources.files("talon.train") / "spaces" / "smoke.yaml"  # package data: the demo's sweep
 SMOKE_EPOCHS = 3  # `--smoke-test` trains every trial this long, whatever its space says
 
 
@@ -24,7 +25,7 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alias", default="champion", help="alias given to the best trial's registered model")
     p.add_argument("--resume", action="store_true", help="finish an interrupted sweep; finished trials are kept")
     p.add_argument("--smoke-test", action="store_true",
-                   help="the smallest synthetic data and 3 epochs; search_spaces/smoke.yaml unless --space is given")
+                   help="the smallest synthetic data and 3 epochs; the packaged smoke space unless --space is given")
     p.add_argument("overrides", nargs="*", help="dotted config overrides applied to every trial")
 
 
@@ -34,10 +35,10 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from talon.train.session import connect  # Ray loads here, not for `--help`
     from talon.train.tune import Sweep, run_sweep
 
-    path = args.space or (SMOKE_SPACE if args.smoke_test else None)
-    if path is None:
+    if args.space is None and not args.smoke_test:
         raise InputError("--space: a search space file is required (or --smoke-test)")
-    space = load_space(path)
+    with resources.as_file(SMOKE_SPACE) as smoke_path:
+        space = load_space(args.space or smoke_path)
     overrides = parse_overrides(args.overrides)
     if args.smoke_test:  # the smallest embedded data and SMOKE_EPOCHS, whatever the space says
         smoke = space.dataset.model_copy(update={"root": None, "synthetic": "smoke"})

@@ -15,8 +15,8 @@ import torch
 
 from talon.cli import main as talon_main
 from talon.data.formats.base import KeypointModel
-from talon.export.manifest import ExportError, ExportManifest, read_manifest, write_manifest
-from talon.export.runtime import load_export
+from talon.inference.manifest import ExportError, ExportManifest, read_manifest, write_manifest
+from talon.inference.onnx_backend import load_export
 from talon.train.checkpoint import load_model
 
 pytestmark = pytest.mark.slow

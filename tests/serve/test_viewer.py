@@ -1,13 +1,16 @@
-"""The `/ui` viewer in headless Chromium: it streams a picked folder of frames through `WS /v1/stream` and draws
-what the server answered (keypoints, the projected 3D box, translation and rotation plots)."""
+"""The `/ui` viewer in headless Chromium (the system's, driven by Playwright): it streams a picked folder of
+frames through `WS /v1/stream` and draws what the server answered (keypoints, the projected 3D box, translation
+and rotation plots)."""
 
 from __future__ import annotations
 
 import json
+import shutil
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from cdp import Browser
+from playwright.sync_api import Page, sync_playwright
 
 from talon.client import StreamClient
 from talon.geometry.box import box_corners
@@ -21,15 +24,20 @@ KEYPOINT_RGB = [0, 255, 102]  # the viewer's keypoint colour, #00ff66
 
 
 @pytest.fixture
-def browser():
-    b = Browser()
-    try:
-        yield b
-    finally:
-        b.close()
+def page() -> Iterator[Page]:
+    """A page of the system's headless Chromium (Playwright's own browser download is not used)."""
+    exe = shutil.which("chromium")
+    if exe is None:
+        raise RuntimeError("the browser tests need headless Chromium: apt-get install chromium")
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=exe, args=["--no-sandbox", "--disable-gpu"])
+        try:
+            yield browser.new_page()
+        finally:
+            browser.close()
 
 
-def test_the_viewer_streams_a_folder_and_draws_the_servers_poses(service, clip, local, browser, tmp_path):
+def test_the_viewer_streams_a_folder_and_draws_the_servers_poses(service, clip, local, page, tmp_path):
     frames = tmp_path / "frames"
     frames.mkdir()
     for i, data in enumerate(clip.frames[: T + 4]):
@@ -39,13 +47,12 @@ def test_the_viewer_streams_a_folder_and_draws_the_servers_poses(service, clip, 
     with StreamClient(service.url, clip.camera_json()) as stream:  # what the server answers these frames
         expected = [stream.send(p.read_bytes()) for p in sorted(frames.iterdir())]
 
-    browser.open(f"{service.url}/ui")
-    browser.set_files("#files", sorted(frames.iterdir()))
-    browser.set_files("#camera", [camera])
-    browser.evaluate("document.getElementById('start').click()")
-    browser.wait_for("window.talonViewer.done", timeout=180)
-    state = browser.evaluate("JSON.stringify(window.talonViewer)")
-    state = json.loads(state)
+    page.goto(f"{service.url}/ui")
+    page.set_input_files("#files", sorted(frames.iterdir()))
+    page.set_input_files("#camera", camera)
+    page.click("#start")
+    page.wait_for_function("window.talonViewer.done", timeout=180_000)
+    state = page.evaluate("window.talonViewer")
     assert state["error"] is None, state["error"]
     assert [p["index"] for p in state["poses"]] == list(range(len(expected)))
 
@@ -64,8 +71,9 @@ def test_the_viewer_streams_a_folder_and_draws_the_servers_poses(service, clip, 
     inside = [(u, v) for u, v, _ in state["poses"][-1]["keypoints"]
               if 4 <= u < clip.camera.width - 4 and 4 <= v < clip.camera.height - 4]
     assert inside
-    colours = browser.evaluate(
-        "JSON.stringify(" + json.dumps([[round(u), round(v)] for u, v in inside]) + ".map(([u, v]) => Array.from("
-        "document.getElementById('frame').getContext('2d').getImageData(u, v, 1, 1).data.slice(0, 3))))")
-    hits = [c == KEYPOINT_RGB for c in json.loads(colours)]
-    assert sum(hits) >= 0.8 * len(hits), json.loads(colours)
+    colours = page.evaluate(
+        "points => points.map(([u, v]) => Array.from("
+        "document.getElementById('frame').getContext('2d').getImageData(u, v, 1, 1).data.slice(0, 3)))",
+        [[round(u), round(v)] for u, v in inside])
+    hits = [c == KEYPOINT_RGB for c in colours]
+    assert sum(hits) >= 0.8 * len(hits), colours

@@ -25,7 +25,6 @@ spec:
           max_frames: 64
           max_payload_mb: 50
           max_batch_clips: 16
-          batch_wait_s: 0.01
           max_ongoing_requests: 16
           replicas: 1
           cpus_per_replica: 4

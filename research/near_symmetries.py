@@ -12,8 +12,8 @@ nearest to `R_gt R_g`, then the rotation error against the label and up to those
 `R_gt R_g`, as `talon.geometry.metrics` measures a symmetric model). Failed frames count as 180 deg in both.
 A last row gives the same figures for uniformly random predictions, the chance level of each.
 
-    python benchmarks/near_symmetries.py work/evaluations/champion-test [--tolerance 0.3]
-    python benchmarks/near_symmetries.py --smoke-test   # closed-form poses: half of them turned about z
+    python research/near_symmetries.py work/evaluations/champion-test [--tolerance 0.3]
+    python research/near_symmetries.py --smoke-test   # closed-form poses: half of them turned about z
 """
 
 from __future__ import annotations

@@ -1,17 +1,15 @@
-"""`benchmarks/feature_probe.py`: the ridge fit on a closed-form case, and the probe's crop, fit and PnP path with
+"""`research/feature_probe.py`: the ridge fit on a closed-form case, and the probe's crop, fit and PnP path with
 oracle features (the true keypoints themselves, which a linear map reads exactly). Its `--smoke-test` run is in
-`test_benchmarks.py`."""
+`test_smoke.py`."""
 
+import feature_probe as fp
 import numpy as np
 import pytest
 import torch
-from bench import benchmark
 
 from talon.config import load_config
 from talon.data.formats import read_dataset
 from talon.model.losses import token_prior
-
-fp = benchmark("feature_probe")
 
 
 def test_ridge_recovers_an_affine_map_and_shrinks_towards_the_mean_as_the_penalty_grows():

@@ -13,8 +13,8 @@ with distances in units of the frame's box size (the larger side of its ground-t
 
 Occluded keypoints count like visible ones: PnP uses every keypoint.
 
-    python benchmarks/keypoint_names.py work/evaluations/champion-test
-    python benchmarks/keypoint_names.py --smoke-test   # a generated dataset, ground truth with two names swapped
+    python research/keypoint_names.py work/evaluations/champion-test
+    python research/keypoint_names.py --smoke-test   # a generated dataset, ground truth with two names swapped
 """
 
 from __future__ import annotations

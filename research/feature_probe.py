@@ -20,12 +20,12 @@ A third probe, `side`, asks for the cue that tells a target's look-alike poses a
 all tokens to the direction from the craft to the camera in the body frame, `v = -R^T t / |t|`, read as the
 share of test frames whose side of each body axis (the sign of `v_x`, `v_y`, `v_z`, frames with `|v_i|` above
 `SIDE_MARGIN`) it gets right; 0.5 is chance. The embedded target's half turn about z flips the signs of `v_x`
-and `v_y` (`benchmarks/near_symmetries.py`).
+and `v_y` (`research/near_symmetries.py`).
 
-    python benchmarks/feature_probe.py              # the embedded demo data (made under work/ if absent);
+    python research/feature_probe.py              # the embedded demo data (made under work/ if absent);
                                                     # random init, the shipped stand-in, the dense stand-in
-    python benchmarks/feature_probe.py --data DIR --format spades --weights random builtin:standin other.pth
-    python benchmarks/feature_probe.py --smoke-test # a small generated dataset
+    python research/feature_probe.py --data DIR --format spades --weights random builtin:standin other.pth
+    python research/feature_probe.py --smoke-test # a small generated dataset
 """
 
 from __future__ import annotations
@@ -54,8 +54,7 @@ from talon.model.losses import heatmap_loss
 from talon.model.pose import recover_poses
 from talon.model.weights import load_backbone_weights
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_WEIGHTS = ("random", "builtin:standin", str(REPO / "results" / "dense_standin" / "standin-dense.pth"))
+DEFAULT_WEIGHTS = ("random", "builtin:standin", "builtin:standin-body2")
 RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)  # times the mean of the kernel's diagonal
 HEATMAP_STEPS, HEATMAP_EVERY, HEATMAP_LR = 600, 25, 1e-2
 SPLITS = ("train", "val", "test")
@@ -204,7 +203,7 @@ def pose_figures(pred: np.ndarray, split: Split, points: np.ndarray) -> tuple[fl
 
 
 def probe_arguments(description: str, weights: tuple[str, ...]) -> argparse.ArgumentParser:
-    """The options every probe of `benchmarks/` takes: the data, the preset, the backbones (default `weights`)."""
+    """The options every probe of `research/` takes: the data, the preset, the backbones (default `weights`)."""
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, help="a labelled dataset (default: the embedded demo data)")
     parser.add_argument("--format", default="spades")

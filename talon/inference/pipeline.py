@@ -8,9 +8,9 @@ Clip length: `n` frames are cut into windows of the model's `T` that cover every
 windows, the last shifted back to end on the last frame. Each frame's pose comes from the window that owns it.
 A model trained on full frames (`data.crop: full`) gets the letterboxed full frames in one pass, boxes or not.
 
-The network is a backend behind one call, `Network(x)` on float32 clips `(N, T, 3, S, S)` in [0, 1]: `TorchNetwork`
-(the checkpoint's model in the config's `optim.precision` resolved for this host: `auto` is bf16 autocast only
-where bf16 is native) or `talon.export.runtime.OnnxNetwork` (an exported file in onnxruntime). Everything else
+The network is a backend behind one call (`talon.inference.network.Network`): `TorchNetwork` (the checkpoint's
+model in the config's `optim.precision` resolved for this host: `auto` is bf16 autocast only where bf16 is native)
+or `OnnxNetwork` (an exported file in onnxruntime). Everything else
 here (crops, windows, PnP in float64) is the same code for every backend. The model runs wherever the caller
 says: `estimate` awaits a `predict` coroutine for every model call (Serve passes its cross-request batcher), and
 `estimate_sync` calls `predict` directly.
@@ -23,7 +23,7 @@ import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, cast
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,21 +34,13 @@ from talon.data.formats.base import KeypointModel
 from talon.errors import InputError
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, crops_around, full_frame_crop
+from talon.inference.network import ModelOutput, Network
+from talon.inference.onnx_backend import load_export
+from talon.inference.torch_backend import TorchNetwork
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
-from talon.model.talon import TalonModel, TalonOutput
-from talon.precision import autocast, resolve_precision
 from talon.train.checkpoint import load_model
 
 CHECK_SIZE = 32  # side of the tiny input `self_check` runs in torch (2 x 2 patches); an export's side is fixed
-
-
-@dataclass(frozen=True)
-class ModelOutput:
-    """`coords (N, T, K, 2)` DSNT-normalised crop coordinates and `confidence (N, T, K)`, float32 (one position,
-    not `T`, from `SplitNetwork.suffix`)."""
-
-    coords: np.ndarray
-    confidence: np.ndarray
 
 
 @dataclass
@@ -61,75 +53,6 @@ class PoseEstimate:
 
 
 Predict = Callable[[np.ndarray], Awaitable[ModelOutput]]
-Tokens = torch.Tensor | Sequence[torch.Tensor]  # a window's tokens `(N, T, L, D)`, or its T frames' `(N, 1, L, D)`
-
-
-def join_tokens(tokens: Tokens) -> torch.Tensor:
-    """A window's tokens `(N, T, L, D)`: as given, or its frames' joined in order along T. A stream's session
-    hands over its cached frames unjoined, so that the network's own thread does the join
-    (`talon.serve.shared_network`: every torch operation of a replica on one thread)."""
-    return tokens if isinstance(tokens, torch.Tensor) else torch.cat(list(tokens), dim=1)
-
-
-class Network(Protocol):
-    """A backend: `backend` (one of `talon.export.BACKENDS`), the `precision` it computes in, whether it `splits`
-    (is a `SplitNetwork`), and the call itself."""
-
-    backend: str
-    precision: str
-    splits: bool
-
-    def __call__(self, x: np.ndarray) -> ModelOutput:
-        """`x (N, T, 3, S, S)` float32 RGB in [0, 1] -> normalised keypoints and confidences."""
-
-
-class SplitNetwork(Network, Protocol):
-    """A backend whose `splits` is true: it also runs the model in its two parts (`TalonModel.prefix` /
-    `suffix`, split at the first adapted block), so a stream computes each frame's prefix once and decodes only its
-    window's last position (`talon.online`)."""
-
-    def prefix(self, x: np.ndarray) -> torch.Tensor:
-        """`x (N, T, 3, S, S)` float32 in [0, 1] -> tokens `(N, T, L, D)` entering the first adapted block."""
-
-    def suffix(self, tokens: Tokens) -> ModelOutput:
-        """Tokens `(N, T, L, D)` (or their T frames, `join_tokens`) -> normalised keypoints `(N, 1, K, 2)` and
-        confidences `(N, 1, K)` of each window's last position, the only one decoded (`TalonModel.suffix(tail=1)`)."""
-
-
-class TorchNetwork:
-    """The trained `TalonModel` in eval mode on `device` (the CPU unless told otherwise), in `precision`
-    (`optim.precision` resolved for that device: `auto` is bf16 autocast on a GPU that has it). Inputs go to
-    the device and outputs come back to the host as float32."""
-
-    backend = "torch"
-
-    def __init__(self, model: torch.nn.Module, precision: str, device: torch.device | str = "cpu") -> None:
-        self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
-        self.precision = resolve_precision(precision, self.device)
-        self.splits = isinstance(model, TalonModel)  # tests stand other modules in for the network
-
-    @staticmethod
-    def _output(out: TalonOutput) -> ModelOutput:
-        return ModelOutput(coords=out.keypoints.float().cpu().numpy(), confidence=out.confidence.float().cpu().numpy())
-
-    def _input(self, x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(x).to(self.device, non_blocking=True)
-
-    @torch.no_grad()
-    def __call__(self, x: np.ndarray) -> ModelOutput:
-        with autocast(self.precision, self.device):
-            return self._output(self.model(self._input(x)))
-
-    @torch.no_grad()
-    def prefix(self, x: np.ndarray) -> torch.Tensor:
-        with autocast(self.precision, self.device):
-            return cast(TalonModel, self.model).prefix(self._input(x))
-
-    @torch.no_grad()
-    def suffix(self, tokens: Tokens) -> ModelOutput:
-        with autocast(self.precision, self.device):
-            return self._output(cast(TalonModel, self.model).suffix(join_tokens(tokens), tail=1))
 
 
 def add_time(timings: dict[str, float], key: str, since: float) -> float:
@@ -169,8 +92,6 @@ class PoseEstimator:
             return cls.from_checkpoint(folder, overrides, device)
         if overrides:
             raise InputError(f"{folder}: an export holds its whole network; {sorted(overrides)} cannot change it")
-        from talon.export.runtime import load_export
-
         network, cfg, keypoints = load_export(Path(folder), int8=backend == "onnx-int8", threads=threads)
         return cls(network, cfg, keypoints)
 

@@ -1,19 +1,18 @@
-"""`benchmarks/near_symmetries.py`: the legacy target's near-symmetry (the default target has none), rotation
+"""`research/near_symmetries.py`: the legacy target's near-symmetry (the default target has none), rotation
 errors folded by it on closed-form poses, and the reading of an evaluation folder. Its `--smoke-test` run is in
-`test_benchmarks.py`."""
+`test_smoke.py`."""
 
 import csv
 import json
 
+import near_symmetries as ns
 import numpy as np
 import pytest
-from bench import benchmark
 from scipy.spatial.transform import Rotation
 
 from talon.data.synthetic import SynthConfig, generate
 from talon.data.synthetic.spacecraft import build_spacecraft
 
-ns = benchmark("near_symmetries")
 HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0])
 
 

@@ -1,14 +1,12 @@
-"""`benchmarks/half_turn_probe.py`: the side of the half turn on closed-form poses, and its score. Its
-`--smoke-test` run is in `test_benchmarks.py`."""
+"""`research/half_turn_probe.py`: the side of the half turn on closed-form poses, and its score. Its
+`--smoke-test` run is in `test_smoke.py`."""
 
+import half_turn_probe as ht
 import numpy as np
 import torch
-from bench import benchmark
 from scipy.spatial.transform import Rotation
 
 from talon.geometry.rotations import matrix_to_quat
-
-ht = benchmark("half_turn_probe")
 
 
 def _split(rotations: list[np.ndarray], translations: list[list[float]]):

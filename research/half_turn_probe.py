@@ -12,9 +12,9 @@ epoch with the best val share, and reports test:
   is the cue in the frozen tokens, read with more capacity than `feature_probe`'s linear side probe?
 - `pixels`: a small CNN trained from scratch on the crops: is the cue learnable from this many frames at all?
 
-    python benchmarks/half_turn_probe.py              # the embedded demo data (made under work/ if absent)
-    python benchmarks/half_turn_probe.py --data DIR --weights random builtin:standin other.pth
-    python benchmarks/half_turn_probe.py --smoke-test # a small generated dataset, 2 epochs
+    python research/half_turn_probe.py              # the embedded demo data (made under work/ if absent)
+    python research/half_turn_probe.py --data DIR --weights random builtin:standin other.pth
+    python research/half_turn_probe.py --smoke-test # a small generated dataset, 2 epochs
 """
 
 from __future__ import annotations

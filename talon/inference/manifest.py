@@ -1,4 +1,5 @@
-"""`export.json`: what an export folder holds and what its network expects, written beside `model.onnx`.
+"""`export.json`: what an export folder holds and what its network expects, written beside `model.onnx` by
+`talon.export` and read by the ONNX backend.
 
 It carries everything the ONNX backend needs to run the file through `talon.inference` with no checkpoint: the
 clip length T and crop side S, the keypoint model, the input normalisation, the training config (crop mode and

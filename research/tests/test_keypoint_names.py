@@ -1,16 +1,14 @@
-"""`benchmarks/keypoint_names.py`: the per-keypoint shares on a closed-form case, and the reading of an evaluation
+"""`research/keypoint_names.py`: the per-keypoint shares on a closed-form case, and the reading of an evaluation
 folder's predictions against its dataset's labels, frame by frame. Its `--smoke-test` run is in
-`test_benchmarks.py`."""
+`test_smoke.py`."""
 
 import json
 
+import keypoint_names as kn
 import numpy as np
 import pytest
-from bench import benchmark
 
 from talon.data.formats import read_dataset
-
-kn = benchmark("keypoint_names")
 
 
 def test_two_swapped_names_are_found_but_not_named_and_an_offset_one_is_named_but_not_found():

@@ -1,4 +1,4 @@
-"""The ONNX backend of `talon.inference`: an export folder run in onnxruntime's CPU provider.
+"""The ONNX backend of the pose pipeline: an export folder run in onnxruntime's CPU provider.
 
 Loading checks the folder before anything runs: the manifest validates, the file's sha256 is the recorded one
 (a truncated or replaced file is refused), and the graph's input and outputs have the manifest's T, S and
@@ -14,8 +14,8 @@ import numpy as np
 
 from talon.config import TalonConfig
 from talon.data.formats.base import KeypointModel
-from talon.export.manifest import ExportError, ExportManifest, read_manifest
-from talon.inference import ModelOutput
+from talon.inference.manifest import ExportError, ExportManifest, read_manifest
+from talon.inference.network import ModelOutput
 from talon.io import file_sha256
 
 
