@@ -215,12 +215,6 @@ class TalonConfig(Settings):
                              "(model.backbone.patch_size)")
         return self
 
-    @model_validator(mode="after")
-    def _render_source(self) -> TalonConfig:
-        if self.data.source == "render" and self.model.dense_head:
-            raise ValueError("data.source: 'render' renders no dense labels; model.dense_head needs 'shards'")
-        return self
-
 
 def resolve_preset(name_or_path: str) -> Path:
     """A preset name (`tiny_cpu`) from `talon/presets/`, or a path to a YAML file."""

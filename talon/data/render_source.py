@@ -19,7 +19,9 @@ batches are reproducible), exactly as the shard stream does.
 
 `RenderLoader` is `ClipLoader` with its `_rows` rendered instead of read: the same label columns, with the
 shard schema's dtypes (`talon.data.shards.schema`), so augmentation, normalisation and batching are the
-shards' own code and a clip has exactly their keys, dtypes, shapes and conventions.
+shards' own code and a clip has exactly their keys, dtypes, shapes and conventions. Shards that carry dense
+labels (`talon shard` of a `--dense` dataset, for `model.dense_head`) get them rendered too
+(`CropRenderer.dense`).
 """
 
 from __future__ import annotations
@@ -103,6 +105,8 @@ class RenderLoader(ClipLoader):
         cols = {name: np.asarray(labels[name], dtype=_numpy_dtype(self.types.field(name).type))
                 for name in self.types.names if name not in PIXELS}
         cols["image"] = np.stack([cv2.cvtColor(rendered[i].image, cv2.COLOR_BGR2RGB) for i in frames])  # (T, S, S, 3)
+        if self.dense:
+            cols["dense"] = np.stack([renderer.dense(rendered[i]) for i in frames])  # (T, S, S, 4)
         cols["sequence"] = np.full(len(frames), file, dtype=self.id_dtype)
         cols["rotation"] = np.zeros(len(frames))  # radians, as `ClipLoader._rows`: the augmentation sets it
         return cols

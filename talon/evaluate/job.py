@@ -34,7 +34,16 @@ from talon.evaluate.predict import (
     predict_sequence,
     predict_sequence_online,
 )
-from talon.evaluate.results import HEADLINE, finite, frame_table, summary, write_csv, write_predictions, write_summary
+from talon.evaluate.results import (
+    HEADLINE,
+    NEAR_TURN_KEY,
+    finite,
+    frame_table,
+    summary,
+    write_csv,
+    write_predictions,
+    write_summary,
+)
 from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
 from talon.io import check_output, staged_output
@@ -64,6 +73,7 @@ class EvaluationError(InputError):
 METRICS = (*HEADLINE, *(f"{k}_median" for k in HEADLINE), "E_t", "ADD", "ADD_0.1d",
            *(f"ADD_0.1d_{b}" for b in DEPTH_BINS), "failures", "frames")
 ONLINE_KEY, DELTA_KEY = "online", "online_minus_offline"  # the summary's sections in mode `both`
+TURN_METRICS = ("nearer_turn", "E_R_deg_up_to_turn_median")  # of the near-symmetry read-out
 
 
 @dataclass(frozen=True)
@@ -173,7 +183,7 @@ def run_evaluation(job: EvalJob, predict: Predict) -> EvalResult:
     runs = {"offline": [False], "online": [True], "both": [False, True]}[job.mode]
     tables = {online: frame_table(dataset, {p.sequence: p for p in predict(source, dataset, online)})
               for online in runs}
-    results = {online: finite(summary(table, dataset.keypoints.diameter,
+    results = {online: finite(summary(table, dataset.keypoints,
                                       {**info, "mode": "online" if online else "offline"}))
                for online, table in tables.items()}
     result = results[runs[0]]
@@ -203,6 +213,8 @@ def eval_metrics(result: Mapping[str, Any], split: str) -> dict[str, float]:
     """The MLflow metrics of an evaluation: `<split>/<metric>` (means, medians, ADD-0.1d by range, failures),
     and for mode `both` also `<split>/online/<metric>` and `<split>/online_minus_offline/<metric>`."""
     metrics = {f"{split}/{k}": float(result[k]) for k in METRICS if result.get(k) is not None}
+    turn = result.get(NEAR_TURN_KEY) or {}
+    metrics.update({f"{split}/{k}": float(turn[k]) for k in TURN_METRICS if turn.get(k) is not None})
     if ONLINE_KEY in result:
         metrics.update(eval_metrics(result[ONLINE_KEY], f"{split}/online"))
         metrics.update({f"{split}/{DELTA_KEY}/{k}": v for k, v in result[DELTA_KEY].items()})

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from talon.data.formats.base import Dataset
+from talon.data.formats.base import Dataset, KeypointModel
 from talon.errors import InputError
+from talon.evaluate.near_turn import near_turn
 from talon.evaluate.predict import PER_FRAME, SequencePrediction
 from talon.geometry.metrics import DEPTH_BINS, depth_bins, frame_metrics, summarize
 from talon.io import atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -28,6 +29,7 @@ CSV_COLUMNS = ("sequence", "frame", "qx_gt", "qy_gt", "qz_gt", "qw_gt", "tx_gt",
                "qx", "qy", "qz", "qw", "tx", "ty", "tz", "E_t", "E_t_norm", "E_R_deg", "E_P", "ADD", "pnp_ok")
 EXTRA_COLUMNS = ("distance", "depth_bin", "reprojection_px", "image")
 HEADLINE = ("E_t_norm", "E_R_deg", "E_P", "E_P_speedplus")
+NEAR_TURN_KEY = "near_turn"  # the summary's near-symmetry read-out (`talon.evaluate.near_turn`)
 
 
 @dataclass
@@ -76,12 +78,14 @@ def frame_table(dataset: Dataset, predictions: Mapping[str, SequencePrediction])
                                             per_frame["ok"]))
 
 
-def summary(table: FrameTable, diameter: float, info: Mapping[str, object]) -> dict:
-    """`info` (model, data, split, crop, ...) and the metrics of `talon.geometry.metrics.summarize`."""
-    metrics = summarize(table.metrics, table.ok, diameter, table.t_gt[:, 2], table.sequence)
+def summary(table: FrameTable, keypoints: KeypointModel, info: Mapping[str, object]) -> dict:
+    """`info` (model, data, split, crop, ...), the metrics of `talon.geometry.metrics.summarize` and the
+    near-symmetry read-out of `keypoints` (`near_turn`, under `NEAR_TURN_KEY`)."""
+    metrics = summarize(table.metrics, table.ok, keypoints.diameter, table.t_gt[:, 2], table.sequence)
     unreadable = [str(image) for image, readable in zip(table.image, table.readable, strict=True) if not readable]
     return {**info, "sequences": len(metrics["per_sequence"]), **metrics, "unreadable": len(unreadable),
-            "unreadable_frames": unreadable}
+            "unreadable_frames": unreadable,
+            NEAR_TURN_KEY: near_turn(keypoints.points, keypoints.diameter, table.q_gt, table.q, table.ok)}
 
 
 def _cell(value: object) -> str:
@@ -140,6 +144,14 @@ def summary_markdown(s: Mapping) -> str:
     for seq, row in s["per_sequence"].items():
         lines.append(f"| {seq} | {row['frames']} | {row['failures']} | {_fmt(row['E_t_norm'])} | "
                      f"{_fmt(row['E_R_deg'], 2)} | {_fmt(row['E_P'])} | {_fmt(row['ADD_0.1d'])} |")
+    if NEAR_TURN_KEY in s:
+        t = s[NEAR_TURN_KEY]
+        axis = ", ".join(f"{v:+.2f}" for v in t["turn_axis"])
+        lines += ["", "## Near-symmetry read-out", "",
+                  f"The keypoints' best-matching turn: {t['turn_deg']:.1f} deg about ({axis}), keypoint margin "
+                  f"{100 * t['keypoint_margin']:.2f} % of the diameter. Frames nearer that turned pose than the true "
+                  f"one: {_fmt(t['nearer_turn'], 3)} of {t['frames']} (chance {t['chance']:.2f}); median E_R up to "
+                  f"the turn {_fmt(t['E_R_deg_up_to_turn_median'], 2)} deg."]
     if "online" in s:  # mode `both`: the stream's causal windows against the offline ones
         lines += ["", "## Online (causal windows, as the stream answers) against offline", "",
                   "| metric | offline | online | online - offline |", "|---|---|---|---|"]

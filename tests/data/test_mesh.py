@@ -12,16 +12,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 import trimesh
 from scipy.spatial.transform import Rotation
 
 from talon.cli import main as talon_main
+from talon.config import load_config
+from talon.data.clips import ClipLoader, train_clips
 from talon.data.dense import decode_dense, dense_path
 from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, keypoint_model, write_shards
 from talon.data.synthetic import SynthConfig
 from talon.data.synthetic.materials import MATERIALS
 from talon.data.synthetic.mesh import load_mesh_target
+from talon.model.talon import build_model
+from talon.train.checkpoint import TrainState, save_checkpoint
+from talon.train.loop import optimizer_step, rng_state
+from talon.train.optim import build_optimizer, build_scheduler
 
 # (centre, size, colour sRGB) in millimetres: a bus, an arm out along +x, a mast up from one corner, a fin at -y,
 # each appendage sunk 50 mm into the bus (no two faces share a plane).
@@ -283,3 +290,40 @@ def test_a_mesh_dataset_shards_with_its_own_keypoint_model(tmp_path):
     assert manifest["frames"] == train.num_frames and model.names == tuple(f"kp_{i:02d}" for i in range(11))
     written = json.loads((root / "keypoints.json").read_text())["keypoints_3d"]
     np.testing.assert_allclose(model.points, np.array(written))
+
+
+def test_a_mesh_dataset_trains_and_evaluates_like_the_embedded_default(tmp_path):
+    """The mesh's shards through the training step (`talon.train.loop.optimizer_step`, what every Train worker
+    runs): 12 steps at a rate of 1e-3 on one clip batch, the token loss off, lower its keypoint and heatmap loss
+    by 15 % or more (2.61 -> 1.91 here); the checkpoint the loop writes evaluates with `talon evaluate` on the
+    mesh's test split, with the mesh's 11 keypoints (the near-symmetry read-out included), through the pose
+    pipeline `/v1/pose` serves."""
+    mesh = _write_ply(tmp_path / "craft.ply", 1.0)
+    root = tmp_path / "data"
+    assert talon_main(["synth", "--out", str(root), "--mesh", str(mesh), "--scale", "0.001", *SIZE]) == 0
+    shards = tmp_path / "shards"
+    manifest = write_shards(read_dataset(root, "spades", "train"), shards, ShardSpec(size=32), workers=1)
+    keypoints = keypoint_model(manifest)
+    cfg = load_config("tiny_cpu", {"model.backbone.weights": None, "model.backbone.depth": 2,
+                                   "model.adapter.depth": 1, "data.image_size": 32, "data.clip_len": 2,
+                                   "optim.lr": 1e-3})
+    clip = train_clips(shards, 2, (1,), 0, 0)[0]
+    batch = ClipLoader(str(shards))({k: np.array([clip[k]]) for k in ("clip_id", "file", "frames", "counted")})
+    torch.manual_seed(0)
+    model = build_model(cfg.model, len(keypoints.names)).train()
+    optimizer = build_optimizer(model, cfg.optim)
+    losses = [optimizer_step(model, model, optimizer, batch, cfg, 0.0, None, "fp32", torch.device("cpu"))[0]
+              .total.item() for _ in range(12)]
+    assert losses[-1] < 0.85 * losses[0]
+    scheduler = build_scheduler(optimizer, cfg.optim, 12)  # after the steps: it sets the warm-up's first rate
+    checkpoint = save_checkpoint(tmp_path / "checkpoint", model, optimizer, scheduler, TrainState(), cfg,
+                                 keypoints, [rng_state()])
+    out = tmp_path / "evaluation"
+    assert talon_main(["evaluate", "--model", str(checkpoint), "--data", str(root), "--format", "spades", "--split",
+                       "test", "--no-mlflow", "--workdir", str(tmp_path), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == read_dataset(root, "spades", "test").num_frames > 0
+    assert 0 <= summary["E_R_deg"] <= 180 and summary["near_turn"]["frames"] + summary["near_turn"]["failures"] == \
+        summary["frames"]
+    rows = list(csv.DictReader((out / "per_frame.csv").open()))
+    assert len(rows) == summary["frames"]

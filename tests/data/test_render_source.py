@@ -10,6 +10,7 @@ import pytest
 
 from talon.config import load_config
 from talon.data.clips import Augment, ClipLoader, train_clips
+from talon.data.dense import decode_dense
 from talon.data.formats import read_dataset
 from talon.data.formats.base import CARD
 from talon.data.render_source import (
@@ -26,7 +27,6 @@ from talon.errors import InputError
 from talon.geometry.camera import project
 from talon.geometry.crop import crop_from_bbox, denormalize
 from talon.geometry.rotations import quat_to_matrix
-from talon.settings import ConfigError
 
 S, T = 128, 4
 # A plain black sky (no stars, no Earth), no hard frames and no sensor noise: the pixels that differ between
@@ -202,8 +202,40 @@ def test_render_config_rejects_shards_of_a_dataset_without_a_generator_config(pl
         render_config(shards, 0)
 
 
-def test_the_render_source_refuses_a_dense_head_when_the_config_loads():
-    assert load_config("tiny_cpu", ["data.source=render"]).data.source == "render"
-    assert load_config("tiny_cpu").data.source == "shards"
-    with pytest.raises(ConfigError, match=r"data.source: 'render' renders no dense labels"):
-        load_config("tiny_cpu", ["data.source=render", "model.dense_head=true"])
+def test_the_dense_labels_rendered_at_crop_size_match_the_shards_crop_of_the_full_frame(tmp_path):
+    """A dense dataset's training clip both ways (`model.dense_head` on `data.source: render`): the shards' dense
+    crops (the full frame's labels through the crop's area filter) against the crop renderer's. Coverage: the two
+    masks overlap with IoU above 0.85 (0.94-0.98 here) and the covered share agrees within 10 %; normals: where both
+    cover the pixel fully and lies 2 px or more inside one face of the direct render (the shard's filter blends the
+    normals across face edges), at least 98 % of the pixels agree within 18 deg (cosine above 0.95; all of them
+    here), where the normals turned by a half turn about the optical axis agree on under 30 % (none here). The
+    config accepts the pairing."""
+    assert load_config("tiny_cpu", ["data.source=render", "model.dense_head=true"]).model.dense_head
+    cfg = SynthConfig(format="spades", sequences=3, frames=T, width=480, height=270, seed=5, dense=True, **PLAIN)
+    root = generate(tmp_path / "data", cfg, workers=1, progress=False)
+    shards = tmp_path / "shards"
+    write_shards(read_dataset(root, "spades", "train"), shards, ShardSpec(size=S, dense=True), workers=1)
+    (entry,) = read_manifest(shards)["files"]
+    index = int(entry["path"].split("seq_")[1].removesuffix(".parquet"))
+    frames = list(range(T))
+    shard = ClipLoader(str(shards))(_refs([0], [entry["path"]], frames))
+    direct = RenderLoader(str(shards), cfg)(_refs([0], [render_sequence_id(index)], frames))
+    renderer = CropRenderer(cfg, index, frames, S)
+    assert direct["dense"].shape == shard["dense"].shape == (1, T, S, S, 4)
+    assert direct["dense"].dtype == shard["dense"].dtype == np.uint8
+    for i in frames:
+        (n_a, c_a), (n_b, c_b) = (decode_dense(x["dense"][0, i]) for x in (shard, direct))
+        a, b = c_a > 0.5, c_b > 0.5
+        assert (a & b).sum() / (a | b).sum() > 0.85
+        assert abs(c_b.sum() / c_a.sum() - 1) < 0.10
+        layer = renderer.frame(i).layer
+        face = np.full((S, S), -1.0, np.float32)
+        face[layer.y0:layer.y0 + layer.face.shape[0], layer.x0:layer.x0 + layer.face.shape[1]] = layer.face
+        square = np.ones((5, 5), np.uint8)
+        inside_face = cv2.erode(face, square) == cv2.dilate(face, square)
+        full = (c_a > 0.99) & (c_b > 0.99) & inside_face
+        unit_a = n_a[full] / np.linalg.norm(n_a[full], axis=1, keepdims=True)
+        unit_b = n_b[full] / np.linalg.norm(n_b[full], axis=1, keepdims=True)
+        turned = unit_b * [-1.0, -1.0, 1.0]
+        agree, agree_turned = (np.mean(np.sum(unit_a * u, axis=1) > 0.95) for u in (unit_b, turned))
+        assert full.sum() > 500 and agree > 0.98 and agree_turned < 0.3

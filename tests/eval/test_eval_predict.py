@@ -35,7 +35,7 @@ def _evaluate(dataset: Dataset, mode: str, **offset) -> dict:
     points = dataset.keypoints.points
     preds = {s.id: predict_sequence(s, Oracle(s, points, **offset), SPEC, T, points, mode) for s in dataset.sequences}
     table = frame_table(dataset, preds)
-    return summary(table, dataset.keypoints.diameter, {"crop": mode}), table
+    return summary(table, dataset.keypoints, {"crop": mode}), table
 
 
 @pytest.mark.parametrize("mode", ["gt", "full", "tracking"])

@@ -12,10 +12,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 EARTH_SCALE = 2  # the Earth canvas is drawn at 1/2 resolution: it is smooth, and a quarter of the work
 STAR_BLUR = 0.6  # pixels: the stars' blur (about 1 px across)
+OCEAN = np.array([0.42, 0.22, 0.06], np.float32)  # BGR colours of the Earth's surface
+LAND = np.array([0.16, 0.30, 0.32], np.float32)
+HAZE = np.array([0.9, 0.55, 0.3], np.float32)  # the atmosphere at the limb
+CLOUD = 0.9  # the clouds' grey
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,7 @@ class Stars:
         """The field `(2H, 2W)` float32, tiled 2 x 2 (any shift is one slice), each star blurred by `STAR_BLUR`."""
         base = np.zeros((self.height, self.width), np.float32)
         # Bilinear splat of each star, wrapping at the edges so the field tiles seamlessly.
-        _splat(base, self.x, self.y, self.flux, wrap=True)
+        _splat(base, self.x, self.y, self.flux, 1.0, 0.0, 0.0, self.width, self.height, 0, 1, 0, 1, True)
         return cv2.GaussianBlur(np.tile(base, (2, 2)), (0, 0), STAR_BLUR)
 
     def through(self, shift: np.ndarray, scale: float, offset: tuple[float, float], size: int) -> np.ndarray:
@@ -85,32 +90,45 @@ class Stars:
         the crop, splatted with the flux a crop pixel averages (`flux * scale^2`) and blurred by `STAR_BLUR * scale`."""
         out = np.zeros((size, size), np.float32)
         sx, sy = int(round(shift[0])), int(round(shift[1]))
-        x, y = self.x + sx, self.y + sy  # image pixels of the copy k = 0 (`Sky.frame`: image u shows field u - s)
         lo = (np.array([-2.0, -2.0]) - offset) / scale  # the crop's window in image pixels, with a margin
         hi = (np.array([size + 1.0, size + 1.0]) - offset) / scale
-        kx = range(int(np.floor((lo[0] - sx) / self.width)) - 1, int(np.ceil((hi[0] - sx) / self.width)) + 1)
-        ky = range(int(np.floor((lo[1] - sy) / self.height)) - 1, int(np.ceil((hi[1] - sy) / self.height)) + 1)
-        for i in kx:
-            for j in ky:
-                u, v = scale * (x + i * self.width) + offset[0], scale * (y + j * self.height) + offset[1]
-                keep = (u > -2) & (u < size + 1) & (v > -2) & (v < size + 1)
-                _splat(out, u[keep], v[keep], self.flux[keep] * scale**2, wrap=False)
+        kx = (int(np.floor((lo[0] - sx) / self.width)) - 1, int(np.ceil((hi[0] - sx) / self.width)) + 1)
+        ky = (int(np.floor((lo[1] - sy) / self.height)) - 1, int(np.ceil((hi[1] - sy) / self.height)) + 1)
+        # Copy (i, j) of star k is at image pixel (x + sx + i W, y + sy + j H) (`Sky.frame`: image u shows field
+        # u - s), in the crop at `scale` times that plus the offset.
+        _splat(out, self.x + sx, self.y + sy, self.flux, scale, float(offset[0]), float(offset[1]), self.width,
+               self.height, *kx, *ky, False)
         return cv2.GaussianBlur(out, (0, 0), STAR_BLUR * scale)
 
 
-def _splat(image: np.ndarray, x: np.ndarray, y: np.ndarray, flux: np.ndarray, wrap: bool) -> None:
-    """Add point fluxes at `(x, y)` to `image (H, W)` with bilinear weights, in place: wrapping at the edges, or
-    dropping what falls outside."""
+@numba.njit(cache=True, nogil=True)
+def _splat(image: np.ndarray, x: np.ndarray, y: np.ndarray, flux: np.ndarray, scale: float, ox: float, oy: float,
+           period_x: int, period_y: int, i0: int, i1: int, j0: int, j1: int, wrap: bool) -> None:
+    """Add point fluxes to `image (h, w)` with bilinear weights, in place: the copies `(i, j)` in
+    `[i0, i1) x [j0, j1)` of the points `(x, y) (N,)` of a field `period_x x period_y` pixels, each at
+    `scale (x + i period_x) + ox` (likewise in y) with flux `flux * scale^2`; copies that land outside
+    `(-2, w + 1) x (-2, h + 1)` are skipped, and what falls outside the image wraps round (`wrap`) or is dropped.
+    The sums run in numpy's `add.at` order (copies, then the four corners, then the points). A compiled loop
+    (numba): numpy's `add.at` per copy and corner, with the arrays each one needs, was most of a crop's star cost."""
     h, w = image.shape
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-        cols, rows = x0 + dx, y0 + dy
-        if wrap:
-            np.add.at(image, (rows % h, cols % w), (flux * wgt).astype(np.float32))
-        else:
-            inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
-            np.add.at(image, (rows[inside], cols[inside]), (flux * wgt)[inside].astype(np.float32))
+    gain = scale**2
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            for corner in range(4):
+                dx, dy = corner % 2, corner // 2
+                for k in range(x.shape[0]):
+                    u, v = scale * (x[k] + i * period_x) + ox, scale * (y[k] + j * period_y) + oy
+                    if not (-2 < u < w + 1 and -2 < v < h + 1):
+                        continue
+                    cu, cv = np.floor(u), np.floor(v)
+                    fx, fy = u - cu, v - cv
+                    col, row = int(cu) + dx, int(cv) + dy
+                    if wrap:
+                        col, row = col % w, row % h
+                    elif not (0 <= col < w and 0 <= row < h):
+                        continue
+                    wx, wy = fx if dx else 1 - fx, fy if dy else 1 - fy
+                    image[row, col] += np.float32(flux[k] * gain * (wx * wy))
 
 
 def draw_stars(rng: np.random.Generator, width: int, height: int, density: float) -> Stars:
@@ -155,21 +173,32 @@ def earth_limb(rng: np.random.Generator, width: int, height: int,
     image_centre = (np.array(origin) + np.array([width, height]) / 2) / EARTH_SCALE
     limb_offset = rng.uniform(-0.5, 0.15) * height / EARTH_SCALE  # > 0: the limb passes beyond the centre
     centre = image_centre - n * (radius - limb_offset)
-    yy, xx = np.mgrid[0:ch, 0:cw].astype(np.float32)
-    r = np.hypot(xx - centre[0], yy - centre[1])
-    depth = np.clip((radius - r) / (0.04 * radius), 0.0, 1.0)  # 0 at the limb, 1 well inside the disk
+    clouds = _fractal_noise(rng, cw, ch)
+    land = _fractal_noise(rng, cw, ch)
+    canvas = np.empty((ch, cw, 4), np.float32)
+    _limb(clouds, land, float(centre[0]), float(centre[1]), float(radius), OCEAN, LAND, HAZE, rng.uniform(0.55, 1.0),
+          canvas)
+    return canvas, origin
 
-    clouds = np.clip((_fractal_noise(rng, cw, ch) - 0.42) * 4.0, 0.0, 1.0)
-    land = np.clip((_fractal_noise(rng, cw, ch) - 0.55) * 4.0, 0.0, 1.0)
-    ocean = np.array([0.42, 0.22, 0.06], np.float32)
-    ground = ocean * (1 - land[..., None]) + np.array([0.16, 0.30, 0.32], np.float32) * land[..., None]
-    surface = ground * (1 - clouds[..., None]) + np.float32(0.9) * clouds[..., None]
-    # Limb: the surface darkens and hazes into blue towards the edge; a thin glow extends beyond it.
-    haze = np.array([0.9, 0.55, 0.3], np.float32)
-    mu = np.sqrt(depth)[..., None]
-    surface = surface * (0.5 + 0.5 * mu) + haze * (1 - mu) * 0.6 * (r < radius)[..., None]
-    glow = np.exp(-np.maximum(r - radius, 0.0) / (0.0015 * radius))[..., None] * (r >= radius)[..., None]
-    alpha = np.clip((radius - r) + 0.5, 0.0, 1.0)[..., None]  # anti-aliased disk edge
-    bgr = surface * alpha + haze * glow * 0.8
-    canvas = np.concatenate([bgr * rng.uniform(0.55, 1.0), np.maximum(alpha, glow * 0.8)], axis=2)
-    return canvas.astype(np.float32), origin
+
+@numba.njit(cache=True, nogil=True)
+def _limb(clouds: np.ndarray, land: np.ndarray, cx: float, cy: float, radius: float, ocean: np.ndarray,
+          ground: np.ndarray, haze: np.ndarray, gain: float, out: np.ndarray) -> None:
+    """The Earth disk of `radius` canvas pixels around `(cx, cy)` into `out (h, w, 4)` (BGR + alpha), with the
+    noise fields `clouds`, `land (h, w)` in about [0, 1] and the colours `ocean`, `ground`, `haze (3,)`. One
+    compiled pass (numba) in place of about twenty numpy passes over the canvas, each with its temporary."""
+    for y in range(out.shape[0]):
+        for x in range(out.shape[1]):
+            r = np.hypot(x - cx, y - cy)
+            depth = min(max((radius - r) / (0.04 * radius), 0.0), 1.0)  # 0 at the limb, 1 well inside the disk
+            cloud = min(max((clouds[y, x] - 0.42) * 4.0, 0.0), 1.0)
+            dry = min(max((land[y, x] - 0.55) * 4.0, 0.0), 1.0)
+            # Limb: the surface darkens and hazes into blue towards the edge; a thin glow extends beyond it.
+            mu = np.sqrt(depth)
+            glow = np.exp(-max(r - radius, 0.0) / (0.0015 * radius)) if r >= radius else 0.0
+            alpha = min(max(radius - r + 0.5, 0.0), 1.0)  # anti-aliased disk edge
+            for c in range(3):
+                surface = (ocean[c] * (1 - dry) + ground[c] * dry) * (1 - cloud) + CLOUD * cloud
+                surface = surface * (0.5 + 0.5 * mu) + (haze[c] * (1 - mu) * 0.6 if r < radius else 0.0)
+                out[y, x, c] = (surface * alpha + haze[c] * glow * 0.8) * gain
+            out[y, x, 3] = max(alpha, glow * 0.8)

@@ -24,6 +24,9 @@ for that config, seen through the crop. What a crop renders at its own resolutio
   which stand in for the area filter a shard's crop is resampled with (edges and sub-pixel parts blend);
 - crop pixels outside the camera's image are black, as the shard's warp leaves them;
 - there is no JPEG round trip.
+
+`dense(frame)` gives the crop's dense labels (`talon.data.dense`) from the frame's own layer, drawn in the crop
+camera at crop resolution: the coverage of a crop pixel is 0 or 1 where the shard's area filter averages it.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from talon.data.dense import BACKGROUND
 from talon.data.formats.base import Frame as LabelledFrame
 from talon.data.formats.base import frame_labels
 from talon.data.shards import CROPS, ShardSpec
@@ -146,18 +150,26 @@ class CropRenderer(SequenceRenderer):
         self.noise.apply(image, rng)
         np.maximum(image, 0.0, out=image)  # convertScaleAbs below would mirror negatives; it rounds and saturates
         out = cv2.convertScaleAbs(image)
-        self._black_outside_image(out, crop)
+        self._fill_outside_image(out, crop, 0)
         visibility = label.in_image & keypoint_visibility(layer, self.craft.keypoints, R, t, camera,
                                                           self.occlusion_tolerance)
         return Frame(index=i, image=out, R=R, t=t, q=label.q, visibility=visibility, hard=kind, layer=layer)
 
-    def _black_outside_image(self, image: np.ndarray, crop: CropTransform) -> None:
-        """Zero the crop pixels `(S, S, 3)` whose centres fall outside the camera's image, in place."""
+    def dense(self, frame: Frame) -> np.ndarray:
+        """The dense labels `(S, S, 4) uint8` of `frame` (one `frame(i)` returned): camera-frame normals and
+        coverage of the crop camera's pixels, `BACKGROUND` outside the camera's image (as the shard's warp fills)."""
+        S = self.spec.size
+        out = frame.layer.dense_labels(S, S)
+        self._fill_outside_image(out, self.labels[frame.index].crop, BACKGROUND)
+        return out
+
+    def _fill_outside_image(self, image: np.ndarray, crop: CropTransform, fill: float | tuple) -> None:
+        """Set the crop pixels `(S, S, C)` whose centres fall outside the camera's image to `fill`, in place."""
         u = crop.inverse(np.stack([np.arange(crop.size)] * 2, axis=1).astype(np.float64))  # (S, 2) camera pixels
         cols = (u[:, 0] < -0.5) | (u[:, 0] > self.camera.width - 0.5)
         rows = (u[:, 1] < -0.5) | (u[:, 1] > self.camera.height - 0.5)
-        image[:, cols] = 0
-        image[rows] = 0
+        image[:, cols] = fill
+        image[rows] = fill
 
 
 def shadow_texels(diameter_px: float) -> int:

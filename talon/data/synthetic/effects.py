@@ -90,7 +90,7 @@ class SensorNoise:
         sigma = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         np.maximum(sigma, 0.0, out=sigma)
         np.sqrt(sigma, out=sigma)
-        sigma *= self.shot * np.float32(rng.choice([-1.0, 1.0]))
+        sigma *= self.shot * np.float32((-1.0, 1.0)[rng.integers(0, 2)])  # the draw `rng.choice` makes, cheaper
         sigma += self.read
         sigma *= self.field[oy:oy + h, ox:ox + w]
         cv2.add(image, cv2.cvtColor(sigma, cv2.COLOR_GRAY2BGR), dst=image)  # numpy's (H, W, 1) broadcast is slow

@@ -2,7 +2,8 @@
 
 Colours are BGR (OpenCV's channel order, so rendered images go to `cv2.imencode` without a swap), linear
 reflectances in [0, 1]. Shading is Lambert + Blinn-Phong; MLI is mostly specular with a crinkled normal field,
-solar cells are dark and glossy with bright gaps between cells.
+solar cells are dark and glossy with bright gaps between cells. The textures' per-pixel look-ups
+(`crinkle_at`, `cell_pattern`) are compiled with the shading loop, in `talon.data.synthetic.shading`.
 """
 
 from __future__ import annotations
@@ -45,12 +46,6 @@ class CrinkleTexture:
     albedo: np.ndarray
     texel: float
 
-    def sample(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Surface coordinates `(N, 2)` in metres -> tilts `(N, 2)` and albedo factors `(N,)` (nearest texel)."""
-        size = self.albedo.shape[0]
-        ij = np.floor(uv / self.texel).astype(np.int64) % size
-        return self.tilt[ij[:, 1], ij[:, 0]], self.albedo[ij[:, 1], ij[:, 0]]
-
 
 def crinkle_texture(seed: int = 7, size: int = 256, texel: float = 0.004, facets: int = 700) -> CrinkleTexture:
     """Build the foil texture: `facets` Voronoi cells on a periodic `size x size` grid (about 4 cm each)."""
@@ -62,15 +57,3 @@ def crinkle_texture(seed: int = 7, size: int = 256, texel: float = 0.004, facets
     albedo = rng.uniform(0.75, 1.2, facets).astype(np.float32)
     return CrinkleTexture(tilt=tilts[cell].reshape(size, size, 2), albedo=albedo[cell].reshape(size, size),
                           texel=texel)
-
-
-def cell_pattern(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solar-cell grid at surface coordinates `(N, 2)` metres -> (in-gap mask `(N,)`, per-cell shade `(N,)`)."""
-    cells = uv / np.asarray(CELL_SIZE)
-    idx = np.floor(cells).astype(np.int64)
-    frac = cells - idx
-    gap = np.any(frac < CELL_GAP, axis=1)
-    # A cheap integer hash gives each cell a slightly different tint, as real cells differ.
-    h = (idx[:, 0] * 73856093) ^ (idx[:, 1] * 19349663)
-    shade = 0.85 + 0.3 * ((h % 1000) / 1000.0)
-    return gap, shade.astype(np.float32)

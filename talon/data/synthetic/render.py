@@ -11,8 +11,8 @@ import numpy as np
 
 from talon.data.dense import encode_dense
 from talon.data.synthetic.materials import CrinkleTexture
-from talon.data.synthetic.raster import rasterize
-from talon.data.synthetic.shading import Lighting, shade
+from talon.data.synthetic.raster import rasterize, rasterize_map
+from talon.data.synthetic.shading import Lighting, ShadowTable, shade, shadowed_points
 from talon.data.synthetic.spacecraft import Spacecraft
 from talon.geometry.camera import Camera, in_image, project_camera_points, transform
 
@@ -50,34 +50,38 @@ class Layer:
 
 
 class ShadowMap:
-    """Orthographic depth map of the spacecraft seen from the sun, in the body frame, `texels` across."""
+    """Orthographic depth map of the spacecraft seen from the sun, in the body frame, `texels` across; `table`
+    is what the shading loop reads."""
 
     def __init__(self, craft: Spacecraft, sun_body: np.ndarray, texels: int = SHADOW_TEXELS) -> None:
         mesh = craft.mesh
-        self.sun = sun_body / np.linalg.norm(sun_body)
-        e1 = np.cross(self.sun, [1.0, 0.0, 0.0] if abs(self.sun[0]) < 0.9 else [0.0, 1.0, 0.0])
-        self.e1 = e1 / np.linalg.norm(e1)
-        self.e2 = np.cross(self.sun, self.e1)
-        self.radius = float(np.linalg.norm(mesh.vertices, axis=1).max()) * 1.02
-        self.texels = texels
-        self.texel = 2 * self.radius / texels
-        nl = mesh.normals @ self.sun
+        sun = sun_body / np.linalg.norm(sun_body)
+        e1 = _cross(sun, np.array([1.0, 0.0, 0.0] if abs(sun[0]) < 0.9 else [0.0, 1.0, 0.0]))
+        e1 = e1 / np.linalg.norm(e1)
+        e2 = _cross(sun, e1)
+        radius = float(np.sqrt(np.einsum("vi,vi->v", mesh.vertices, mesh.vertices).max())) * 1.02
+        texel = 2 * radius / texels
+        axes = np.stack([e1, e2, sun])  # (3, 3) rows: the map's two axes, the direction of its height
+        nl = mesh.normals @ sun
         faces = np.flatnonzero((nl > 1e-3) | (mesh.two_sided & (np.abs(nl) > 1e-3)))
-        xy = (mesh.vertices @ np.stack([self.e1, self.e2], axis=1) + self.radius) / self.texel  # (V, 2) texels
+        xy = (mesh.vertices @ axes[:2].T + radius) / texel  # (V, 2) texels
         # Height towards the sun on the plane n.p = d: h = (d - (n.e1) x - (n.e2) y) / (n.L), with x = texel u - r.
-        n1, n2, nL = mesh.normals[faces] @ self.e1, mesh.normals[faces] @ self.e2, nl[faces]
-        c = (mesh.offsets[faces] + (n1 + n2) * self.radius) / nL
-        planes = np.stack([-n1 * self.texel / nL, -n2 * self.texel / nL, c], axis=1)
-        self.height, _ = rasterize(xy[mesh.faces[faces]], planes, texels, texels)
+        n12, nL = mesh.normals[faces] @ axes[:2].T, nl[faces]  # (F', 2), (F',)
+        c = (mesh.offsets[faces] + n12.sum(1) * radius) / nL
+        planes = np.concatenate([-n12 * (texel / nL)[:, None], c[:, None]], axis=1)
+        height, _ = rasterize_map(xy[mesh.faces[faces]], planes, texels, texels)
+        self.table = ShadowTable(height=height, axes=axes, radius=radius, texel=texel)
 
     def __call__(self, points_body: np.ndarray, cos_sun: np.ndarray) -> np.ndarray:
         """Whether body points `(N, 3)` lie in shadow; `cos_sun (N,)` is `n . L` of their surface."""
-        ij = np.clip(((points_body @ np.stack([self.e1, self.e2], axis=1) + self.radius) / self.texel).astype(int),
-                     0, self.texels - 1)
-        occluder = self.height[ij[:, 1], ij[:, 0]]
-        # Bias against self-shadowing "acne": the map's height error grows with the slope tan(angle to the sun).
-        slope = np.sqrt(np.clip(1.0 - cos_sun**2, 0.0, 1.0)) / np.maximum(cos_sun, 0.1)
-        return occluder > points_body @ self.sun + self.texel * (1.5 + slope)
+        m = self.table
+        return shadowed_points(m.height, m.axes, m.radius, m.texel, np.ascontiguousarray(points_body, np.float64),
+                               np.asarray(cos_sun, np.float64))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """`a x b` of two `(3,)` vectors (`np.cross` costs more than the rest of a shadow map's set-up)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def render(craft: Spacecraft, crinkle: CrinkleTexture, R: np.ndarray, t: np.ndarray, camera: Camera,
@@ -112,15 +116,14 @@ def render(craft: Spacecraft, crinkle: CrinkleTexture, R: np.ndarray, t: np.ndar
     c = (n[:, 2] + n[:, 0] * (x0 - K[0, 2]) / K[0, 0] + n[:, 1] * (y0 - K[1, 2]) / K[1, 1]) / d
     key, local = rasterize(pts - [x0, y0], np.stack([a, b, c], axis=1), y1 - y0, x1 - x0)
     mask = local >= 0
-    face = np.where(mask, faces[np.maximum(local, 0)], -1)
-    radiance = np.zeros((*mask.shape, 3), np.float32)
-    rows, cols = np.nonzero(mask)
-    if rows.size:
-        shadow = ShadowMap(craft, R.T @ lighting.sun, shadow_texels) if shadows and lighting.intensity > 0 else None
-        radiance[rows, cols] = shade(face[rows, cols], cols + float(x0), rows + float(y0), key[rows, cols], normals,
-                                     R, t, mesh, camera, lighting, crinkle, shadow)
-    seen = np.zeros((*mask.shape, 3), np.float32)
-    seen[rows, cols] = normals[face[rows, cols]]
+    face = np.take(np.append(faces, -1).astype(np.int32), local)  # local -1 (background) picks the appended -1
+    if mask.any():
+        shadow = ShadowMap(craft, R.T @ lighting.sun, shadow_texels).table \
+            if shadows and lighting.intensity > 0 else None
+        radiance = shade(face, key, x0, y0, normals, R, t, mesh, camera, lighting, crinkle, shadow)
+    else:
+        radiance = np.zeros((*mask.shape, 3), np.float32)
+    seen = np.take(np.concatenate([normals, np.zeros((1, 3))]).astype(np.float32), face, axis=0)  # -1: the 0 row
     return Layer(x0=x0, y0=y0, mask=mask, inv_depth=key, face=face, radiance=radiance, normals=seen)
 
 
@@ -144,10 +147,13 @@ def keypoint_visibility(layer: Layer, keypoints: np.ndarray, R: np.ndarray, t: n
     uv = project_camera_points(_clamp_depth(p), camera)
     visible = in_image(uv, camera) & (p[:, 2] > NEAR)
     h, w = layer.mask.shape
-    for k in np.flatnonzero(visible):
-        cu, cv = int(round(uv[k, 0])) - layer.x0, int(round(uv[k, 1])) - layer.y0
-        if not (1 <= cu <= w - 2 and 1 <= cv <= h - 2):
-            continue  # part of the neighbourhood lies outside the spacecraft's box: background, nothing occludes
-        w_far = layer.inv_depth[cv - 1:cv + 2, cu - 1:cu + 2].min()  # smallest 1/z: the farthest surface
-        visible[k] = w_far <= 0 or 1.0 / w_far >= p[k, 2] - tolerance
+    seen = np.flatnonzero(visible)
+    cu, cv = (np.rint(uv[seen]) - [layer.x0, layer.y0]).astype(int).T  # each keypoint's pixel in the box
+    # Where part of the neighbourhood lies outside the spacecraft's box it is background: nothing occludes.
+    inner = (cu >= 1) & (cu <= w - 2) & (cv >= 1) & (cv <= h - 2)
+    near, cu, cv = seen[inner], cu[inner], cv[inner]
+    offsets = np.arange(-1, 2)  # the 3 x 3 neighbourhood; its smallest 1/z is the farthest surface
+    w_far = layer.inv_depth[cv[:, None, None] + offsets[:, None], cu[:, None, None] + offsets].min(axis=(1, 2))
+    with np.errstate(divide="ignore"):  # w_far -inf (background): the first test decides
+        visible[near] = (w_far <= 0) | (1.0 / w_far >= p[near, 2] - tolerance)
     return visible
