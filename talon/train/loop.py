@@ -29,7 +29,6 @@ import torch.distributed as dist
 
 from talon.config import TalonConfig, from_yaml_text
 from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
-from talon.data.render_source import render_config, render_dataset
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
@@ -39,7 +38,7 @@ from talon.precision import autocast, describe, resolve_precision
 from talon.train.batch import batch_poses, dense_labels, to_tensors
 from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
-from talon.train.report_callback import RESOLVED_PRECISION_KEY
+from talon.train.report_keys import RESOLVED_PRECISION_KEY
 
 PROGRESS_LINES = 10  # progress lines per training epoch (rank 0), besides the epoch's own line, ...
 PROGRESS_EPOCH_S = 120.0  # ... in epochs expected to take longer than this
@@ -157,6 +156,10 @@ class Worker:
         augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
         clips = epochs_of({e: self._train_clips(e) for e in epochs})
         if d.source == "render":  # every clip a new sequence rendered at crop size (`talon.data.render_source`)
+            # Imported here: the renderer's modules cost a shard-trained worker's start-up about 0.5 s
+            # (`python -X importtime`, wall, on 2 cores at a load average near 8).
+            from talon.data.render_source import render_config, render_dataset
+
             train = render_dataset(self.train_dir, clips, render_config(self.train_dir, t.seed), augment=augment,
                                    seed=t.seed, concurrency=t.loader_actors)
         else:

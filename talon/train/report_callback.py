@@ -18,8 +18,7 @@ from typing import Any
 from ray.train import UserCallback
 
 from talon.tracking import UNREACHABLE, Store, log_metrics, log_params
-
-RESOLVED_PRECISION_KEY = "optim.precision_resolved"  # the MLflow param: the precision `auto` resolved to on the workers
+from talon.train.report_keys import RESOLVED_PRECISION_KEY
 
 # The REST client retries a refused connection for minutes by default; the report callback runs on Ray Train's
 # controller, so it tries once and keeps the metrics for the next report instead.

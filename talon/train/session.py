@@ -29,9 +29,11 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
             # through that same file unless `RAY_API_SERVER_ADDRESS` names it: with a stale file (any stopped
             # `ray start`, the demo's head included) its thread died on "Timed out while waiting for GCS",
             # printing a traceback into every run. So the dashboard's port is chosen here and named to the job.
+            # Both reach every worker through this process's environment, which the node started here (and so
+            # each of its workers) inherits: a job `runtime_env` would do the same, but the raylet then starts
+            # every actor (Train's controller and workers, Ray Data's loaders) in a new process for that
+            # environment instead of handing it one of the workers it started idle with the node.
             port = free_port()
-            os.environ[API_SERVER_ENV] = f"http://127.0.0.1:{port}"
-            env = {**local_train_env(), API_SERVER_ENV: os.environ[API_SERVER_ENV]}
+            os.environ.update({**local_train_env(), API_SERVER_ENV: f"http://127.0.0.1:{port}"})
             ray.init(address="local", num_cpus=num_cpus, include_dashboard=True, dashboard_host="127.0.0.1",
-                     dashboard_port=port, log_to_driver=True, _node_ip_address="127.0.0.1",
-                     runtime_env={"env_vars": env})
+                     dashboard_port=port, log_to_driver=True, _node_ip_address="127.0.0.1")

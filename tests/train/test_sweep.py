@@ -94,7 +94,8 @@ def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch)
 
 
 def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head, tmp_path):
-    space = _space(tmp_path, "resume", "overrides: {optim.epochs: 2, optim.warmup_epochs: 1}\nscheduler: {type: fifo}\n"
+    # One epoch a trial: a finished trial's metrics staying as they were is what shows it was not run again.
+    space = _space(tmp_path, "resume", "overrides: {optim.epochs: 1, optim.warmup_epochs: 0}\nscheduler: {type: fifo}\n"
                                        "param_space:\n  model.adapter.depth: {grid: [1, 2]}\n")
     work = tmp_path / "work"
     cmd = [sys.executable, "ray_jobs/sweep.py", "--space", str(space), "--workdir", str(work)]
@@ -120,4 +121,4 @@ def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head,
     children = _children(store, _parent(store, "resume"))
     assert sorted(c.data.params["model.adapter.depth"] for c in children) == ["1", "2"]
     assert all(c.info.status == "FINISHED" for c in children)
-    assert [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")] == steps_before == [0, 1]
+    assert [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")] == steps_before == [0]

@@ -88,28 +88,27 @@ def test_a_new_stream_per_epoch_trains_exactly_as_one_stream_for_all(reference_r
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
 
 
-def test_resume_continues_exactly_where_it_stopped(ddp_run, tiny_dataset, tmp_path):
+def test_resume_and_a_killed_worker_continue_exactly_where_they_stopped(ddp_run, tiny_dataset, tmp_path):
+    """A run stopped after epoch 0 and started again (restored from Ray storage) loses rank 1 in epoch 1; Ray Train
+    replaces the worker and restores epoch 0's checkpoint once more. Both restarts continue exactly: the weights
+    and the last loss equal the uninterrupted run's, and every epoch is reported, and logged to MLflow, once."""
     interrupted = _job(tmp_path, tiny_dataset, "interrupted", stop_after_epoch=0)
     first = fit(interrupted, *start_tracking(interrupted))
     assert read_state(first.latest_checkpoint)[0].epoch == 0
-    resumed_job = _job(tmp_path, tiny_dataset, "interrupted")
-    resumed = fit(resumed_job, *start_tracking(resumed_job))
+    marker = tmp_path / "killed-once"
+    resumed_job = _job(tmp_path, tiny_dataset, "interrupted", max_failures=2,
+                       fault={"epoch": 1, "rank": 1, "marker": str(marker)})
+    store, run_id = start_tracking(resumed_job)
+    resumed = fit(resumed_job, store, run_id)
+    assert marker.exists()
+    assert run_id == first.run_id
+    assert [m.step for m in store.client().get_metric_history(run_id, "val/E_P")] == [0, 1]
     assert [row["epoch"] for row in resumed.history] == [0, 1]
     a, b = _weights(ddp_run.latest_checkpoint), _weights(resumed.latest_checkpoint)
     assert a.keys() == b.keys()
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
     assert resumed.history[-1]["train/loss"] == pytest.approx(ddp_run.history[-1]["train/loss"], rel=1e-5)
-
-
-def test_a_killed_worker_is_replaced_and_every_epoch_is_reported_once(ray_head, tiny_dataset, tmp_path):
-    marker = tmp_path / "killed-once"
-    job = _job(tmp_path, tiny_dataset, "fault", max_failures=2, fault={"epoch": 1, "rank": 1, "marker": str(marker)})
-    store, run_id = start_tracking(job)
-    outcome = fit(job, store, run_id)
-    assert marker.exists()
-    assert [m.step for m in store.client().get_metric_history(run_id, "val/E_P")] == [0, 1]
-    assert [row["epoch"] for row in outcome.history] == [0, 1]
 
 
 @pytest.mark.parametrize(("stopped", "status"), [(False, "FAILED"), (True, "RUNNING")])
