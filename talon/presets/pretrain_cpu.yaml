@@ -27,6 +27,9 @@ loss:
   token:
     enabled: false
 data:
+  # Every training clip a new random craft, rendered at crop size (`talon.data.render_source`): no fixed set to
+  # memorise; validation stays the dataset's fixed split.
+  source: render
   image_size: 128
   clip_len: 2
   train_strides: [1, 2, 3]

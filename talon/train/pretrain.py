@@ -3,7 +3,9 @@
 The DINOv3-architecture ViT of the `pretrain_cpu` preset is trained whole (`model.backbone.trainable`, no
 adapters) on random spacecraft (`SynthConfig.craft = 'random'`: a new geometry and set of materials per
 sequence, never the target, at random attitudes, ranges, lighting and backgrounds) to find the 8 corners of
-each craft's box: generic keypoints that carry over to any spacecraft. `model.dense_head=true` adds the
+each craft's box: generic keypoints that carry over to any spacecraft. The preset trains on `data.source: render`:
+every clip a new random craft rendered at crop size, so the dataset's training split only sets an epoch's
+length; its validation split is the fixed set the best checkpoint is chosen on. `model.dense_head=true` adds the
 view-determined dense objective (`talon.model.dense`: each patch's surface normals and coverage, rendered with
 the data); `loss.dense_frame=body` asks for the normals in the craft's own frame instead. It runs on the same
 machinery as `talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume
