@@ -19,6 +19,7 @@ from typing import Any
 from mlflow.entities import Metric, Param, RunStatus
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
+from tenacity import RetryCallState, retry, retry_if_exception_type, stop_after_delay, wait_fixed
 
 from talon.network import check_listening
 
@@ -157,23 +158,24 @@ UNREACHABLE = (MlflowException, OSError)
 
 
 def wait_until_reachable(store: Store, run_id: str, timeout_s: float, poll_s: float = 5.0) -> None:
-    """Return once the tracking store answers for `run_id`, printing one line if it does not at first; after
-    `timeout_s` raise `TrackingUnavailable` naming the store."""
-    deadline = time.monotonic() + timeout_s
-    warned = False
-    while True:
-        try:
-            store.client().get_run(run_id)
-            return
-        except UNREACHABLE as err:
-            if time.monotonic() >= deadline:
-                raise TrackingUnavailable(f"MLflow tracking store {store.tracking_uri}: unreachable for "
-                                          f"{timeout_s:.0f} s ({err})") from err
-            if not warned:
-                print(f"MLflow tracking store {store.tracking_uri} unreachable; waiting up to {timeout_s:.0f} s "
-                      "for it to log the run's end", flush=True)
-                warned = True
-            time.sleep(poll_s)
+    """Return once the tracking store answers for `run_id` (asked every `poll_s` seconds), printing one line if
+    it does not at first; after `timeout_s` raise `TrackingUnavailable` naming the store."""
+
+    def say_once(state: RetryCallState) -> None:
+        if state.attempt_number == 1:
+            print(f"MLflow tracking store {store.tracking_uri} unreachable; waiting up to {timeout_s:.0f} s "
+                  "for it to log the run's end", flush=True)
+
+    @retry(retry=retry_if_exception_type(UNREACHABLE), stop=stop_after_delay(timeout_s), wait=wait_fixed(poll_s),
+           before_sleep=say_once, reraise=True)
+    def ask() -> None:
+        store.client().get_run(run_id)
+
+    try:
+        ask()
+    except UNREACHABLE as err:
+        raise TrackingUnavailable(f"MLflow tracking store {store.tracking_uri}: unreachable for "
+                                  f"{timeout_s:.0f} s ({err})") from err
 
 
 def check_tracking_uri(tracking_uri: str | None = None) -> None:

@@ -1,22 +1,32 @@
 """A local Ray head started and stopped by a command (the main job): `ray start --head` with its dashboard on
-loopback, so work reaches it through `ray job submit` exactly as it would reach a cluster."""
+loopback, so work reaches it through Ray's job submission exactly as it would reach a cluster."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
+import shlex
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
-import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+
+from tenacity import (
+    retry,
+    retry_if_exception,
+    retry_if_exception_type,
+    stop_after_attempt,
+    stop_after_delay,
+    wait_fixed,
+)
 
 BIN = Path(sys.executable).parent
 # Logical CPUs for a local Ray (this head, or the in-process one of `talon.train.session`) on a small machine:
@@ -56,19 +66,24 @@ def ray_env() -> dict[str, str]:
 
 
 def wait_for_jobs_api(address: str, head: subprocess.Popen, log: str, timeout: float = 120.0) -> None:
-    """Block until the dashboard answers (any HTTP status: it needs a token) or the head process died."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    """Block until the dashboard answers (any HTTP status: it needs a token), asking every 0.5 s; raises
+    `RuntimeError` when the head process died, `TimeoutError` when nothing answered within `timeout` s."""
+
+    @retry(retry=retry_if_exception_type(OSError), stop=stop_after_delay(timeout), wait=wait_fixed(0.5),
+           reraise=True)
+    def ask() -> None:
         if head.poll() is not None:
             raise RuntimeError(f"ray start --head exited with status {head.returncode}; its output is in {log}")
         try:
             urllib.request.urlopen(f"{address}/api/version", timeout=2).close()
-            return
         except urllib.error.HTTPError:
-            return
-        except OSError:
-            time.sleep(0.5)
-    raise TimeoutError(f"the local Ray head's dashboard at {address} did not answer within {timeout:.0f} s")
+            return  # an answer, if a refusal
+
+    try:
+        ask()
+    except OSError as err:
+        raise TimeoutError(f"the local Ray head's dashboard at {address} did not answer within {timeout:.0f} s"
+                           ) from err
 
 
 @dataclass(frozen=True)
@@ -123,21 +138,32 @@ NO_AGENT = "No available agent to submit job"
 
 
 def submit(address: str, working_dir: Path, entrypoint: list[str], attempts: int = 12, wait_s: float = 5.0) -> int:
-    """`ray job submit` and wait, streaming the job's output; returns the job's exit status. A submission the
-    head refuses for want of a job agent (`NO_AGENT`) is retried every `wait_s` seconds, `attempts` times."""
-    cmd = [str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(working_dir), "--",
-           *entrypoint]
-    attempt = 1
-    while True:
-        proc = subprocess.Popen(cmd, env=ray_env(), cwd=working_dir, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
-        refused = False
-        for line in proc.stdout:
-            refused = refused or NO_AGENT in line
-            print(line, end="", flush=True)
-        status = proc.wait()
-        if status == 0 or not refused or attempt >= attempts:
-            return status
-        print(f"the head has no job agent yet; submitting again in {wait_s:.0f} s", flush=True)
-        time.sleep(wait_s)
-        attempt += 1
+    """Submit `entrypoint` as a Ray job to the head whose dashboard is `address`, with `working_dir` shipped as
+    the job's working directory (Ray's `JobSubmissionClient`, what `ray job submit` runs), print its id and
+    stream its output until it ends; returns the driver's exit status (1 for a job that ended without one:
+    stopped, or failed before its driver ran). A submission the head refuses for want of a job agent
+    (`NO_AGENT`) is sent again every `wait_s` seconds, `attempts` times in all."""
+    from ray.job_submission import JobStatus, JobSubmissionClient  # Ray loads here, not for `talon --help`
+
+    client = JobSubmissionClient(address)
+
+    @retry(retry=retry_if_exception(lambda err: NO_AGENT in str(err)), stop=stop_after_attempt(attempts),
+           wait=wait_fixed(wait_s), reraise=True,
+           before_sleep=lambda _: print(f"the head has no job agent yet; submitting again in {wait_s:.0f} s",
+                                        flush=True))
+    def send() -> str:
+        return client.submit_job(entrypoint=shlex.join(entrypoint), runtime_env={"working_dir": str(working_dir)})
+
+    job_id = send()
+    print(f"submitted job {job_id} to {address}", flush=True)
+
+    async def stream() -> None:
+        async for lines in client.tail_job_logs(job_id):
+            print(lines, end="", flush=True)
+
+    asyncio.run(stream())
+    info = client.get_job_info(job_id)
+    print(f"job {job_id}: {info.status}", flush=True)
+    if info.driver_exit_code is not None:
+        return info.driver_exit_code
+    return 0 if info.status == JobStatus.SUCCEEDED else 1
