@@ -19,8 +19,11 @@ predictor (the same keypoints on every crop) is the floor every backbone must be
 A third probe, `side`, asks for the cue that tells a target's look-alike poses apart: the same ridge map, from
 all tokens to the direction from the craft to the camera in the body frame, `v = -R^T t / |t|`, read as the
 share of test frames whose side of each body axis (the sign of `v_x`, `v_y`, `v_z`, frames with `|v_i|` above
-`SIDE_MARGIN`) it gets right; 0.5 is chance. The embedded target's half turn about z flips the signs of `v_x`
-and `v_y` (`research/near_symmetries.py`).
+`SIDE_MARGIN`) it gets right; 0.5 is chance. The legacy target's half turn about z flips the signs of `v_x`
+and `v_y` (`research/near_symmetries.py`). Its `turn` column is the share of test frames whose predicted `v` is
+nearer the true one than the one the pose turned by the keypoints' best-matching turn `R_g` shows (`R_g^T v`,
+`talon.geometry.turns.keypoint_margin`; frames where the two lie more than `SIDE_MARGIN` apart): how often a
+linear read-out of the frozen tokens tells the true pose from that turn; 0.5 is chance.
 
     python research/feature_probe.py              # the embedded demo data (made under work/ if absent);
                                                     # random init, the shipped stand-in, the dense stand-in
@@ -48,6 +51,7 @@ from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, normalize
 from talon.geometry.metrics import frame_metrics
 from talon.geometry.rotations import quat_to_matrix
+from talon.geometry.turns import keypoint_margin
 from talon.model.backbone import build_backbone
 from talon.model.dsnt import dsnt
 from talon.model.losses import heatmap_loss
@@ -137,18 +141,29 @@ def side_accuracy(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.array([right[clear[:, i], i].mean() if clear[:, i].any() else np.nan for i in range(3)])
 
 
-def side_probe(features: dict[str, np.ndarray], splits: dict[str, Split]) -> np.ndarray:
+def turn_share(pred: np.ndarray, true: np.ndarray, turn: np.ndarray) -> float:
+    """The share of frames whose predicted direction `pred (N, 3)` is nearer the true `true (N, 3)` than the one
+    the pose turned by `turn (3, 3)` (body frame, `R R_g`) shows, `R_g^T v`, of the frames where the two lie more
+    than `SIDE_MARGIN` apart."""
+    turned = true @ turn  # (N, 3): the rows (R_g^T v)^T = v^T R_g
+    clear = np.linalg.norm(true - turned, axis=1) > SIDE_MARGIN
+    nearer = np.linalg.norm(pred - true, axis=1) < np.linalg.norm(pred - turned, axis=1)
+    return float(nearer[clear].mean()) if clear.any() else float("nan")
+
+
+def side_probe(features: dict[str, np.ndarray], splits: dict[str, Split], turn: np.ndarray
+               ) -> tuple[np.ndarray, float]:
     """The flattened tokens' ridge map to `camera_sides`, its penalty picked on val -> the test split's
-    `side_accuracy` `(3,)` (NaN for an axis no frame is clear of)."""
+    `side_accuracy` `(3,)` (NaN for an axis no frame is clear of) and `turn_share` against `turn`."""
     flat = {s: f.reshape(len(f), -1).astype(np.float64) for s, f in features.items()}
     sides = {s: camera_sides(splits[s]) for s in SPLITS}
     best = None
     for scale in RIDGE_GRID:
         _, val, test = ridge(flat["train"], sides["train"], [flat[s] for s in SPLITS], scale)
-        score = np.nanmean(side_accuracy(val, sides["val"]))
+        score = np.nanmean([*side_accuracy(val, sides["val"]), turn_share(val, sides["val"], turn)])
         if best is None or score > best[0]:
-            best = (score, side_accuracy(test, sides["test"]))
-    return best[1]
+            best = (score, side_accuracy(test, sides["test"]), turn_share(test, sides["test"], turn))
+    return best[1], best[2]
 
 
 def patch_heatmaps(head: torch.nn.Linear, tokens: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
@@ -251,6 +266,8 @@ def main() -> None:
           f"{'mean E_P':>9} {'fit s':>6}")
     mean = splits["train"].targets.mean(0)
     print(row("(none)", "mean", {s: np.broadcast_to(mean, splits[s].targets.shape) for s in ("train", "test")}, 0.0))
+    keypoints = datasets["train"].keypoints
+    best_turn = keypoint_margin(keypoints.points, keypoints.diameter)
     sides = {}
     for weights in args.weights:
         backbone = build_backbone(cfg.model.backbone).eval()
@@ -262,12 +279,14 @@ def main() -> None:
             pred = (ridge_probe(tokens, splits, size) if probe == "ridge"
                     else heatmap_probe(tokens, grid, splits, size, steps))
             print(row(Path(weights).name, probe, pred, time.perf_counter() - start), flush=True)
-        sides[Path(weights).name] = side_probe(tokens, splits)
+        sides[Path(weights).name] = side_probe(tokens, splits, best_turn.R)
     print(f"\nside: the share of test frames whose side of each body axis the camera is on (|v_i| > {SIDE_MARGIN}) "
-          "the tokens' ridge map gets right; 0.5 is chance")
-    print(f"{'backbone':<28} {'v_x':>5} {'v_y':>5} {'v_z':>5}")
-    for name, accuracy in sides.items():
-        print(f"{name:<28} " + " ".join(f"{a:5.2f}" for a in accuracy))
+          "the tokens' ridge map gets right, and (turn) the share nearer the true pose's side than that of the "
+          f"keypoints' best-matching turn, {best_turn.angle_deg:.1f} deg about "
+          f"({', '.join(f'{a:+.2f}' for a in best_turn.axis)}); 0.5 is chance")
+    print(f"{'backbone':<28} {'v_x':>5} {'v_y':>5} {'v_z':>5} {'turn':>5}")
+    for name, (accuracy, share) in sides.items():
+        print(f"{name:<28} " + " ".join(f"{a:5.2f}" for a in accuracy) + f" {share:5.2f}")
 
 
 if __name__ == "__main__":

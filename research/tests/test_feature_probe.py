@@ -80,10 +80,20 @@ def test_side_accuracy_counts_only_frames_clear_of_each_axis():
     np.testing.assert_allclose(fp.side_accuracy(pred, true), [2 / 3, np.nan, 2 / 3])
 
 
-def test_oracle_tokens_read_by_the_side_probe_tell_every_side(tiny_splits):
-    """Tokens that hold the camera's direction in the body frame: the ridge map reads its signs exactly."""
+def test_turn_share_counts_the_frames_nearer_the_true_side_than_the_turned_one():
+    """A half turn about z maps v = (1, 0, 0) to (-1, 0, 0): a prediction (0.2, 0, 0) is nearer the truth,
+    (-0.2, 0, 0) the turn; v = (0, 0, 1) is on the turn's axis, the same both ways, and is left out."""
+    half_z = np.diag([-1.0, -1.0, 1.0])
+    true = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    pred = np.array([[0.2, 0.0, 0.0], [-0.2, 0.0, 0.0], [0.1, 0.9, 0.0], [0.0, 0.0, -1.0]])
+    assert fp.turn_share(pred, true, half_z) == 2 / 3
+
+
+def test_oracle_tokens_read_by_the_side_probe_tell_every_side_and_the_turn(tiny_splits):
+    """Tokens that hold the camera's direction in the body frame: the ridge map reads its signs exactly, and
+    tells every frame from its half turn about z."""
     splits, _, _ = tiny_splits
     tokens = {s: fp.camera_sides(splits[s])[:, None] for s in fp.SPLITS}  # (N, 1, 3)
-    accuracy = fp.side_probe(tokens, splits)
+    accuracy, share = fp.side_probe(tokens, splits, np.diag([-1.0, -1.0, 1.0]))
     np.testing.assert_array_equal(accuracy[np.isfinite(accuracy)], 1.0)
-    assert np.isfinite(accuracy).any()
+    assert np.isfinite(accuracy).any() and share == 1.0
