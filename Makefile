@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(VENV)/bin/talon demo --workdir $(WORK)
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n 2 --dist loadgroup  # two workers: the suite waits on its services more than it computes
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check talon tests benchmarks ray_jobs

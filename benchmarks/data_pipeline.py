@@ -11,11 +11,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from talon.cluster.session import connect
 from talon.data.clips import Augment, clip_dataset, epochs_of, train_clips
 from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, write_shards
 from talon.data.synthetic import SynthConfig, generate
-from talon.train.session import connect
 
 
 def main() -> None:

@@ -11,14 +11,14 @@ from pathlib import Path
 
 import torch
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
 from talon.evaluate import CROP_MODES
 from talon.evaluate.predict import CropSpec, FrameReader, KeypointSource, ModelKeypoints, predict_sequence
 from talon.geometry.crop import CropTransform
 from talon.inference import ModelOutput, PoseEstimator
-from talon.model_source import random_init_checkpoint
+from talon.inference.source import random_init_checkpoint
 
 PRESETS = {"tiny": ("tiny_cpu", []), "vits16": ("vits16_paper", ["data.image_size=512", "data.clip_len=8"])}
 

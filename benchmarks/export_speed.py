@@ -33,15 +33,15 @@ import torch
 from _timing import median_seconds, medians_in_turns
 from torch.utils.flop_counter import FlopCounterMode
 
-from talon.config import TalonConfig, load_config
+from talon.config.schema import TalonConfig, load_config
 from talon.data.formats.base import KeypointModel
 from talon.export.onnx import export_onnx
 from talon.export.quantize import add_int8
 from talon.inference import Network, TorchNetwork
 from talon.inference.onnx_backend import OnnxNetwork, load_export
+from talon.inference.source import ModelSource, random_init_checkpoint
+from talon.model.precision import describe
 from talon.model.talon import build_model
-from talon.model_source import ModelSource, random_init_checkpoint
-from talon.precision import describe
 
 PRESETS = {"tiny": "tiny_cpu", "vits16": "vits16_paper", "vitb16": "vitb16_paper"}
 BACKENDS = ("torch bf16", "torch fp32", "onnxruntime fp32", "onnxruntime int8")

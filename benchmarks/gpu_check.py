@@ -28,11 +28,11 @@ from typing import Any
 import torch
 from model_step import NUM_KEYPOINTS, PRESETS, measure
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.synthetic import SynthConfig, generate
-from talon.io import atomic_write_json, atomic_write_text
 from talon.model import build_model
-from talon.precision import describe, resolve_precision
+from talon.model.precision import describe, resolve_precision
+from talon.storage.files import atomic_write_json, atomic_write_text
 
 SDPA_ORDER = ("FLASH_ATTENTION", "EFFICIENT_ATTENTION", "MATH")
 
@@ -98,8 +98,8 @@ def sdpa_backend(args: argparse.Namespace, device: torch.device) -> dict[str, An
 
 
 def train_run(args: argparse.Namespace, device: torch.device, work: Path) -> dict[str, Any]:
+    from talon.cluster.session import connect
     from talon.train.driver import TrainJob, fit, start_tracking
-    from talon.train.session import connect
 
     gpu = device.type == "cuda"
     preset = PRESETS[args.backbones[0]]
@@ -122,8 +122,8 @@ def serve_check(args: argparse.Namespace, device: torch.device, work: Path) -> d
     from ray import serve
     from serve_load import run_preset
 
-    from talon.train.head import free_port
-    from talon.train.session import connect
+    from talon.cluster.head import free_port
+    from talon.cluster.session import connect
 
     data = generate(work / "serve-data", SynthConfig(format="spades", sequences=3, frames=args.frames,
                                                      width=args.width, height=args.height, seed=0), progress=False)

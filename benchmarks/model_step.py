@@ -2,7 +2,7 @@
 
 Backbones ViT-S/16 and ViT-B/16 with RANDOM weights (the architecture, not the checkpoint, sets the cost),
 adapter depths L, in the precisions asked for (default `auto`: what training would pick on this machine, see
-`talon.precision`; `fp32 bf16` measures both). "suffix" starts from cached prefix tokens (the blocks before the
+`talon.model.precision`; `fp32 bf16` measures both). "suffix" starts from cached prefix tokens (the blocks before the
 first adapter are skipped), as a training loop with a token cache would. Forward runs in `eval()` under
 `torch.no_grad()`; forward + backward runs in `train()` with the full loss (token loss on) and `backward()`.
 Each cell is also given as a share of this machine's GEMM peak in the precision it ran in, measured in the same
@@ -22,10 +22,10 @@ import torch
 from _peak import count_flops, gemm_peak
 from _timing import median_seconds
 
-from talon.config import LossConfig, ModelConfig, load_config
+from talon.config.schema import LossConfig, ModelConfig, load_config
 from talon.model import TalonModel, build_model
 from talon.model.losses import talon_loss
-from talon.precision import autocast, describe, resolve_precision
+from talon.model.precision import autocast, describe, resolve_precision
 
 NUM_KEYPOINTS = 11
 CPU = torch.device("cpu")

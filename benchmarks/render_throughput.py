@@ -32,15 +32,15 @@ import numpy as np
 import torch
 from _timing import medians_in_turns
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.clips import Augment, train_clips
 from talon.data.formats import read_dataset
 from talon.data.render_source import RenderLoader, render_config, render_index, render_sequence_id
 from talon.data.shards import ShardSpec, keypoint_model, read_manifest, write_shards
 from talon.data.synthetic import SynthConfig, generate
 from talon.model.losses import token_weight
+from talon.model.precision import describe, resolve_precision
 from talon.model.talon import build_model
-from talon.precision import describe, resolve_precision
 from talon.train.driver import TrainJob
 from talon.train.loop import optimizer_step
 from talon.train.optim import build_optimizer

@@ -29,14 +29,14 @@ import httpx
 import numpy as np
 import torch
 
-from talon.config import load_config
+from talon.cluster.head import free_port
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
 from talon.inference import PoseEstimator
-from talon.model_source import random_init_checkpoint
+from talon.inference.source import random_init_checkpoint
 from talon.serve.deployment import response_body
 from talon.serve.requests import decode_frames
-from talon.train.head import free_port
 
 PRESETS = {"tiny": ("tiny_cpu", {}), "vits16": ("vits16_paper", {"data.image_size": 512})}
 
@@ -171,7 +171,7 @@ def main() -> None:
 
     from ray import serve
 
-    from talon.train.session import connect
+    from talon.cluster.session import connect
 
     with tempfile.TemporaryDirectory() as tmp:
         root = generate(Path(tmp) / "data", SynthConfig(format="spades", sequences=3, frames=args.frames,

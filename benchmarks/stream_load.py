@@ -8,7 +8,7 @@ Cache speed-up: per frame, the uncached session runs all `n` blocks on `T` frame
 position and run the last block's attention and MLP (the cells are pre-MHSA) on it and the `k // 2` frames the
 decoder's temporal convolution reads (`TalonModel.suffix`'s `tail`), so each skips `c = T - 1 - k // 2` of the
 last block's frames; "ideal, cut" counts that as whole block-frames, `(T n - c) / ((n - L) + T L - c)`, which is
-the larger ratio. Measured on `talon.online.OnlineSession`, the code the stream
+the larger ratio. Measured on `talon.inference.online.OnlineSession`, the code the stream
 runs, as the median seconds per frame in steady state (the window full), the two sessions pushed in turns: the
 whole frame, and its network stages alone (`prefix` + `model`: the forward units the ideal counts, without the
 crop's resampling and PnP that both sessions pay alike); "of ideal" and "of it" are the network stages'
@@ -54,17 +54,17 @@ import numpy as np
 import torch
 from _timing import median_seconds, medians_in_turns
 
-from talon.client import StreamClient
-from talon.config import load_config
+from talon.cluster.head import free_port
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
 from talon.inference import PoseEstimator, join_tokens
+from talon.inference.online import OnlineSession
+from talon.inference.source import random_init_checkpoint
 from talon.model.pose import recover_poses
-from talon.model_source import random_init_checkpoint
-from talon.online import OnlineSession
-from talon.precision import describe
+from talon.model.precision import describe
+from talon.serve.client import StreamClient
 from talon.serve.requests import decode_image
-from talon.train.head import free_port
 
 CACHE_CELLS = {"tiny": ("tiny_cpu", {}), "vits16-L2": ("vits16_paper", {"model.adapter.depth": 2}),
                "vits16-L8": ("vits16_paper", {"model.adapter.depth": 8})}
@@ -258,7 +258,7 @@ def main() -> None:
 
     from ray import serve
 
-    from talon.train.session import connect
+    from talon.cluster.session import connect
 
     print(describe("auto", torch.device("cpu")), f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     with tempfile.TemporaryDirectory() as tmp:

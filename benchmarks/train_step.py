@@ -38,16 +38,16 @@ import torch
 from _peak import count_flops, gemm_peak
 from _timing import median_seconds
 
-from talon.config import TalonConfig, load_config
+from talon.cluster.session import connect
+from talon.config.schema import TalonConfig, load_config
 from talon.data.shards import keypoint_model, read_manifest
 from talon.data.synthetic import SynthConfig, generate
 from talon.model.losses import token_weight
+from talon.model.precision import describe, resolve_precision
 from talon.model.talon import build_model
-from talon.precision import describe, resolve_precision
 from talon.train.driver import TrainJob, fit, shard_splits, start_tracking
 from talon.train.loop import optimizer_step
 from talon.train.optim import build_optimizer
-from talon.train.session import connect
 
 CPU = torch.device("cpu")
 DATA_ACTORS = ("MapWorker",)  # Ray Data's loader actors (`ClipLoader`), by class name

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.embedded import DEMO, ensure_synthetic
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, read_image_rgb

@@ -29,7 +29,7 @@ import torch
 from feature_probe import SIDE_MARGIN, SPLITS, Split, camera_sides, probe_arguments, probe_data, token_features
 from torch import nn
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.model.backbone import build_backbone
 from talon.model.weights import load_backbone_weights
 

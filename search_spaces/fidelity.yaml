@@ -1,4 +1,4 @@
-# The paper-fidelity switches (README "Paper-fidelity switches", defaults in talon/config.py), each flipped
+# The paper-fidelity switches (README "Paper-fidelity switches", defaults in talon/config/schema.py), each flipped
 # alone against TALON as the CPU ablation trains it (cpu_ablation.yaml's pre-MHSA row with the token loss, on
 # the stand-in, the embedded demo data, the same recipe), so each row differs from the first in one setting.
 # FIFO: every row trains to the end. About 32 minutes on 2 cores: `python ray_jobs/sweep.py --space

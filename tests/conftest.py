@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from services import S3Server, start_mlflow, stop, wait_http
 
-from talon.train.head import Head, free_port, local_head
+from talon.cluster.head import Head, free_port, local_head
 
 # Two cores: keep torch and BLAS from oversubscribing when pytest and Ray workers share them.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -119,9 +119,9 @@ def sharp_checkpoint(tiny_dataset, tmp_path_factory) -> Path:
     two paths over it are not trivial."""
     import torch
 
-    from talon.config import load_config
+    from talon.config.schema import load_config
     from talon.data.formats.base import KeypointModel
-    from talon.model_source import random_init_checkpoint
+    from talon.inference.source import random_init_checkpoint
 
     keypoints = KeypointModel.from_json(tiny_dataset / "keypoints.json")
     folder = random_init_checkpoint(tmp_path_factory.mktemp("sharp") / "checkpoint", load_config("tiny_cpu"),
@@ -132,8 +132,24 @@ def sharp_checkpoint(tiny_dataset, tmp_path_factory) -> Path:
     return folder
 
 
+# Package-scoped services (tests/serve/conftest.py, tests/cluster/conftest.py) and the shared reference fit
+# start once per pytest-xdist worker that needs them: their tests share one worker (`--dist loadgroup`).
+SHARED_GROUPS = {"serve": "serve", "cluster": "cluster"}
+SHARED_FIXTURE_GROUPS = {"reference_run": "cluster"}
+
+
+def xdist_group(item: pytest.Item) -> str:
+    """The pytest-xdist group of a test: its package's where the package holds shared services, the reference
+    fit's group where it uses that fit, else its file's."""
+    package = Path(item.path).relative_to(Path(__file__).parent).parts[0]
+    for fixture, group in SHARED_FIXTURE_GROUPS.items():
+        if fixture in item.fixturenames:
+            return group
+    return SHARED_GROUPS.get(package, item.nodeid.split("::")[0])
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """GPU tests run only where CUDA is present (the lent device machine)."""
+    """GPU tests run only where CUDA is present (the lent device machine); every test gets its xdist group."""
     try:
         import torch
 
@@ -144,6 +160,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if "gpu" in item.keywords and not has_gpu:
             item.add_marker(skip)
+        item.add_marker(pytest.mark.xdist_group(xdist_group(item)))
 
 
 @pytest.fixture(scope="session")

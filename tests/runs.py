@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.train.driver import TrainJob
 
 REFERENCE = ["optim.epochs=2", "optim.warmup_epochs=1", "train.num_workers=1", "optim.lr=1e-3"]

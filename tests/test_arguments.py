@@ -1,4 +1,4 @@
-"""Dotted overrides anywhere among a command's options, in order (talon.arguments)."""
+"""Dotted overrides anywhere among a command's options, in order (talon.cli.arguments)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from talon.arguments import parse_command_line
-from talon.cli import main as talon_main
+from talon.cli.arguments import parse_command_line
+from talon.cli.main import main as talon_main
 from talon.train.entry import add_arguments as add_train_arguments
 
 

@@ -1,7 +1,7 @@
 """Bad input on every verb: exit status 2, one line `talon <verb>: error: ...` naming the input, no traceback;
 and no verb that writes a folder (or a file) deletes what a user keeps there, with or without `--overwrite`.
 
-The table runs in process (`talon.cli.main`): every case fails before Ray, Serve or a model starts. Two cases
+The table runs in process (`talon.cli.main.main`): every case fails before Ray, Serve or a model starts. Two cases
 run the console script, for the exact stderr of a real process, and one goes through `ray job submit`."""
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from talon.cli import main as talon_main
-from talon.io import LEDGER
+from talon.cli.main import main as talon_main
+from talon.storage.files import LEDGER
 
 REPO = Path(__file__).resolve().parents[1]
 TALON = str(Path(sys.executable).parent / "talon")
@@ -198,7 +198,7 @@ def kept(folder: Path) -> bool:
 @pytest.fixture(scope="module")
 def registry(sharp_checkpoint, tmp_path_factory) -> Path:
     """A work folder whose SQLite store registers `sharp_checkpoint` as models:/talon@champion (no export)."""
-    from talon.tracking import Store, ensure_experiment, ensure_run, log_artifact, register_model
+    from talon.tracking.runs import Store, ensure_experiment, ensure_run, log_artifact, register_model
 
     work = tmp_path_factory.mktemp("registry")
     store = Store(tracking_uri=f"sqlite:///{work / 'mlflow.db'}", artifact_root=(work / "mlartifacts").as_uri())
@@ -216,7 +216,7 @@ def busy_port() -> Iterator[int]:
 
 @pytest.fixture
 def places(tmp_path, tiny_dataset, sharp_checkpoint, registry, busy_port) -> Places:
-    from talon.train.head import free_port
+    from talon.cluster.head import free_port
 
     (tmp_path / "plain.txt").write_text("a file, not a folder\n")
     (tmp_path / "tetra.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
@@ -265,7 +265,7 @@ def test_bad_input_is_one_line_naming_it_with_status_2(verb, bad, places, monkey
 
 
 def test_the_table_covers_every_verb_three_ways():
-    from talon.cli import build_parser
+    from talon.cli.main import build_parser
 
     verbs = set(next(a for a in build_parser()._actions if a.dest == "command").choices)
     assert set(CASES) == verbs
@@ -325,8 +325,8 @@ def test_every_writing_verb_keeps_a_users_file(places, capsys, monkeypatch):
 
 def test_storage_on_a_reachable_store_needs_its_bucket(s3, tmp_path):
     """On the session's S3 server (moto): a bucket that is there is taken, one that is not is refused up front."""
-    from talon.errors import InputError
-    from talon.storage import storage_uri
+    from talon.cli.errors import InputError
+    from talon.storage.location import storage_uri
 
     assert storage_uri(s3.uri("runs"), tmp_path) == s3.uri("runs")
     with pytest.raises(InputError, match="--storage s3://no-such-bucket-talon/x: no bucket 'no-such-bucket-talon'"):
@@ -357,7 +357,7 @@ def test_a_ray_job_with_bad_input_fails_with_the_same_line(ray_head, capfd):
     the one line the command prints, no traceback."""
     from ray.job_submission import JobStatus, JobSubmissionClient
 
-    from talon.train.head import submit
+    from talon.cluster.head import submit
 
     status = submit(ray_head.dashboard, REPO, ["python", "ray_jobs/train.py", "--data", NOWHERE])
     out = capfd.readouterr().out

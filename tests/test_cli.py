@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from talon.cli import VERBS, build_parser, main
+from talon.cli.main import VERBS, build_parser, main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 NAMES = [verb.name for verb in VERBS]

@@ -1,7 +1,7 @@
 import pytest
 
-from talon.config import TalonConfig, dump_yaml, from_yaml_text, load_config
-from talon.settings import ConfigError, flatten, parse_overrides
+from talon.config.schema import TalonConfig, dump_yaml, from_yaml_text, load_config
+from talon.config.settings import ConfigError, flatten, parse_overrides
 
 
 def test_defaults_are_the_papers_values():

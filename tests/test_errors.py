@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from talon.errors import InputError, reporting_input_errors
+from talon.cli.errors import InputError, reporting_input_errors
 
 TALON = str(Path(sys.executable).parent / "talon")
 
@@ -52,7 +52,7 @@ def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_
 def test_sigterm_stops_a_training_run_its_ray_and_marks_the_run_killed(tmp_path):
     """`talon train` blocks in Ray Train's `ray.get`, where Ray drops the exception a SIGTERM handler raises: the
     run must stop anyway, with its local Ray, and say so in MLflow."""
-    from talon.tracking import Store
+    from talon.tracking.runs import Store
 
     work = tmp_path / "work"
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # its own local Ray, started by the command

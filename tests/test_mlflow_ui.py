@@ -3,7 +3,7 @@ runs of an experiment it created, not the GenAI start page."""
 
 from __future__ import annotations
 
-from talon.tracking import Store, ensure_experiment, ensure_run, experiment_url
+from talon.tracking.runs import Store, ensure_experiment, ensure_run, experiment_url
 
 
 def test_the_printed_link_opens_the_training_runs(mlflow_server, rendered):

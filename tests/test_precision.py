@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from talon.config import load_config
-from talon.precision import autocast, resolve_precision
-from talon.settings import ConfigError
+from talon.config.schema import load_config
+from talon.config.settings import ConfigError
+from talon.model.precision import autocast, resolve_precision
 
 CPU = torch.device("cpu")
 

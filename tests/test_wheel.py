@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.model.summary import parameter_table
 
 REPO = Path(__file__).resolve().parents[1]

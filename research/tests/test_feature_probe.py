@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.model.losses import token_prior
 

@@ -21,11 +21,11 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 
-from talon.config import DataConfig
+from talon.config.schema import DataConfig
 from talon.data.dense import BACKGROUND, CHANNELS, turn_dense
 from talon.data.shards import ROW_GROUP, ShardError, decode_images, label_column, read_manifest
 from talon.geometry.crop import CropTransform, normalize, square_crop, turn, turn_matrix
-from talon.storage import join, open_location
+from talon.storage.location import join, open_location
 
 BLOCK_BYTES = 16 * 2**20  # pixels per Ray Data block of the clip stream (`clips_per_block`)
 TURN_DRAWS = 8  # angles drawn for a clip before it is left unturned (`ClipLoader._angle`)

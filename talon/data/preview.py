@@ -15,7 +15,7 @@ from talon.data.synthetic.shading import Lighting
 from talon.data.synthetic.spacecraft import Spacecraft
 from talon.geometry.camera import Camera, project
 from talon.geometry.metrics import DEPTH_BINS, depth_bins
-from talon.io import atomic_write_bytes
+from talon.storage.files import atomic_write_bytes
 
 VISIBLE = (60, 220, 60)
 HIDDEN = (40, 40, 230)

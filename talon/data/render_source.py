@@ -31,14 +31,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from talon.cli.errors import InputError
+from talon.config.settings import validated
 from talon.data.clips import Augment, ClipLoader, clip_dataset
 from talon.data.formats.base import CARD, read_json
 from talon.data.shards import ShardError, keypoint_model, read_manifest, schema
 from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.crop_render import CropRenderer
 from talon.data.synthetic.sequence import keypoint_craft
-from talon.errors import InputError
-from talon.settings import validated
 
 EPOCH_SHIFT = 32  # bits of a render index below the epoch: clip ids of one epoch stay below 2**32
 ID_PREFIX = "render_"

@@ -11,7 +11,7 @@ the full frame instead would need the 1280 x 720 image at training time, which i
 
 Atomicity: the shard folder is built under a temporary name and renamed into place; a finished folder holds a
 `manifest.json` whose `key` hashes the inputs, so a rerun with the same inputs reuses it. The shard folder may
-also be an object-store URI (`s3://bucket/shards/...`, `talon.storage`): the shards are built locally, then
+also be an object-store URI (`s3://bucket/shards/...`, `talon.storage.location`): the shards are built locally, then
 uploaded with the manifest last, so a reader who finds the manifest finds every file it lists.
 """
 
@@ -32,12 +32,12 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from talon.cli.errors import InputError
 from talon.data.dense import BACKGROUND, dense_path, read_dense, require_dense
 from talon.data.formats.base import Dataset, KeypointModel, Sequence, read_image_rgb
-from talon.errors import InputError
 from talon.geometry.crop import CropTransform, crop_from_bbox, full_frame_crop
-from talon.io import atomic_write_json, check_output, file_sha256
-from talon.storage import check_remote_output, is_remote, join, open_location, read_bytes, upload_folder
+from talon.storage.files import atomic_write_json, check_output, file_sha256
+from talon.storage.location import check_remote_output, is_remote, join, open_location, read_bytes, upload_folder
 
 MANIFEST = "manifest.json"
 COMMAND = "talon shard"

@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 
 RENDER_TIMEOUT_S = 120
 

@@ -15,10 +15,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from talon.cli.errors import reporting_input_errors
 from talon.deploy import checks
 from talon.deploy.render import render
 from talon.deploy.schemas import KUBERNETES_VERSION, Finding, schema_findings
-from talon.errors import reporting_input_errors
 
 PROG = "python -m talon.deploy.validate"
 

@@ -5,5 +5,5 @@ This package's own namespace stays light (no torch, no Ray), so `talon --help` d
 
 CROP_MODES = ("gt", "full", "tracking")
 # offline: windows covering every frame once; online: each frame from the causal window ending at it (the
-# stream's answers, `talon.online`); both: the two, and their difference in the summary.
+# stream's answers, `talon.inference.online`); both: the two, and their difference in the summary.
 MODES = ("offline", "online", "both")

@@ -8,17 +8,17 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from talon.arguments import OneLineParser
+from talon.cli.arguments import OneLineParser
+from talon.cli.errors import InputError, reporting_input_errors
+from talon.config.settings import parse_overrides
 from talon.data.formats import FORMATS
-from talon.errors import InputError, reporting_input_errors
 from talon.evaluate import CROP_MODES, MODES
 from talon.inference import BACKENDS
-from talon.settings import parse_overrides
 
 if TYPE_CHECKING:
     from talon.data.formats.base import Dataset
     from talon.evaluate.predict import SequencePrediction
-    from talon.model_source import ModelSource
+    from talon.inference.source import ModelSource
 
 
 def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
 def run(args: argparse.Namespace) -> int:
     from talon.evaluate.job import EvalJob, predict_local, run_evaluation
     from talon.inference import PoseEstimator
-    from talon.tracking import Store
+    from talon.tracking.runs import Store
 
     if args.actors < 0:
         raise InputError(f"--actors: expected 0 or more, got {args.actors}")
@@ -63,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
                   out=args.out, workdir=args.workdir, overrides=overrides, mlflow=not args.no_mlflow,
                   backend=args.backend, mode=args.mode)
     if args.actors:
+        from talon.cluster.session import connect
         from talon.evaluate.distributed import predict_on_ray
-        from talon.train.session import connect
 
         connect()
         tracking_uri = Store.for_workdir(args.workdir).tracking_uri
@@ -95,7 +95,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "ray_jobs/evaluate.py", 
     args = parser.parse_args(argv)
 
     def job() -> int:
-        from talon.tracking import check_tracking_uri  # an unreachable MLflow server: refused before anything starts
+        from talon.tracking.runs import (
+            check_tracking_uri,  # an unreachable MLflow server: refused before anything starts
+        )
 
         check_tracking_uri()
         return run(args)

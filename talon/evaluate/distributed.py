@@ -22,7 +22,7 @@ from talon.data.formats.base import Dataset
 from talon.evaluate.job import EvalJob, predict_with
 from talon.evaluate.predict import PER_FRAME, SequencePrediction
 from talon.inference import PoseEstimator
-from talon.model_source import ModelSource, resolve_model
+from talon.inference.source import ModelSource, resolve_model
 
 
 class SequenceEvaluator:

@@ -4,7 +4,7 @@ The camera of every sequence comes from the evaluated dataset (zero-shot cross-d
 else), the keypoint model must be the one the model was trained with (its heads predict those points; another
 one is an error that says so). The output folder is built under a temporary name and renamed, so a crash leaves
 either the previous evaluation or the new one, never half of one; a folder holding anything but an earlier
-evaluation is never replaced (`talon.io.check_output`). The MLflow run is nested under the training run when
+evaluation is never replaced (`talon.storage.files.check_output`). The MLflow run is nested under the training run when
 the model's run is in this store (`talon.training_run_id` tag either way), otherwise it goes to the `talon-eval`
 experiment.
 """
@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from talon.cli.errors import InputError
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, KeypointModel
-from talon.errors import InputError
 from talon.evaluate import CROP_MODES, MODES
 from talon.evaluate.plots import all_plots
 from talon.evaluate.predict import (
@@ -46,10 +46,10 @@ from talon.evaluate.results import (
 )
 from talon.geometry.metrics import DEPTH_BINS
 from talon.inference import PoseEstimator
-from talon.io import check_output, staged_output
-from talon.model_source import ModelSource, resolve_model
-from talon.storage import check_remote_output, is_remote, upload_folder
-from talon.tracking import (
+from talon.inference.source import ModelSource, resolve_model
+from talon.storage.files import check_output, staged_output
+from talon.storage.location import check_remote_output, is_remote, upload_folder
+from talon.tracking.runs import (
     Store,
     end_run,
     ensure_experiment,
@@ -63,7 +63,7 @@ from talon.tracking import (
 
 KEYPOINT_TOLERANCE_M = 1e-6
 EVAL_EXPERIMENT = "talon-eval"
-COMMAND = "talon evaluate"  # the writer named in the output folder's ledger (talon.io.LEDGER)
+COMMAND = "talon evaluate"  # the writer named in the output folder's ledger (talon.storage.files.LEDGER)
 
 
 class EvaluationError(InputError):

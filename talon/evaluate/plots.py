@@ -21,7 +21,7 @@ from talon.geometry.box import BOX_EDGES, box_corners
 from talon.geometry.camera import project
 from talon.geometry.metrics import DEPTH_BINS
 from talon.geometry.rotations import quat_to_matrix
-from talon.plots import plt, save_figure
+from talon.tracking.plots import plt, save_figure
 
 ZOOM = 1.6  # qualitative panels show the ground-truth box enlarged by this factor (at least MIN_ZOOM_PX)
 MIN_ZOOM_PX = 96.0

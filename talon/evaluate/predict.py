@@ -24,10 +24,10 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from talon.config import DataConfig
+from talon.cli.errors import InputError
+from talon.config.schema import DataConfig
 from talon.data.clips import clip_windows
 from talon.data.formats.base import Sequence, UnreadableImage, read_image_rgb
-from talon.errors import InputError
 from talon.evaluate import CROP_MODES
 from talon.geometry.camera import Camera
 from talon.geometry.crop import (
@@ -39,8 +39,8 @@ from talon.geometry.crop import (
     reprojected_box,
 )
 from talon.inference import ModelOutput, PoseEstimator
+from talon.inference.online import OnlineSession
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
-from talon.online import OnlineSession
 
 REDETECT_BELOW = 0.5  # tracking re-detects when fewer than this share of the previous window's poses succeeded
 
@@ -184,7 +184,7 @@ def predict_sequence(sequence: Sequence, source: KeypointSource, spec: CropSpec,
 
 def predict_sequence_online(sequence: Sequence, estimator: PoseEstimator, reader: FrameReader, mode: str
                             ) -> SequencePrediction:
-    """Each frame's pose from the causal window ending at it, as the stream computes it (`talon.online`):
+    """Each frame's pose from the causal window ending at it, as the stream computes it (`talon.inference.online`):
     frames pushed in order. Crop `mode`: `gt` gives every frame its true box; `tracking` none (the first frame
     is detected, the rest tracked, a lost frame detected again); `full` none and no track (every frame
     detected)."""

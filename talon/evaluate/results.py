@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from talon.cli.errors import InputError
 from talon.data.formats.base import Dataset, KeypointModel
-from talon.errors import InputError
 from talon.evaluate.near_turn import near_turn
 from talon.evaluate.predict import PER_FRAME, SequencePrediction
 from talon.geometry.metrics import DEPTH_BINS, depth_bins, frame_metrics, summarize
-from talon.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from talon.storage.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 CSV_COLUMNS = ("sequence", "frame", "qx_gt", "qy_gt", "qz_gt", "qw_gt", "tx_gt", "ty_gt", "tz_gt",
                "qx", "qy", "qz", "qw", "tx", "ty", "tz", "E_t", "E_t_norm", "E_R_deg", "E_P", "ADD", "pnp_ok")

@@ -7,7 +7,7 @@
 4. the folder is logged as the `onnx` artifact of the model's training run, where `--backend onnx` of
    `talon evaluate` and `talon serve` finds it for a registry URI.
 Everything is written in a temporary folder beside `DIR` and renamed at the end: `DIR` is complete or absent. An
-existing `DIR` is replaced only when it is an earlier export (`talon.io.check_output`).
+existing `DIR` is replaced only when it is an earlier export (`talon.storage.files.check_output`).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import argparse
 import json
 from pathlib import Path
 
+from talon.cli.errors import InputError
 from talon.data.formats import FORMATS, read_dataset
-from talon.errors import InputError
 
-COMMAND = "talon export"  # the writer named in the output folder's ledger (talon.io.LEDGER)
+COMMAND = "talon export"  # the writer named in the output folder's ledger (talon.storage.files.LEDGER)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _write_report(folder: Path, name: str, report: dict) -> None:
     from talon.export.parity import format_report
-    from talon.io import atomic_write_json, atomic_write_text
+    from talon.storage.files import atomic_write_json, atomic_write_text
 
     atomic_write_json(folder / f"{name}.json", report)
     atomic_write_text(folder / f"{name}.md", format_report(report))
@@ -54,9 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from talon.export.quantize import add_int8
     from talon.inference import PoseEstimator
     from talon.inference.manifest import ARTIFACT_PATH
-    from talon.io import check_output, staged_output
-    from talon.model_source import resolve_model
-    from talon.tracking import Store, log_artifact
+    from talon.inference.source import resolve_model
+    from talon.storage.files import check_output, staged_output
+    from talon.tracking.runs import Store, log_artifact
 
     for flag in ("sequences", "calibration_sequences"):
         if getattr(args, flag) < 1:

@@ -13,12 +13,12 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from talon.config import dump_yaml
+from talon.config.schema import dump_yaml
 from talon.inference.manifest import FP32_FILE, Backbone, ExportManifest, FileEntry, Keypoints, Source, write_manifest
-from talon.io import file_sha256
+from talon.inference.source import ModelSource
+from talon.model.checkpoint import load_model
 from talon.model.talon import TalonModel
-from talon.model_source import ModelSource
-from talon.train.checkpoint import load_model
+from talon.storage.files import file_sha256
 
 OPSET = 20
 MAX_BATCH = 1024  # the exporter wants a bound on the dynamic batch axis; far above any Serve batch

@@ -72,7 +72,7 @@ def add_int8(folder: Path, clips: Sequence[np.ndarray], calibration: str) -> Pat
     """Quantize the fp32 file of export `folder` on `clips` and record the INT8 file in its manifest, with
     `calibration` saying where the clips came from; returns the INT8 file."""
     from talon.inference.manifest import FP32_FILE, INT8_FILE, FileEntry, read_manifest, write_manifest
-    from talon.io import file_sha256
+    from talon.storage.files import file_sha256
 
     out = quantize_int8(Path(folder) / FP32_FILE, Path(folder) / INT8_FILE, clips)
     manifest = read_manifest(folder)

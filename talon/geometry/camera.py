@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from talon.errors import InputError
-from talon.io import read_json
+from talon.cli.errors import InputError
+from talon.storage.files import read_json
 
 # SPADES' camera.json: 1280 x 720, f = 1258.6 px, principal point at the centre, no distortion.
 SPADES_K = np.array([[1258.6, 0.0, 640.0], [0.0, 1258.6, 360.0], [0.0, 0.0, 1.0]])

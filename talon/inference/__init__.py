@@ -6,6 +6,8 @@ onnxruntime for an export folder. `talon.export` writes what the ONNX backend re
     onnx_backend.py   `OnnxNetwork`, `load_export`: an export folder in onnxruntime, checked against its manifest
     manifest.py       `export.json`, the export folder's format
     pipeline.py       `PoseEstimator`: frames + camera (+ boxes) -> poses, the same for every backend
+    online.py         one frame in, its pose out, from the causal window of the last `T` frames
+    source.py         `resolve_model`: an MLflow model URI or a checkpoint folder -> a local model folder
 
 The names below are imported from their modules on first use, so that `BACKENDS` (read by the command line
 and the Serve options) loads neither torch nor the pipeline.

@@ -14,11 +14,11 @@ from typing import Literal
 
 from pydantic import Field
 
-from talon.config import TalonConfig, from_yaml_text
+from talon.cli.errors import InputError
+from talon.config.schema import TalonConfig, from_yaml_text
+from talon.config.settings import Count, Settings, validated
 from talon.data.formats.base import KeypointModel
-from talon.errors import InputError
-from talon.io import atomic_write_json, read_json
-from talon.settings import Count, Settings, validated
+from talon.storage.files import atomic_write_json, read_json
 
 MANIFEST = "export.json"
 ARTIFACT_PATH = "onnx"  # where an export lands among the artifacts of the model version's training run

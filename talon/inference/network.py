@@ -46,7 +46,7 @@ class Network(Protocol):
 class SplitNetwork(Network, Protocol):
     """A backend whose `splits` is true: it also runs the model in its two parts (`TalonModel.prefix` /
     `suffix`, split at the first adapted block), so a stream computes each frame's prefix once and decodes only its
-    window's last position (`talon.online`)."""
+    window's last position (`talon.inference.online`)."""
 
     def prefix(self, x: np.ndarray) -> torch.Tensor:
         """`x (N, T, 3, S, S)` float32 in [0, 1] -> tokens `(N, T, L, D)` entering the first adapted block."""

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from talon.config import TalonConfig
+from talon.config.schema import TalonConfig
 from talon.data.formats.base import KeypointModel
 from talon.inference.manifest import ExportError, ExportManifest, read_manifest
 from talon.inference.network import ModelOutput
-from talon.io import file_sha256
+from talon.storage.files import file_sha256
 
 
 class OnnxNetwork:

@@ -28,17 +28,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from talon.config import TalonConfig
+from talon.cli.errors import InputError
+from talon.config.schema import TalonConfig
 from talon.data.clips import clip_windows
 from talon.data.formats.base import KeypointModel
-from talon.errors import InputError
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform, crop_from_bbox, crops_around, full_frame_crop
 from talon.inference.network import ModelOutput, Network
 from talon.inference.onnx_backend import load_export
 from talon.inference.torch_backend import TorchNetwork
+from talon.model.checkpoint import load_model
 from talon.model.pose import FramePose, recover_poses, to_original_pixels
-from talon.train.checkpoint import load_model
 
 CHECK_SIZE = 32  # side of the tiny input `self_check` runs in torch (2 x 2 patches); an export's side is fixed
 
@@ -78,7 +78,7 @@ class PoseEstimator:
     @classmethod
     def from_checkpoint(cls, folder: Path, overrides: dict[str, Any] | None = None,
                         device: torch.device | str = "cpu") -> PoseEstimator:
-        """Load a checkpoint folder (`talon.train.checkpoint` format) onto `device`; `overrides` as for
+        """Load a checkpoint folder (`talon.model.checkpoint` format) onto `device`; `overrides` as for
         `load_model`."""
         model, cfg, keypoints = load_model(Path(folder), overrides)
         return cls(TorchNetwork(model, cfg.optim.precision, device), cfg, keypoints)

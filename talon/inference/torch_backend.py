@@ -8,8 +8,8 @@ import numpy as np
 import torch
 
 from talon.inference.network import ModelOutput, Tokens, join_tokens
+from talon.model.precision import autocast, resolve_precision
 from talon.model.talon import TalonModel, TalonOutput
-from talon.precision import autocast, resolve_precision
 
 
 class TorchNetwork:

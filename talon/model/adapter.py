@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from talon.config import AdapterConfig, BackboneConfig
+from talon.config.schema import AdapterConfig, BackboneConfig
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
 
 WIRING: dict[str, str | None] = {"pre_mhsa": "pre_attn", "post_mhsa": "post_attn", "none": None}

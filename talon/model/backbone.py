@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from talon.config import BackboneConfig
+from talon.config.schema import BackboneConfig
 from talon.model.tokens import TokenGrid, normalized_centres
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from talon.config import DecoderConfig
+from talon.config.schema import DecoderConfig
 from talon.model.tokens import fold_time, unfold_time
 
 

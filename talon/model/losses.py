@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from talon.config import LossConfig, TokenLossConfig
+from talon.config.schema import LossConfig, TokenLossConfig
 from talon.model.dense import dense_loss
 from talon.model.tokens import fold_time, normalized_centres, patch_centres
 

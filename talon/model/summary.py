@@ -10,7 +10,7 @@ from typing import Any, TypedDict
 
 import torch
 
-from talon.config import ModelConfig, TalonConfig
+from talon.config.schema import ModelConfig, TalonConfig
 from talon.model.talon import build_model
 
 PARTS = ("backbone", "adapters", "decoder")

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from talon.config import ModelConfig
+from talon.config.schema import ModelConfig
 from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks, build_adapters
 from talon.model.backbone import DinoV3ViT, build_backbone
 from talon.model.decoder import HeatmapDecoder, decoded_positions

@@ -18,9 +18,9 @@ import torch
 from safetensors import safe_open
 from torch import Tensor, nn
 
-from talon.config import BUILTIN_DIR, BackboneConfig
-from talon.errors import InputError
-from talon.io import file_sha256
+from talon.cli.errors import InputError
+from talon.config.schema import BUILTIN_DIR, BackboneConfig
+from talon.storage.files import file_sha256
 
 BUILTIN = "builtin:"
 HF_LAYER = re.compile(r"^(?:model\.)?layer\.(\d+)\.(.+)$")

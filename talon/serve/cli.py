@@ -8,10 +8,10 @@ import os
 import time
 import typing
 
-from talon.arguments import port
+from talon.cli.arguments import port
+from talon.cli.signals import Stopped
+from talon.config.settings import validated
 from talon.serve.options import ServeOptions
-from talon.settings import validated
-from talon.signals import Stopped
 
 FIELDS = ServeOptions.model_fields
 # The `ServeOptions` a command line sets; defaults and help come from the model.
@@ -48,11 +48,11 @@ def options_from_args(args: argparse.Namespace) -> ServeOptions:
 def run(args: argparse.Namespace) -> int:
     from ray import serve
 
-    from talon.model_source import resolve_model
-    from talon.network import check_bindable
+    from talon.cluster.network import check_bindable
+    from talon.cluster.session import connect
+    from talon.inference.source import resolve_model
     from talon.serve.deployment import pose_app
-    from talon.tracking import check_tracking_uri
-    from talon.train.session import connect
+    from talon.tracking.runs import check_tracking_uri
 
     options = options_from_args(args)
     if not os.environ.get("RAY_ADDRESS"):  # on a cluster the HTTP proxies listen on its nodes, not here

@@ -30,9 +30,9 @@ from fastapi_offline import FastAPIOffline
 from ray import serve
 from ray.serve import Application
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 from talon.inference import ModelOutput, PoseEstimate, PoseEstimator
-from talon.model_source import resolve_model
+from talon.inference.source import resolve_model
 from talon.serve.options import ServeOptions
 from talon.serve.requests import Limits, RequestError, parse_pose_request
 from talon.serve.schemas import ErrorResponse, ModelInfo, PoseRequest, PoseResponse, frame_pose_body

@@ -13,8 +13,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 from talon.geometry.camera import Camera, CameraError
+from talon.inference.online import MIN_CONFIDENCE
 from talon.model.pose import FramePose
-from talon.online import MIN_CONFIDENCE
 
 MAX_IMAGE_SIDE = 16384  # pixels; larger cameras are refused before any image is decoded
 

@@ -2,8 +2,8 @@
 
 Each `WS /v1/stream` session pushes its frames from a worker thread of its own, and each `/v1/pose` request its
 windows from another: this is the replica's one batcher. Left alone, N sessions run N
-model calls at once, each on torch's whole thread pool, and oversubscribe the replica's cores (four 10 fps
-streams on 2 cores took 9.4x the in-process time per frame). `SharedNetwork` puts every call on one queue that
+model calls at once, each on torch's whole thread pool, and oversubscribe the replica's cores.
+`SharedNetwork` puts every call on one queue that
 one model thread drains: the calls waiting when it looks are grouped by kind (`prefix`, `suffix`, the whole
 network) and input shape, concatenated along the batch axis, run as one call and split back to their callers.
 A lone stream is never delayed (nothing waits for a batch to fill); under load each call carries the frames of
@@ -18,9 +18,7 @@ Every torch operation of the replica runs on the model thread: the model is load
 over its window's per-frame tokens for the model thread to join (`talon.inference.join_tokens`). torch's
 OpenMP gives each thread that runs a parallel operation a team of worker threads of its own, kept for that
 thread's life. With more of them than cores, libgomp stops spinning between parallel regions, so every region
-after an idle moment waits for its workers to wake: measured on 2 cores (tiny preset, frames 100 ms apart), a
-stream's prefix + suffix took 25-26 ms on a thread while another live thread had run one parallel matmul, and
-16-19 ms otherwise; back to back, both took 15-17 ms.
+after an idle moment waits for its workers to wake (docs/results.md, "Measurements behind defaults").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""`WS /v1/stream`: a streaming pose session, one `talon.online.OnlineSession` per connection, on the replica
+"""`WS /v1/stream`: a streaming pose session, one `talon.inference.online.OnlineSession` per connection, on the replica
 that accepted it (a WebSocket stays on one replica for its life).
 
 Protocol (every server message is a JSON object with a `type`):
@@ -27,7 +27,7 @@ from fastapi import WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from talon.inference import PoseEstimator
-from talon.online import OnlineFrame, OnlineSession
+from talon.inference.online import OnlineFrame, OnlineSession
 from talon.serve.requests import RequestError, b64_bytes, check_boxes, decode_image
 from talon.serve.schemas import StreamFrame, StreamOpen, frame_pose_body
 

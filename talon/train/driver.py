@@ -2,7 +2,7 @@
 
 Everything a run writes lives under one work folder: `data/` (generated data), `shards/`, `ray_results/`
 (Ray Train storage: checkpoints, restored from when a run of the same name is started again), `mlflow.db`
-and `mlartifacts/`, unless `TrainJob.storage` names other Ray storage (an `s3://` URI: `talon.storage`) and
+and `mlartifacts/`, unless `TrainJob.storage` names other Ray storage (an `s3://` URI: `talon.storage.location`) and
 `MLFLOW_TRACKING_URI` another tracking server. Run names are stable, never timestamped.
 
 A tracking outage does not stop training: checkpoints go to Ray storage only, the epoch metrics a report could
@@ -20,14 +20,15 @@ from typing import Any
 from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
 from ray.train.torch import TorchTrainer
 
-from talon.config import TalonConfig, dump_yaml
+from talon.cli.signals import Stopped, interruptibly
+from talon.config.schema import TalonConfig, dump_yaml
+from talon.config.settings import flatten
 from talon.data.formats import read_dataset
 from talon.data.shards import ShardSpec, shard_paths, write_shards
-from talon.plots import training_curves
-from talon.settings import flatten
-from talon.signals import Stopped, interruptibly
-from talon.storage import is_remote, join, local_checkpoint, put_file, storage_uri
-from talon.tracking import (
+from talon.model.checkpoint import TRACKING_FILE, read_state, write_tracking
+from talon.storage.location import is_remote, join, local_checkpoint, put_file, storage_uri
+from talon.tracking.plots import training_curves
+from talon.tracking.runs import (
     UNREACHABLE,
     Store,
     end_run,
@@ -41,7 +42,6 @@ from talon.tracking import (
     set_tags,
     wait_until_reachable,
 )
-from talon.train.checkpoint import TRACKING_FILE, read_state, write_tracking
 from talon.train.report_callback import MlflowReportCallback
 from talon.train.worker_main import train_loop_per_worker
 

@@ -6,11 +6,11 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from talon.arguments import OneLineParser, parse_command_line
-from talon.config import load_config
+from talon.cli.arguments import OneLineParser, parse_command_line
+from talon.cli.errors import InputError, reporting_input_errors
+from talon.config.schema import load_config
 from talon.data.embedded import SMOKE, ensure_synthetic
 from talon.data.formats import FORMATS
-from talon.errors import InputError, reporting_input_errors
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,9 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from talon.storage import storage_uri
+    from talon.cluster.session import connect
+    from talon.storage.location import storage_uri
     from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
-    from talon.train.session import connect
 
     overrides = list(args.overrides)
     if args.smoke_test:
@@ -66,7 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_command_line(parser, argv)
 
     def job() -> int:
-        from talon.tracking import check_tracking_uri  # an unreachable MLflow server: refused before anything starts
+        from talon.tracking.runs import (
+            check_tracking_uri,  # an unreachable MLflow server: refused before anything starts
+        )
 
         check_tracking_uri()
         return run(args)

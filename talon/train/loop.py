@@ -27,16 +27,16 @@ import ray.train.torch
 import torch
 import torch.distributed as dist
 
-from talon.config import TalonConfig, from_yaml_text
+from talon.config.schema import TalonConfig, from_yaml_text
 from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
+from talon.model.checkpoint import TrainState, load_training_state, save_checkpoint
 from talon.model.losses import LossTerms, talon_loss, token_weight
+from talon.model.precision import autocast, describe, resolve_precision
 from talon.model.talon import TalonModel, build_model
-from talon.precision import autocast, describe, resolve_precision
 from talon.train.batch import batch_poses, dense_labels, to_tensors
-from talon.train.checkpoint import TrainState, load_training_state, save_checkpoint
 from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
 from talon.train.report_keys import RESOLVED_PRECISION_KEY
 

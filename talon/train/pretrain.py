@@ -27,14 +27,14 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from talon.config import BUILTIN_DIR, dump_yaml, load_config
+from talon.cli.errors import InputError
+from talon.config.schema import BUILTIN_DIR, dump_yaml, load_config
 from talon.data.formats.base import CARD
 from talon.data.synthetic import SynthConfig, generate
-from talon.errors import InputError
-from talon.io import atomic_write_json, check_file_output, file_sha256
+from talon.storage.files import atomic_write_json, check_file_output, file_sha256
 
 if TYPE_CHECKING:
-    from talon.tracking import Store
+    from talon.tracking.runs import Store
 
 PRESET = "pretrain_cpu"
 EXPERIMENT = "talon-pretrain"
@@ -122,8 +122,8 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     """Generate the data, train, export the best checkpoint's backbone to `out` and write its recipe beside it;
     returns the recipe. An existing `out` (or recipe) is overwritten only when it is an earlier output of
     `talon pretrain`, checked before anything starts."""
+    from talon.cluster.session import connect
     from talon.train.driver import TrainJob, fit, start_tracking  # Ray loads here, not for `--help`
-    from talon.train.session import connect
 
     check_file_output(out, Path(out).with_suffix(".json"), COMMAND)
     cfg = load_config(run.preset, list(run.overrides))
@@ -148,9 +148,9 @@ def publish(best_checkpoint: Path, latest_checkpoint: Path, out: Path, run: Pret
     """Export `best_checkpoint`'s backbone to `out`, check that the strict loader reads it, write the recipe
     `<out>.json` and log both to the MLflow run `run_id`."""
     from talon.model.backbone import build_backbone
+    from talon.model.checkpoint import read_state
     from talon.model.weights import load_backbone_weights
-    from talon.tracking import log_artifact
-    from talon.train.checkpoint import read_state
+    from talon.tracking.runs import log_artifact
 
     cfg = load_config(run.preset, list(run.overrides))
     weights = export_backbone(best_checkpoint, out)

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from talon.config import load_config
-from talon.io import atomic_write_text, check_output, staged_output
+from talon.config.schema import load_config
 from talon.model.adapter import adapted_blocks
-from talon.plots import save_figure
-from talon.tracking import Store, children, log_artifact, log_metrics
+from talon.storage.files import atomic_write_text, check_output, staged_output
+from talon.tracking.plots import save_figure
+from talon.tracking.runs import Store, children, log_artifact, log_metrics
 
 INJECTION = {"pre_mhsa": "Pre-MHSA", "post_mhsa": "Post-MHSA", "none": "Frozen"}
 FINE_TUNE = "Full fine-tune"  # no adapters, every backbone weight trained
@@ -32,7 +32,7 @@ METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
 # The settings the fixed columns already show.
 SHOWN = frozenset({"model.adapter.placement", "model.adapter.depth", "model.backbone.depth", "loss.token.enabled",
                    "data.crop", "model.backbone.weights", "model.backbone.trainable"})
-COMMAND = "talon report"  # the writer named in the report folder's ledger (talon.io.LEDGER), sweeps' too
+COMMAND = "talon report"  # the writer named in the report folder's ledger (talon.storage.files.LEDGER), sweeps' too
 FLAG = "--workdir"  # the report folder is <workdir>/reports/<sweep>
 SAMPLED = "sampled."  # the prefix of a trial's own settings among its params (talon.train.tune)
 SETTING_AT = COLUMNS.index("Backbone") + 1  # where the Setting column goes, when there is one

@@ -2,9 +2,8 @@
 committed report to the run.
 
 A module of its own, with nothing heavier than Ray Train and the MLflow client: the controller unpickles the
-callback, importing its module, on every run. Kept in `talon.train.driver`, it imported torch, the model and
-the plots there too: `python -c "import talon.train.driver"` took a median 6.2 s against 3.2 s for this
-module (5 runs each, interleaved, on 2 AMD EPYC cores).
+callback, importing its module, on every run; kept in `talon.train.driver`, it would import torch, the model
+and the plots too (docs/results.md, "Measurements behind defaults").
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ from typing import Any
 
 from ray.train import UserCallback
 
-from talon.tracking import UNREACHABLE, Store, log_metrics, log_params
+from talon.tracking.runs import UNREACHABLE, Store, log_metrics, log_params
 from talon.train.report_keys import RESOLVED_PRECISION_KEY
 
 # The REST client retries a refused connection for minutes by default; the report callback runs on Ray Train's

@@ -28,9 +28,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field
 
-from talon.config import load_config
+from talon.config.schema import load_config
+from talon.config.settings import ConfigError, Count, NonNegative, Positive, Settings, load_yaml, validated
 from talon.data.formats import FORMATS
-from talon.settings import ConfigError, Count, NonNegative, Positive, Settings, load_yaml, validated
 
 DISTRIBUTIONS = {"grid", "choice", "uniform", "loguniform", "randint"}
 ROW_KEY = "__row"
@@ -96,7 +96,7 @@ def _distribution(key: str, spec: Any, path: Path) -> tuple[str, Any]:
     (kind, args), = spec.items()
     if kind not in DISTRIBUTIONS:
         raise ConfigError(f"{path}: param_space.{key}: unknown distribution {kind!r} (known: {sorted(DISTRIBUTIONS)})")
-    if not isinstance(args, tuple) or not args:  # YAML lists arrive as tuples (talon.settings.validated)
+    if not isinstance(args, tuple) or not args:  # YAML lists arrive as tuples (talon.config.settings.validated)
         raise ConfigError(f"{path}: param_space.{key}.{kind}: expected a non-empty list, got {args!r}")
     if kind in ("uniform", "loguniform", "randint") and (
             len(args) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)

@@ -7,9 +7,9 @@ from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 
-from talon.arguments import OneLineParser, parse_command_line
-from talon.errors import InputError, reporting_input_errors
-from talon.settings import parse_overrides
+from talon.cli.arguments import OneLineParser, parse_command_line
+from talon.cli.errors import InputError, reporting_input_errors
+from talon.config.settings import parse_overrides
 from talon.train.space import load_space
 
 SMOKE_SPACE = resources.files("talon.train") / "spaces" / "smoke.yaml"  # package data: the demo's sweep
@@ -30,9 +30,9 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
-    from talon.storage import storage_uri
+    from talon.cluster.session import connect  # Ray loads here, not for `--help`
+    from talon.storage.location import storage_uri
     from talon.train.report import check_report_folder
-    from talon.train.session import connect  # Ray loads here, not for `--help`
     from talon.train.tune import Sweep, run_sweep
 
     if args.space is None and not args.smoke_test:
@@ -54,7 +54,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
           f"(MLflow parent run {out['parent_run_id']})\n")
     print(out["table"].markdown())
     print(f"report: {args.workdir / 'reports' / space.name}")
-    from talon.tracking import Store
+    from talon.tracking.runs import Store
 
     print(f"open MLflow with: {Store.for_workdir(args.workdir).ui_command(args.experiment)}")
     return 1 if out["errors"] else 0
@@ -69,7 +69,7 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_report_command(args: argparse.Namespace) -> int:
-    from talon.tracking import Store, ensure_experiment, find_run
+    from talon.tracking.runs import Store, ensure_experiment, find_run
     from talon.train.report import ablation_table, check_report_folder, log_report
 
     check_report_folder(args.workdir / "reports" / args.sweep)
@@ -92,7 +92,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_command_line(parser, argv)
 
     def job() -> int:
-        from talon.tracking import check_tracking_uri  # an unreachable MLflow server: refused before anything starts
+        from talon.tracking.runs import (
+            check_tracking_uri,  # an unreachable MLflow server: refused before anything starts
+        )
 
         check_tracking_uri()
         return run_sweep_command(args)

@@ -19,11 +19,11 @@ from ray.train._internal.session import get_session
 from ray.tune.integration.ray_train import TuneReportCallback
 from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 
-from talon.config import load_config
+from talon.cli.errors import InputError
+from talon.config.schema import load_config
 from talon.data.embedded import DEMO, SMOKE, ensure_synthetic
-from talon.errors import InputError
-from talon.storage import storage_uri
-from talon.tracking import (
+from talon.storage.location import storage_uri
+from talon.tracking.runs import (
     Store,
     children,
     end_run,

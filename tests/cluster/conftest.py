@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from services import S3Server, start_mlflow, stop
 
-from talon.train.head import free_port
+from talon.cluster.head import free_port
 
 PG_USER = "talon"
 

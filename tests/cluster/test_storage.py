@@ -13,9 +13,9 @@ from runs import reference_job
 
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
-from talon.model_source import resolve_model
-from talon.tracking import Store
-from talon.train.checkpoint import read_tracking
+from talon.inference.source import resolve_model
+from talon.model.checkpoint import read_tracking
+from talon.tracking.runs import Store
 from talon.train.driver import TrainJob, TrainOutcome, fit, start_tracking
 
 pytestmark = pytest.mark.integration

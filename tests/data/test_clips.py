@@ -183,7 +183,7 @@ def test_stream_joins_clips_of_sequence_ids_of_different_widths(ray_head, tiny_d
 def test_blocks_hold_about_16_mib_of_clip_pixels(tmp_path):
     # 16 MiB / (T * S * S * 3 bytes): 170 clips of 2 frames at 128 px, 2 clips of 8 frames at 512 px, never 0.
     from talon.data.clips import clips_per_block
-    from talon.io import atomic_write_json
+    from talon.storage.files import atomic_write_json
 
     for size, frames, expected in ((128, 2, 170), (512, 8, 2), (2048, 8, 1)):
         folder = tmp_path / f"s{size}"

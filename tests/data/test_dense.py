@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from talon.cli import main
-from talon.config import load_config
+from talon.cli.main import main
+from talon.config.schema import load_config
 from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
 from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense, to_body_frame, turn_dense
 from talon.data.formats import DatasetError, read_dataset

@@ -16,8 +16,8 @@ import torch
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from talon.cli import main as talon_main
-from talon.config import load_config
+from talon.cli.main import main as talon_main
+from talon.config.schema import load_config
 from talon.data.clips import ClipLoader, train_clips
 from talon.data.dense import decode_dense, dense_path
 from talon.data.formats import read_dataset
@@ -25,8 +25,8 @@ from talon.data.shards import ShardSpec, keypoint_model, write_shards
 from talon.data.synthetic import SynthConfig
 from talon.data.synthetic.materials import MATERIALS
 from talon.data.synthetic.mesh import load_mesh_target
+from talon.model.checkpoint import TrainState, save_checkpoint
 from talon.model.talon import build_model
-from talon.train.checkpoint import TrainState, save_checkpoint
 from talon.train.loop import optimizer_step, rng_state
 from talon.train.optim import build_optimizer, build_scheduler
 

@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from talon.config import load_config
+from talon.cli.errors import InputError
+from talon.config.schema import load_config
 from talon.data.clips import Augment, ClipLoader, train_clips
 from talon.data.dense import decode_dense
 from talon.data.formats import read_dataset
@@ -23,7 +24,6 @@ from talon.data.shards import ShardSpec, keypoint_model, read_manifest, write_sh
 from talon.data.synthetic import SynthConfig, generate
 from talon.data.synthetic.crop_render import CropRenderer
 from talon.data.synthetic.spacecraft import TARGETS
-from talon.errors import InputError
 from talon.geometry.camera import project
 from talon.geometry.crop import crop_from_bbox, denormalize
 from talon.geometry.rotations import quat_to_matrix

@@ -152,7 +152,7 @@ def test_shards_in_an_s3_bucket_read_as_the_local_ones_and_corruption_is_named(d
     through the clip loader too; a rerun reuses them; a damaged object is named by its URI."""
     import boto3
 
-    from talon.cli import main
+    from talon.cli.main import main
     from talon.data.clips import ClipLoader
 
     uri = s3.uri("shards", "train")

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import talon.data.synthetic.generator as generator
+from talon.cli.errors import InputError
 from talon.data.formats import DatasetError, read_dataset
 from talon.data.synthetic import (
     SynthConfig,
@@ -30,7 +31,6 @@ from talon.data.synthetic.render import ShadowMap, keypoint_visibility, render
 from talon.data.synthetic.sequence import SequenceRenderer
 from talon.data.synthetic.shading import Lighting
 from talon.data.synthetic.trajectory import make_trajectory
-from talon.errors import InputError
 from talon.geometry.camera import project
 from talon.geometry.rotations import is_unit
 

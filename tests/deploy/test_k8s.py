@@ -363,7 +363,7 @@ def test_image_and_manifests_agree_with_pyproject(rendered):
 
 
 def test_the_service_does_not_import_the_validators_dependencies():
-    code = ("import sys, talon.cli, talon.serve.deployment, talon.train.driver, talon.evaluate.job; "
+    code = ("import sys, talon.cli.main, talon.serve.deployment, talon.train.driver, talon.evaluate.job; "
             "print(sorted(m for m in ('jsonschema', 'kubernetes_validate') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     assert done.stdout.strip() == "[]"

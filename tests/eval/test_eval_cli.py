@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from talon.cli import main as talon_main
+from talon.cli.main import main as talon_main
+from talon.cluster.head import BIN, ray_env
 from talon.data.formats import read_dataset
 from talon.data.synthetic import SynthConfig, generate
-from talon.io import LEDGER
-from talon.tracking import Store
-from talon.train.head import BIN, ray_env
+from talon.storage.files import LEDGER
+from talon.tracking.runs import Store
 
 REPO = Path(__file__).resolve().parents[2]
 

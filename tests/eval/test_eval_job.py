@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 from oracle import Oracle
 
-from talon.config import load_config
+from talon.cli.errors import InputError
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.data.formats.base import KeypointModel
-from talon.errors import InputError
 from talon.evaluate.job import EvalJob, EvaluationError, check_keypoints, run_evaluation
 from talon.evaluate.predict import CropSpec, predict_sequence
 from talon.evaluate.results import CSV_COLUMNS
-from talon.model_source import random_init_checkpoint
-from talon.tracking import Store, children, ensure_experiment, ensure_run
-from talon.train.checkpoint import read_keypoints, write_tracking
+from talon.inference.source import random_init_checkpoint
+from talon.model.checkpoint import read_keypoints, write_tracking
+from talon.tracking.runs import Store, children, ensure_experiment, ensure_run
 
 CFG = load_config("tiny_cpu")
 
@@ -174,7 +174,7 @@ def test_a_model_uri_the_registry_does_not_have_is_named(trained, tiny_dataset):
 def test_ray_actors_load_the_version_the_driver_resolved_not_the_alias(tmp_path):
     """An alias may move while actors start; they are given `models:/<name>/<version>` (or an absolute folder)."""
     from talon.evaluate.distributed import actor_model
-    from talon.model_source import ModelSource
+    from talon.inference.source import ModelSource
 
     job = EvalJob(model="models:/talon@champion", data=tmp_path, format="spades", split="test")
     source = ModelSource(uri=job.model, folder=tmp_path / "cache", name="talon", version="7")

@@ -12,7 +12,7 @@ from blobs import CAMERA, KEYPOINTS, POINTS, BlobKeypoints, render
 from oracle import Oracle
 from scipy.spatial.transform import Rotation
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.data.formats.base import Dataset, DatasetError, Frame, Sequence
 from talon.evaluate.predict import CropSpec, FrameReader, ModelKeypoints, predict_sequence

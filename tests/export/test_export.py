@@ -13,11 +13,11 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from talon.cli import main as talon_main
+from talon.cli.main import main as talon_main
 from talon.data.formats.base import KeypointModel
 from talon.inference.manifest import ExportError, ExportManifest, read_manifest, write_manifest
 from talon.inference.onnx_backend import load_export
-from talon.train.checkpoint import load_model
+from talon.model.checkpoint import load_model
 
 pytestmark = pytest.mark.slow
 
@@ -117,7 +117,7 @@ def test_a_corrupt_file_is_refused(export, tmp_path):
     (bad / "model.onnx").write_bytes(data[: len(data) // 2])
     with pytest.raises(ExportError, match="sha256 differs.*corrupt or was replaced"):
         load_export(bad)
-    from talon.io import file_sha256
+    from talon.storage.files import file_sha256
 
     manifest = read_manifest(bad)  # the checksum updated too: onnxruntime itself refuses the half file
     entry = manifest.files["fp32"].model_copy(update={"sha256": file_sha256(bad / "model.onnx")})

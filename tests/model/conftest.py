@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import pytest
 
-from talon.config import AdapterConfig, BackboneConfig, DecoderConfig, ModelConfig
+from talon.config.schema import AdapterConfig, BackboneConfig, DecoderConfig, ModelConfig
 
 # LayerScale 1 (not 1e-5) so that every random block visibly changes the tokens.
 TINY_BACKBONE = BackboneConfig(name="tiny", embed_dim=32, depth=3, num_heads=2, layerscale_init=1.0)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from talon.config import AdapterConfig, BackboneConfig, load_config
+from talon.config.schema import AdapterConfig, BackboneConfig, load_config
+from talon.config.settings import ConfigError
 from talon.model.adapter import WIRING, SpatioTemporalAdapter, adapted_blocks
 from talon.model.backbone import Block, RopePositionEmbedding
 from talon.model.tokens import TokenGrid
-from talon.settings import ConfigError
 
 
 def test_adapter_changes_patch_tokens_only_and_mixes_neighbouring_frames() -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from talon.config import BackboneConfig
+from talon.config.schema import BackboneConfig
 from talon.model.backbone import IMAGENET_MEAN, IMAGENET_STD, build_backbone
 from talon.model.weights import WeightsError, load_backbone_weights, weights_sha256
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from talon.config import DecoderConfig
+from talon.config.schema import DecoderConfig
 from talon.model.decoder import HeatmapDecoder
 from talon.model.dsnt import dsnt, mass_near, peak_expectation
 from talon.model.losses import gaussian_heatmaps

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from talon.config import DecoderConfig, LossConfig, TokenLossConfig
+from talon.config.schema import DecoderConfig, LossConfig, TokenLossConfig
 from talon.model import build_model
 from talon.model.decoder import HeatmapDecoder
 from talon.model.losses import (

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from talon.config import TokenLossConfig
+from talon.config.schema import TokenLossConfig
 from talon.model.losses import (
     diversity_loss,
     gaussian_heatmaps,

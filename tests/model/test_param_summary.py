@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.model.summary import PAPER_NUM_KEYPOINTS, format_table, parameter_table, table_dict
 
 

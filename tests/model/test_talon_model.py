@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from talon.config import LossConfig
+from talon.config.schema import LossConfig
 from talon.model import build_model
 from talon.model.losses import talon_loss
 from talon.model.tokens import fold_time

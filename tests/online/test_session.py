@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from blobs import CAMERA, KEYPOINTS, POINTS, BlobKeypoints, render
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.data.formats.base import read_image_rgb
 from talon.geometry.camera import project
 from talon.geometry.crop import bbox_from_points, crop_from_bbox, full_frame_crop
 from talon.geometry.rotations import quat_to_matrix, rotation_angle
 from talon.inference import PoseEstimator, TorchNetwork
+from talon.inference.online import OnlineSession
 from talon.model.pose import to_original_pixels
-from talon.online import OnlineSession
 
 T = 4  # the tiny preset's clip length
 

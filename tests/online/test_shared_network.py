@@ -15,7 +15,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from talon.data.formats import read_dataset
 from talon.data.formats.base import read_image_rgb
 from talon.inference import PoseEstimator, TorchNetwork
-from talon.online import OnlineSession
+from talon.inference.online import OnlineSession
 from talon.serve.deployment import replica_network
 from talon.serve.options import ServeOptions
 from talon.serve.shared_network import SharedNetwork

@@ -12,13 +12,13 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from talon.config import load_config
+from talon.cluster.head import free_port
+from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.inference import PoseEstimator
 from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.train.driver import TrainJob, fit, start_tracking
-from talon.train.head import free_port
 
 from .serving import MAX_FRAMES, MAX_PAYLOAD_MB, STREAM_LIMITS, TOKEN, Clip, Service, Trained
 

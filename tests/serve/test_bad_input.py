@@ -11,7 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from talon.client import StreamClient, StreamClosed, stream_url
+from talon.serve.client import StreamClient, StreamClosed, stream_url
 
 from .serving import TOKEN, T
 

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from talon.cluster.head import free_port
 from talon.geometry.camera import Camera
 from talon.geometry.pnp import solve_pnp
 from talon.inference import PoseEstimator
@@ -30,7 +31,6 @@ from talon.model.pose import FramePose
 from talon.serve import pose_app
 from talon.serve.options import ServeOptions
 from talon.serve.requests import decode_image
-from talon.train.head import free_port
 
 from .serving import MAX_FRAMES, MAX_PAYLOAD_MB, TOKEN, Clip, T, png
 
@@ -43,7 +43,7 @@ def onnx_url(service, trained, tiny_dataset, tmp_path_factory) -> str:
     with `backend='onnx'` from that registry URI at `/onnx`."""
     from ray import serve
 
-    from talon.cli import main as talon_main
+    from talon.cli.main import main as talon_main
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("MLFLOW_TRACKING_URI", trained.tracking_uri)

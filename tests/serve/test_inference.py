@@ -7,13 +7,13 @@ import pytest
 import torch
 from blobs import CAMERA, KEYPOINTS, POINTS, RADIUS, BlobKeypoints, render
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.data.clips import clip_windows
 from talon.geometry.camera import project
 from talon.geometry.crop import bbox_from_points, crop_from_bbox
 from talon.geometry.rotations import quat_to_matrix
 from talon.inference import PoseEstimator, TorchNetwork
-from talon.model_source import random_init_checkpoint
+from talon.inference.source import random_init_checkpoint
 
 
 @pytest.mark.parametrize(("n", "t"), [(1, 4), (3, 4), (4, 4), (5, 4), (10, 4), (17, 8), (24, 8)])

@@ -9,7 +9,7 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
-from talon.cli import build_parser
+from talon.cli.main import build_parser
 from talon.serve.options import ServeOptions
 
 REPO = Path(__file__).resolve().parents[2]
@@ -40,7 +40,8 @@ def test_unknown_or_inconsistent_options_are_rejected():
 def test_serve_command_binds_loopback_by_default_without_importing_ray():
     args = build_parser().parse_args(["serve", "--model", "models:/talon@champion"])
     assert (args.host, args.port, args.replicas) == ("127.0.0.1", 8000, 1)
-    code = ("import sys; from talon.cli import build_parser; build_parser().parse_args(['serve', '--model', 'x']); "
+    code = ("import sys; from talon.cli.main import build_parser; "
+            "build_parser().parse_args(['serve', '--model', 'x']); "
             "print(sorted(m for m in ('ray', 'torch') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert done.stdout.strip() == "[]"
@@ -49,7 +50,7 @@ def test_serve_command_binds_loopback_by_default_without_importing_ray():
 def test_gpus_per_replica_reaches_the_replica_actor_and_cuda_is_required_for_it():
     import torch
 
-    from talon.errors import InputError
+    from talon.cli.errors import InputError
     from talon.serve.cli import options_from_args
     from talon.serve.deployment import pose_app, replica_device
 

@@ -1,4 +1,4 @@
-"""`WS /v1/stream` against the real Serve on loopback, through `talon.client`: poses equal offline inference on
+"""`WS /v1/stream` against the real Serve on loopback, through `talon.serve.client`: poses equal offline inference on
 each causal window, cache on and off agree, bad frames and bad openings, disconnects, auth and every limit."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from talon.client import StreamClient, StreamClosed
 from talon.geometry.crop import CropTransform
 from talon.model.pose import to_original_pixels
+from talon.serve.client import StreamClient, StreamClosed
 from talon.serve.requests import decode_image
 
 from .serving import STREAM_LIMITS, TOKEN, T

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
-from talon.client import StreamClient
 from talon.geometry.box import box_corners
 from talon.geometry.camera import project
 from talon.geometry.rotations import quat_to_matrix
+from talon.serve.client import StreamClient
 
 from .serving import T
 

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from talon.train.head import free_ports, local_head, local_train_env
+from talon.cluster.head import free_ports, local_head, local_train_env
 
 
 def test_free_ports_are_distinct_and_free():

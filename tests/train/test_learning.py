@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from talon.config import (
+from talon.config.schema import (
     AdapterConfig,
     BackboneConfig,
     DecoderConfig,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from talon.config import load_config
+from talon.config.schema import load_config
 from talon.model.talon import build_model
 from talon.train.loop import Started, optimizer_step
 from talon.train.optim import build_optimizer

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from talon.config import OptimConfig
+from talon.config.schema import OptimConfig
 from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
 
 

@@ -10,8 +10,8 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from talon.cli import main
-from talon.config import from_yaml_text, load_config
+from talon.cli.main import main
+from talon.config.schema import from_yaml_text, load_config
 from talon.model.backbone import build_backbone
 from talon.model.weights import BUILTIN_DIR, load_backbone_weights, resolve_weights
 from talon.train.pretrain import SMOKE_OVERRIDES

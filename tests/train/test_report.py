@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from talon.tracking import Store, end_run, ensure_experiment, ensure_run, log_metrics, log_params
+from talon.tracking.runs import Store, end_run, ensure_experiment, ensure_run, log_metrics, log_params
 from talon.train.report import ablation_table, log_report
 
 

@@ -14,7 +14,7 @@ CLEAN_ENV = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RA
 # A task that queries the state API as Ray Train's placement-group cleaner does (address auto-detected).
 SCRIPT = """
 import ray
-from talon.train.session import connect
+from talon.cluster.session import connect
 connect(num_cpus=1)
 
 @ray.remote(num_cpus=0)

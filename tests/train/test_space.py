@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from talon.config import load_config
-from talon.settings import ConfigError, flatten
+from talon.config.schema import load_config
+from talon.config.settings import ConfigError, flatten
 from talon.train.space import ROW_KEY, load_space
 from talon.train.tune import trial_count
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from services import run_to_end
 
-from talon.tracking import Store, find_run
+from talon.tracking.runs import Store, find_run
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]

@@ -6,12 +6,12 @@ import pytest
 import torch
 from runs import reference_job
 
-from talon.config import load_config
+from talon.cluster.head import submit
+from talon.config.schema import load_config
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
-from talon.train.checkpoint import CheckpointError, load_model, read_state
+from talon.model.checkpoint import CheckpointError, load_model, read_state
 from talon.train.driver import TrainJob, TrainOutcome, fit, start_tracking
-from talon.train.head import submit
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]

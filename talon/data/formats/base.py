@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 from talon.geometry.camera import Camera, in_image, project
 from talon.geometry.crop import bbox_from_points
 from talon.geometry.rotations import canonical_quat, is_unit, quat_to_matrix
-from talon.io import read_json as read_json_file
+from talon.storage.files import read_json as read_json_file
 
 CARD = "dataset_card.json"  # written last by the generator: its presence marks a complete synthetic dataset
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from talon.config.settings import validated
 from talon.data.synthetic.config import CRAFTS, FORMATS, PROFILES, TARGET_NAMES, SynthConfig
 from talon.data.synthetic.generator import generate_dataset
-from talon.settings import validated
 
 HELP = {
     "format": "layout to write",

@@ -7,10 +7,10 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from talon.cli.errors import InputError
+from talon.config.settings import Count, NonNegative, Positive, Settings, Share, validated
 from talon.data.synthetic.spacecraft import DEFAULT_TARGET, TARGETS
-from talon.errors import InputError
 from talon.geometry.camera import SPADES_K, Camera
-from talon.settings import Count, NonNegative, Positive, Settings, Share, validated
 
 FORMATS = ("spark", "spades", "bop")
 PROFILES = ("approach", "retreat", "fly_around")

@@ -1,6 +1,6 @@
 """`generate`: render every sequence (in parallel over sequences) and write a complete dataset atomically.
 
-The dataset is built in a temporary folder beside `<out>` (`talon.io.staged_output`) and renamed to `<out>`
+The dataset is built in a temporary folder beside `<out>` (`talon.storage.files.staged_output`) and renamed to `<out>`
 only once every image and label file and, last, `dataset_card.json` are written, so a crash never leaves a
 folder that looks complete; an existing `<out>` is replaced only when it is an earlier dataset of `talon synth`.
 The same config gives byte-identical files whatever the number of workers.
@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from talon.cli.errors import InputError
 from talon.data.dense import dense_path, write_dense
 from talon.data.formats.base import CARD
 from talon.data.synthetic.config import SynthConfig
@@ -31,12 +32,11 @@ from talon.data.synthetic.layouts import (
     write_layout,
 )
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, keypoint_craft
-from talon.errors import InputError
 from talon.geometry.metrics import DEPTH_BINS, depth_bin_edges
-from talon.io import atomic_write_json, staged_output
+from talon.storage.files import atomic_write_json, staged_output
 
 GENERATOR_VERSION = "1.0"
-COMMAND = "talon synth"  # the writer named in the output folder's ledger (talon.io.LEDGER)
+COMMAND = "talon synth"  # the writer named in the output folder's ledger (talon.storage.files.LEDGER)
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -132,7 +132,7 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
 
     workers: processes rendering sequences in parallel (1 renders in this process). An existing non-empty
     `out_dir` raises `InputError` unless `overwrite` and it holds only an earlier dataset of `talon synth`
-    (`talon.io.check_output`); it is replaced only once the new dataset is complete.
+    (`talon.storage.files.check_output`); it is replaced only once the new dataset is complete.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers <= 0:
         raise InputError(f"workers: must be a positive integer, got {workers!r}")

@@ -14,7 +14,7 @@ import numpy as np
 
 from talon.data.synthetic.spacecraft import Spacecraft
 from talon.geometry.camera import Camera
-from talon.io import atomic_write_json, atomic_write_text
+from talon.storage.files import atomic_write_json, atomic_write_text
 
 SPLITS = ("train", "val", "test")
 POSE_COLUMNS = "Tx,Ty,Tz,Qx,Qy,Qz,Qw,visibility"

@@ -30,9 +30,9 @@ import numpy as np
 from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
+from talon.cli.errors import InputError
 from talon.data.synthetic.materials import DIFFUSE, MATERIALS
 from talon.data.synthetic.spacecraft import Mesh, Spacecraft
-from talon.errors import InputError
 
 if TYPE_CHECKING:
     import trimesh

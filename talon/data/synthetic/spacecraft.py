@@ -20,8 +20,8 @@ import numpy as np
 from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
+from talon.cli.errors import InputError
 from talon.data.synthetic.materials import MATERIALS
-from talon.errors import InputError
 
 # legacy
 BUS_SIZE = (1.0, 0.9, 1.1)

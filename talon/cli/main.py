@@ -10,10 +10,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from talon.arguments import OneLineParser, parse_command_line
+from talon.cli.arguments import OneLineParser, parse_command_line
+from talon.cli.errors import InputError, reporting_input_errors
+from talon.cli.signals import Stopped, exit_status, stopping_on_signals
 from talon.data.formats import FORMATS, read_dataset
-from talon.errors import InputError, reporting_input_errors
-from talon.signals import Stopped, exit_status, stopping_on_signals
 
 
 def _inspect(args: argparse.Namespace) -> int:
@@ -37,7 +37,7 @@ def _inspect_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _params(args: argparse.Namespace) -> int:
-    from talon.config import load_config
+    from talon.config.schema import load_config
     from talon.model.summary import format_table, parameter_table
 
     cfg = load_config(args.config, args.overrides)
@@ -92,7 +92,7 @@ def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from talon.demo import run_demo
+    from talon.cli.demo import run_demo
 
     return run_demo(Path(args.workdir), smoke_test=args.smoke_test)
 
@@ -149,7 +149,7 @@ VERBS = (
     Verb("serve", "the pose HTTP service (Ray Serve, FastAPI) for a registered model or checkpoint",
          "talon.serve.cli:add_arguments", "talon.serve.cli:run", tracked=True),
     Verb("stream", "stream a folder of frames to the service's WS /v1/stream, print each pose",
-         "talon.client:add_arguments", "talon.client:run"),
+         "talon.serve.client:add_arguments", "talon.serve.client:run"),
     Verb("demo", "the main job on the embedded default (synthetic data, local work folder)", _demo_arguments, _demo,
          tracked=True),
 )
@@ -173,7 +173,7 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(f"--workdir {workdir}: exists and is not a folder")
     verb: Verb = args.verb
     if verb.tracked:
-        from talon.tracking import check_tracking_uri
+        from talon.tracking.runs import check_tracking_uri
 
         check_tracking_uri()
     return verb.resolve(verb.handler)(args)

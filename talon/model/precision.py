@@ -1,8 +1,8 @@
 """Numeric precision chosen from the hardware: `auto` is bf16 autocast where bf16 is native, fp32 elsewhere.
 
 Native bf16 means a CUDA device that supports it, or a CPU with AMX tiles or AVX-512 BF16 instructions. On
-other CPUs (AVX2 only, for example) torch emulates bf16 matrix work, and a bf16 GEMM is about 100x slower than
-fp32 (measured on an AMD EPYC, torch 2.13, 2 threads): `auto` must not pick it there. The CPU facts come from
+other CPUs (AVX2 only, for example) torch emulates bf16 matrix work, far slower than fp32 (docs/results.md,
+"Measurements behind defaults"): `auto` must not pick it there. The CPU facts come from
 what torch reports (`torch.cpu._is_amx_tile_supported`, `_is_avx512_bf16_supported`), which reads CPUID itself.
 """
 
@@ -14,7 +14,7 @@ from typing import Literal
 
 import torch
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 
 Precision = Literal["auto", "bf16", "fp32"]
 Resolved = Literal["bf16", "fp32"]

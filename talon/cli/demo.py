@@ -15,12 +15,12 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from talon.cli.errors import InputError
+from talon.cluster.head import local_head, submit
 from talon.data.embedded import DEMO, SMOKE, ensure_synthetic
 from talon.data.formats import read_dataset
 from talon.data.preview import contact_sheet
 from talon.data.summary import format_summary, summarize_dataset
-from talon.errors import InputError
-from talon.train.head import local_head, submit
 from talon.train.sweep_cli import SMOKE_SPACE
 
 ENTRY = Path("ray_jobs") / "sweep.py"  # the job's entry script, in the working directory the job is given

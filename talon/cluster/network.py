@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 from urllib.parse import urlsplit
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 
 PROBE_TIMEOUT_S = 5.0
 

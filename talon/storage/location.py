@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING
 import pyarrow as pa
 import pyarrow.fs as pafs
 
-from talon.errors import InputError
-from talon.io import LEDGER, foreign_entry, staged_dir
+from talon.cli.errors import InputError
+from talon.storage.files import LEDGER, foreign_entry, staged_dir
 
 if TYPE_CHECKING:  # not imported at run time: Ray Data's loader actors read shards here and need no Ray Train
     from ray.train import Checkpoint
@@ -72,7 +72,7 @@ def list_files(location: str | Path) -> list[str]:
 
 
 def check_remote_output(location: str, command: str) -> None:
-    """`talon.io.check_output` for an object-store `location`: refused, naming the first file there that
+    """`talon.storage.files.check_output` for an object-store `location`: refused, naming the first file there that
     `command` did not write, unless it is empty or holds only an earlier output of `command`."""
     files = list_files(location)
     ledger = None

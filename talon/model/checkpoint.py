@@ -22,12 +22,12 @@ from typing import Any
 
 import torch
 
-from talon.config import TalonConfig, dump_yaml, from_yaml_text
+from talon.cli.errors import InputError
+from talon.config.schema import TalonConfig, dump_yaml, from_yaml_text
+from talon.config.settings import merge
 from talon.data.formats.base import KeypointModel
-from talon.errors import InputError
-from talon.io import atomic_write_json, atomic_write_text, staged_dir
 from talon.model.talon import TalonModel, build_model
-from talon.settings import merge
+from talon.storage.files import atomic_write_json, atomic_write_text, staged_dir
 
 TRACKING_FILE = "tracking.json"
 

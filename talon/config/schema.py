@@ -2,7 +2,7 @@
 
 Merge order (DESIGN section 4): defaults <- preset YAML <- search-space sample <- command-line overrides
 (`key.sub=value`). Validation is pydantic's: strict types, `Field` bounds, `Literal` choices and cross-field
-rules in model validators; `talon.settings` merges the layers and names each bad dotted key and its source in
+rules in model validators; `talon.config.settings` merges the layers and names each bad dotted key and its source in
 one `ConfigError`.
 """
 
@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BeforeValidator, Field, model_validator
 
-from talon.settings import (
+from talon.config.settings import (
     ConfigError,
     Count,
     Fraction,
@@ -32,7 +32,7 @@ from talon.settings import (
 )
 
 PRESET_DIR = Path(__file__).parent / "presets"
-BUILTIN_DIR = Path(__file__).parent / "backbones"  # stand-in backbones made by `talon pretrain` (`builtin:NAME`)
+BUILTIN_DIR = Path(__file__).parents[1] / "backbones"  # stand-in backbones made by `talon pretrain` (`builtin:NAME`)
 
 
 class BackboneConfig(Settings):
@@ -86,8 +86,7 @@ class DecoderConfig(Settings):
     # What PnP reads from each heatmap (training always uses the DSNT expectation, the paper's). `expectation`:
     # the paper's DSNT, also at inference. `peak`: the expectation over the 3-pixel disc around the map's most
     # probable pixel (`talon.model.dsnt.peak_expectation`). A map torn between look-alike places (two bus
-    # corners) has its expectation between them: on the embedded validation split, bottleneck-64 TALON after 12
-    # epochs read by `expectation` had median E_t_norm 1.30 and mean E_P 4.29; by `peak`, 0.16 and 2.26.
+    # corners) has its expectation between them (docs/results.md, "Measurements behind defaults").
     readout: Literal["expectation", "peak"] = "peak"
 
 
@@ -172,7 +171,7 @@ class OptimConfig(Settings):
     grad_clip: Positive | None = None
     lr_step: Literal["epoch", "step"] = "step"  # schedule stepped per epoch or per iteration (talon.train.optim)
     decay: Literal["all", "matrices"] = "matrices"  # matrices: no weight decay on biases, norms, alpha, gamma
-    precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 where native (talon.precision), else fp32
+    precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 where native (talon.model.precision), else fp32
 
     @model_validator(mode="after")
     def _warmup(self) -> OptimConfig:
@@ -217,7 +216,7 @@ class TalonConfig(Settings):
 
 
 def resolve_preset(name_or_path: str) -> Path:
-    """A preset name (`tiny_cpu`) from `talon/presets/`, or a path to a YAML file."""
+    """A preset name (`tiny_cpu`) from `talon/config/presets/`, or a path to a YAML file."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml") and path.exists():
         return path

@@ -6,9 +6,9 @@ import os
 
 import ray
 
-from talon.network import check_listening
-from talon.signals import keep_handlers
-from talon.train.head import LOCAL_CPUS, free_port, local_train_env
+from talon.cli.signals import keep_handlers
+from talon.cluster.head import LOCAL_CPUS, free_port, local_train_env
+from talon.cluster.network import check_listening
 
 API_SERVER_ENV = "RAY_API_SERVER_ADDRESS"  # read by Ray's state API client before any address file
 
@@ -17,7 +17,7 @@ def connect(num_cpus: int = LOCAL_CPUS) -> None:
     """`ray.init` against `RAY_ADDRESS` (set by `ray job submit`) or a new local instance."""
     if ray.is_initialized():
         return
-    with keep_handlers():  # SIGTERM stops a command cleanly (talon.signals), not through Ray's stack dump
+    with keep_handlers():  # SIGTERM stops a command cleanly (talon.cli.signals), not through Ray's stack dump
         if os.environ.get("RAY_ADDRESS"):
             check_listening(os.environ["RAY_ADDRESS"], "RAY_ADDRESS", "start a cluster there (`ray start --head`) "
                             "or unset it to run on a local Ray")

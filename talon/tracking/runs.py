@@ -21,7 +21,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from tenacity import RetryCallState, retry, retry_if_exception_type, stop_after_delay, wait_fixed
 
-from talon.network import check_listening
+from talon.cluster.network import check_listening
 
 MAX_PARAM_LENGTH = 6000
 BATCH = 100

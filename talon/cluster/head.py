@@ -29,11 +29,11 @@ from tenacity import (
 )
 
 BIN = Path(sys.executable).parent
-# Logical CPUs for a local Ray (this head, or the in-process one of `talon.train.session`) on a small machine:
+# Logical CPUs for a local Ray (this head, or the in-process one of `talon.cluster.session`) on a small machine:
 # Train workers, Ray Data tasks and a Tune trial each claim CPUs, and with only the physical count (2 here) Data
 # gets none and the stream stalls.
 LOCAL_CPUS = 6
-# Ray Train on a Ray that runs on this one machine (this head, or `talon.train.session`'s): nothing drains a
+# Ray Train on a Ray that runs on this one machine (this head, or `talon.cluster.session`'s): nothing drains a
 # local node, so no preemption watcher (an actor, one more process to start for every run), and the
 # controller polls its workers every 0.5 s, not every 2 s (Ray's default, sized for clusters), which each run
 # waits for once to start and once to end.
@@ -101,10 +101,11 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
     env = {**ray_env(), **local_train_env(), "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}
     # Ray 2.59+ enables token auth: make sure ~/.ray/auth_token exists (created once, never printed).
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], check=True, env=env, capture_output=True)
-    # The node's agents default to fixed ports (52365, ...); a second head on the machine (a test session's, a
-    # user's own) would leave this one without a job agent ("No available agent to submit job"). Free ports.
+    # The node's agents and its Ray Client server default to fixed ports (52365, 10001, ...); a second head on
+    # the machine (a test session's, a user's own) would leave this one without a job agent ("No available agent
+    # to submit job"). Free ports.
     flags = ("dashboard-agent-listen-port", "dashboard-agent-grpc-port", "metrics-export-port",
-             "runtime-env-agent-port")
+             "runtime-env-agent-port", "ray-client-server-port")
     port, dash, *agent_ports = free_ports(2 + len(flags))
     agents = [f"--{flag}={p}" for flag, p in zip(flags, agent_ports, strict=True)]
     address = f"http://127.0.0.1:{dash}"
@@ -121,9 +122,9 @@ def local_head(num_cpus: int = LOCAL_CPUS, temp_dir: Path | None = None) -> Iter
         wait_for_jobs_api(address, head, log.name)
         yield Head(address=f"127.0.0.1:{port}", dashboard=address, log=Path(log.name))
     finally:
-        # SIGTERM to `ray start` alone: its handler stops the node's processes in order. Sent to the whole group,
-        # it raced them (the GCS gone before the raylet), and 2 of 4 stops took 31-33 s against 2-4 s; `ray
-        # start` alone stopped in 1.9-3.9 s, 4 of 4. Whatever it leaves in the group is killed after it.
+        # SIGTERM to `ray start` alone: its handler stops the node's processes in order, where a signal to the
+        # whole group races them (docs/results.md, "Measurements behind defaults"). Whatever it leaves in the
+        # group is killed after it.
         head.send_signal(signal.SIGTERM)  # nothing when a head that failed to start is gone already
         with contextlib.suppress(subprocess.TimeoutExpired):
             head.wait(timeout=60)

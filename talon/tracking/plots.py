@@ -11,7 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen before pyplot loads)
 
-from talon.io import atomic_write_bytes  # noqa: E402
+from talon.storage.files import atomic_write_bytes  # noqa: E402
 
 CURVES = (("loss", ("train/loss", "val/loss")), ("heatmap loss", ("train/loss_hm", "val/loss_hm")),
           ("pose score E_P", ("val/E_P", "val/E_P_speedplus")), ("ADD-0.1d", ("val/ADD_0.1d",)))

@@ -1,4 +1,4 @@
-"""The settings machinery under `talon.config`: a frozen, strict pydantic base, the number types its fields use,
+"""The settings machinery under `talon.config.schema`: a frozen, strict pydantic base, the number types its fields use,
 errors that name each dotted key and its source, dotted overrides and the layered merge of nested mappings.
 
 Kept here because pydantic does not do them: dotted keys (`model.adapter.depth=4`), the merge of a nested
@@ -16,7 +16,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 
 
 class ConfigError(InputError):

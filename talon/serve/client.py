@@ -20,8 +20,8 @@ from urllib.parse import urlsplit, urlunsplit
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.sync.client import ClientConnection, connect
 
+from talon.cli.errors import InputError
 from talon.data.dense import SUFFIX as DENSE_SUFFIX
-from talon.errors import InputError
 
 TOKEN_ENV = "TALON_API_TOKEN"
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg")

@@ -22,11 +22,10 @@ from typing import Any
 
 import torch
 
-from talon.config import TalonConfig
+from talon.cli.errors import InputError
+from talon.config.schema import TalonConfig
 from talon.data.formats.base import KeypointModel
-from talon.errors import InputError
-from talon.model.talon import build_model
-from talon.train.checkpoint import (
+from talon.model.checkpoint import (
     CheckpointError,
     TrainState,
     read_config,
@@ -34,6 +33,7 @@ from talon.train.checkpoint import (
     read_tracking,
     save_checkpoint,
 )
+from talon.model.talon import build_model
 
 DEFAULT_CACHE = Path.home() / ".cache" / "talon" / "models"
 

@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from talon.errors import InputError
+from talon.cli.errors import InputError
 
 LEDGER = ".talon-output.json"
 """The marker of a command's output folder: which command wrote it and every entry it wrote."""
