@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,17 +57,23 @@ def s3(tmp_path_factory) -> Iterator[S3Server]:
 
 
 @pytest.fixture(scope="session")
-def ray_head(s3, tmp_path_factory) -> Iterator[Head]:
+def ray_head(s3) -> Iterator[Head]:
     """A local Ray head for the whole session (`ray start --head`, dashboard for `ray job submit`); in-process
     code is connected to it. It starts after the S3 server so that its workers can reach the bucket."""
     import ray
 
-    with local_head(temp_dir=tmp_path_factory.mktemp("ray")) as head:
-        ray.init(address=head.address, log_to_driver=True)
-        try:
-            yield head
-        finally:
-            ray.shutdown()
+    # A short folder of its own: the head's Unix sockets live under it, and AF_UNIX paths stop at 107 bytes
+    # (pytest's per-worker folders under xdist, `.../popen-gw0/ray0/session_.../sockets/...`, pass that).
+    temp = Path(tempfile.mkdtemp(prefix="talon-ray-"))
+    try:
+        with local_head(temp_dir=temp) as head:
+            ray.init(address=head.address, log_to_driver=True)
+            try:
+                yield head
+            finally:
+                ray.shutdown()
+    finally:
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 @dataclass(frozen=True)

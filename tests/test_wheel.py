@@ -1,6 +1,6 @@
 """The wheel, built from this clone's sources and installed into a fresh venv outside the clone, runs from a
 folder outside it: `talon --help`, `talon synth`, `talon params`, and the package data the installed code reads
-(presets, the smoke search space, the CRD schemas, the viewer, shipped weights).
+(presets, the smoke search space, the CRD schemas, the viewer, shipped weights and the shipped model).
 
 The fresh venv has no pip and no packages of its own but the wheel: this venv's site-packages is appended to its
 path by a `.pth` line (torch, Ray and the rest come from there), and that line does not run this venv's own `.pth`
@@ -32,6 +32,8 @@ with resources.as_file(SMOKE_SPACE) as path:
     print("space", load_space(path).name)
 print("crds", len(list((resources.files("talon.deploy") / "crds").iterdir())))
 print("ui", sorted(f.name for f in (resources.files("talon.serve") / "ui").iterdir()))
+from talon.inference.source import builtin_models
+print("models", builtin_models())
 import talon
 print("talon", talon.__file__)
 """
@@ -76,6 +78,7 @@ def test_the_installed_package_is_the_wheel_and_finds_its_data(installed, tmp_pa
     assert lines["space"] == "smoke"
     assert int(lines["crds"]) == len(list((REPO / "talon" / "deploy" / "crds").glob("*.yaml")))
     assert lines["ui"] == str(sorted(p.name for p in (REPO / "talon" / "serve" / "ui").iterdir()))
+    assert lines["models"] == "['talon-tiny']"
     assert Path(lines["talon"]).is_relative_to(installed.parent) and not Path(lines["talon"]).is_relative_to(REPO)
 
 

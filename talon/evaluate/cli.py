@@ -13,7 +13,7 @@ from talon.cli.errors import InputError, reporting_input_errors
 from talon.config.settings import parse_overrides
 from talon.data.formats import FORMATS
 from talon.evaluate import CROP_MODES, MODES
-from talon.inference import BACKENDS
+from talon.inference import BACKENDS, DEFAULT_MODEL, MODEL_HELP
 
 if TYPE_CHECKING:
     from talon.data.formats.base import Dataset
@@ -22,8 +22,7 @@ if TYPE_CHECKING:
 
 
 def add_arguments(p: argparse.ArgumentParser, actors: int) -> None:
-    p.add_argument("--model", required=True,
-                   help="checkpoint folder or MLflow URI: models:/talon@champion, models:/talon/3, runs:/ID/checkpoint")
+    p.add_argument("--model", default=DEFAULT_MODEL, help=MODEL_HELP)
     p.add_argument("--data", required=True, type=Path, help="dataset root (its camera is used: cross-domain works)")
     p.add_argument("--format", default="spades", choices=FORMATS)
     p.add_argument("--split", default="test")

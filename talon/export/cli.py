@@ -18,12 +18,13 @@ from pathlib import Path
 
 from talon.cli.errors import InputError
 from talon.data.formats import FORMATS, read_dataset
+from talon.inference import DEFAULT_MODEL, MODEL_HELP
 
 COMMAND = "talon export"  # the writer named in the output folder's ledger (talon.storage.files.LEDGER)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", required=True, help="checkpoint folder or MLflow URI (models:/talon@champion, ...)")
+    p.add_argument("--model", default=DEFAULT_MODEL, help=MODEL_HELP)
     p.add_argument("--format", default="onnx", choices=("onnx",), help="export format")
     p.add_argument("--out", required=True, type=Path, help="export folder to create (an earlier export there is "
                    "replaced; a folder holding anything else is refused)")

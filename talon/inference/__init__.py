@@ -19,6 +19,9 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 BACKENDS = ("torch", "onnx", "onnx-int8")  # `--backend`: the checkpoint in torch, or its exported fp32 / INT8 file
+DEFAULT_MODEL = "builtin:talon-tiny"  # the shipped champion (`talon.inference.source`), used when no model is given
+MODEL_HELP = (f"builtin:NAME (default {DEFAULT_MODEL}, shipped), models:/<name>@<alias>, models:/<name>/<version>, "
+              "an MLflow artifact URI (runs:/ID/checkpoint) or a checkpoint folder")
 
 _HOMES = {"ModelOutput": "network", "Network": "network", "SplitNetwork": "network", "Tokens": "network",
           "join_tokens": "network", "PoseEstimate": "pipeline", "PoseEstimator": "pipeline", "add_time": "pipeline",
@@ -29,8 +32,8 @@ if TYPE_CHECKING:
     from talon.inference.pipeline import PoseEstimate, PoseEstimator, add_time
     from talon.inference.torch_backend import TorchNetwork
 
-__all__ = ["BACKENDS", "ModelOutput", "Network", "PoseEstimate", "PoseEstimator", "SplitNetwork", "Tokens",
-           "TorchNetwork", "add_time", "join_tokens"]
+__all__ = ["BACKENDS", "DEFAULT_MODEL", "MODEL_HELP", "ModelOutput", "Network", "PoseEstimate", "PoseEstimator",
+           "SplitNetwork", "Tokens", "TorchNetwork", "add_time", "join_tokens"]
 
 
 def __getattr__(name: str) -> Any:

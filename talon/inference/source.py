@@ -1,4 +1,9 @@
-"""Where the served model comes from: an MLflow model URI or a local checkpoint folder.
+"""Where the served model comes from: a built-in model, an MLflow model URI or a local checkpoint folder.
+
+`builtin:NAME` is a checkpoint folder shipped in the package (`talon/models/NAME/`, with `card.json`: the
+command that trained it, its checksum and its evaluation); `talon.inference.DEFAULT_MODEL` is what `serve`,
+`evaluate` and `export` use when no `--model` is given. Built-in models ship as torch checkpoints only: the
+ONNX backends take the folder `talon export --model builtin:NAME` writes.
 
 `models:/talon@champion` (or `models:/talon/3`) is resolved to one registry version first, then that version's
 artifacts (the `checkpoint` folder a training run registered) are downloaded once into a cache folder keyed by
@@ -36,6 +41,9 @@ from talon.model.checkpoint import (
 from talon.model.talon import build_model
 
 DEFAULT_CACHE = Path.home() / ".cache" / "talon" / "models"
+BUILTIN = "builtin:"
+MODELS_DIR = Path(__file__).parents[1] / "models"  # the shipped models, one checkpoint folder each
+CARD = "card.json"  # beside a shipped model: its recipe, checksum and evaluation
 
 
 @dataclass(frozen=True)
@@ -144,10 +152,27 @@ def _folder_run(folder: Path) -> str | None:
     return tracking["run_id"] if tracking else None
 
 
+def builtin_models() -> list[str]:
+    """The names of the shipped models (`builtin:NAME`)."""
+    return sorted(p.name for p in MODELS_DIR.iterdir() if (p / CARD).is_file()) if MODELS_DIR.is_dir() else []
+
+
+def _builtin(uri: str, backend: str) -> ModelSource:
+    name = uri.removeprefix(BUILTIN)
+    if name not in builtin_models():
+        raise InputError(f"model {uri!r}: no built-in model {name!r} (built-in: {builtin_models()})")
+    if backend != "torch":
+        raise InputError(f"model {uri!r}: built-in models ship as torch checkpoints; for --backend {backend} "
+                         f"run `talon export --model {uri} --out DIR` and pass DIR")
+    return ModelSource(uri=uri, folder=MODELS_DIR / name, name=name, version=None, backend=backend)
+
+
 def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | None = None,
                   backend: str = "torch") -> ModelSource:
     """A local checkpoint folder (or export folder, for the ONNX backends) for `uri`; `tracking_uri` defaults to
     `MLFLOW_TRACKING_URI`."""
+    if uri.startswith(BUILTIN):
+        return _builtin(uri, backend)
     tracking_uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
     cache = Path(cache_dir) if cache_dir else DEFAULT_CACHE
     kind = "" if backend == "torch" else f"-{EXPORT_ARTIFACT}"
@@ -173,7 +198,8 @@ def resolve_model(uri: str, tracking_uri: str | None = None, cache_dir: Path | N
             run_id = _folder_run(folder) if backend == "torch" else _export_run(folder)
         return ModelSource(uri=uri, folder=folder, name=uri.rstrip("/").rsplit("/", 1)[-1], version=None,
                            run_id=run_id, backend=backend)
-    raise InputError(f"model {uri!r}: neither an MLflow model URI (models:/name@alias) nor a checkpoint folder")
+    raise InputError(f"model {uri!r}: neither a built-in model (builtin:NAME), an MLflow model URI "
+                     "(models:/name@alias) nor a checkpoint folder")
 
 
 def random_init_checkpoint(folder: Path, cfg: TalonConfig, keypoints: KeypointModel, seed: int = 0) -> Path:

@@ -28,7 +28,7 @@ def _flag_type(name: str) -> type:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", required=True, help=FIELDS["model"].description)
+    p.add_argument("--model", default=FIELDS["model"].default, help=FIELDS["model"].description)
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (loopback unless you mean otherwise)")
     p.add_argument("--port", type=port, default=8000, help="HTTP port, 1-65535 (default: %(default)s)")
     for name in FLAGS:

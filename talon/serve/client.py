@@ -128,7 +128,8 @@ def read_camera(path: Path) -> dict[str, Any]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--url", required=True, help="the service, e.g. http://127.0.0.1:8000")
+    p.add_argument("--url", default="http://127.0.0.1:8000", help="the service (default: %(default)s, where "
+                   "`talon serve` listens by default)")
     p.add_argument("--frames", required=True, type=Path, help="folder of PNG / JPEG frames, sent in name order")
     p.add_argument("--camera", required=True, type=Path, help="camera JSON: K, dist, width, height")
     p.add_argument("--box", type=float, nargs=4, metavar=("X0", "Y0", "X1", "Y1"), help="box in the first frame")

@@ -69,8 +69,10 @@ async def _request_error(_: Request, err: RequestError) -> JSONResponse:
 
 # `POST /v1/pose` reads its body by hand: one operation that takes JSON or multipart/form-data is outside what
 # FastAPI's declared parameters express (a body is JSON or form, fastapi/fastapi#990), and the 413 for a body
-# over the limit comes before it is buffered (FastAPI reads the whole body before validating). The route declares
-# both encodings in `openapi_extra`; this adds the JSON encoding's model, which no declared parameter names.
+# over the limit comes before it is buffered: a declared body model is read and parsed whole first, at about 3x
+# its size in memory, whatever the limit (`benchmarks/request_body.py`, docs/results.md "Measurements behind
+# defaults"). The route declares both encodings in `openapi_extra`; this adds the JSON encoding's model, which no
+# declared parameter names.
 def _openapi() -> dict:
     """FastAPI's schema plus the request body's model (`PoseRequest` and the models it holds)."""
     if app.openapi_schema is None:

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from talon.inference import BACKENDS
+from talon.inference import BACKENDS, DEFAULT_MODEL, MODEL_HELP
 
 
 class ServeOptions(BaseModel):
@@ -14,8 +14,7 @@ class ServeOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    model: str = Field(description="models:/<name>@<alias>, models:/<name>/<version>, an artifact URI or a "
-                       "checkpoint folder")
+    model: str = Field(default=DEFAULT_MODEL, description=MODEL_HELP)
     backend: Literal[BACKENDS] = Field(
         default="torch", description="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), found "
         "as the training run's `onnx` artifact for a registry URI")

@@ -2,9 +2,8 @@
 # The backbone is a 6-block, 128-wide ViT of the DINOv3 architecture (patch 16, 4 heads, 1.29 M parameters),
 # trained whole (no adapters) to find the 8 corners of each random craft's box, up to the box's symmetries
 # (`loss.symmetric`: a box's corners cannot be named from the box alone; named, the loss's minimiser is their
-# mean, the crop centre, and a 1,200-step probe learned exactly that). Size chosen by measurement
-# (fp32, 2 threads, AMD EPYC AVX2, batch of 16 frames at 128 px): 128x6/p16 0.169 s per step, 128x6/p8 0.780 s,
-# 96x6/p8 0.528 s, 192x6/p16 0.256 s; patch 8 costs 4.6x for 4x the tokens, more than this machine can give.
+# mean, the crop centre, and a 1,200-step probe learned exactly that). Size chosen by the step's time
+# (docs/results.md, "Measurements behind defaults").
 model:
   backbone:
     name: standin
@@ -18,8 +17,7 @@ model:
   adapter:
     placement: none
   decoder:
-    # 32: 0.17 s per step in the probe above; 64 took 0.74 s per step in the shipped stand-in's run (its recipe
-    # says so), all of it in a decoder that is thrown away after pretraining.
+    # 32: a wider decoder, thrown away after pretraining, would take most of the step (docs/results.md, "Measurements behind defaults").
     channels: 32
 loss:
   symmetric: true

@@ -11,16 +11,11 @@ model:
     embed_dim: 128
     depth: 6
     num_heads: 4
-    # standin-body2, not standin: over train.seed 0-2 its frozen rows on the embedded data reach test mean E_P
-    # 2.40 (decoder-only) and 2.30 (TALON) against 2.62 and 2.56, and a probe of its frozen tokens tells the
-    # target's half turn 0.64 of the time against 0.54 (results/body_standin/, results/half_turn_probe/).
+    # standin-body2, not standin: better frozen rows and frozen tokens (docs/results.md, "Measurements behind defaults").
     weights: builtin:standin-body2
   adapter:
     depth: 4
-    # 64, not 32: on the embedded data (12 epochs, lr 1e-3, 1 worker x 4 clips) the trainable parts at 32
-    # underfit, train heatmap loss 2.480 against validation 2.495; at 64, 2.406 and 2.446 (val E_P 4.29, not
-    # 4.78) at the same 11-12 clips/s. A 96-channel decoder fits more (train 2.102) but generalises no better
-    # (val 2.442) at 5.5 clips/s.
+    # 64, not 32: 32 underfits at the same speed (docs/results.md, "Measurements behind defaults").
     bottleneck: 64
     dropout: 0.0
   decoder:
