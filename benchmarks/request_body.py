@@ -35,7 +35,7 @@ from talon.serve.options import ServeOptions  # noqa: E402
 from talon.serve.requests import RequestError, read_body  # noqa: E402
 from talon.serve.schemas import PoseRequest  # noqa: E402
 
-CHUNK = 1 << 20  # bytes per chunk the client streams
+CHUNK = 1 << 20  # bytes per chunk the body is built of
 CAMERA = {"K": [[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]], "width": 640, "height": 480}
 
 
@@ -75,7 +75,7 @@ def serve(kind: str, port: int, limit: int) -> None:
 
 
 def body_chunks(size: int) -> Iterator[bytes]:
-    """A valid `PoseRequest` JSON of `size` bytes: one frame whose base64 text fills it, streamed in chunks."""
+    """A valid `PoseRequest` JSON of `size` bytes: one frame whose base64 text fills it, in chunks."""
     head = b'{"camera": ' + json.dumps(CAMERA).encode() + b', "frames": ["'
     tail = b'"]}'
     fill = size - len(head) - len(tail)
@@ -125,7 +125,7 @@ def measure(limit: int, sizes: list[float]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--limit-mb", type=float, default=ServeOptions().max_payload_mb)
+    parser.add_argument("--limit-mb", type=float, default=ServeOptions.model_fields["max_payload_mb"].default)
     parser.add_argument("--sizes", type=float, nargs="+", default=[1.0, 2.0, 4.0, 8.0],
                         help="body sizes as multiples of the limit")
     parser.add_argument("--smoke-test", action="store_true", help="a 1 MB limit, bodies of 1 and 2 times it")

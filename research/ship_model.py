@@ -2,7 +2,7 @@
 `talon/models/NAME/`, beside `card.json` (what it is, each file's sha256, the data seeds it trained on, the
 commands that trained and evaluated it, its evaluation on a held-out seed, the commit and the machine).
 
-    python research/ship_model.py talon-tiny CHECKPOINT SUMMARY_JSON --train-seed 0 --eval-seed 777 \\
+    python research/ship_model.py talon-tiny CHECKPOINT SUMMARY_JSON --data-seeds 0 1 --eval-seed 777 \\
         --train "talon train ..." --evaluate "talon evaluate ..."
 """
 
@@ -36,7 +36,8 @@ def main() -> None:
     parser.add_argument("name")
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("summary", type=Path, help="the `talon evaluate` summary.json of the held-out split")
-    parser.add_argument("--train-seed", type=int, required=True)
+    parser.add_argument("--data-seeds", type=int, nargs="+", required=True, help="every generator seed it trained "
+                        "on: the dataset's, and the render source's (`dataset seed + 1 + train.seed`)")
     parser.add_argument("--eval-seed", type=int, required=True)
     parser.add_argument("--train", required=True, help="the command that trained it")
     parser.add_argument("--evaluate", required=True, help="the command that evaluated it")
@@ -52,7 +53,7 @@ def main() -> None:
         "name": args.name,
         "sha256": {name: hashlib.sha256((dest / name).read_bytes()).hexdigest() for name in FILES},
         "keypoints": len(json.loads((dest / "keypoints.json").read_text())["names"]),
-        "data_seeds": [args.train_seed],
+        "data_seeds": args.data_seeds,
         "train": args.train,
         "checkpoint": args.checkpoint.name,
         "training_run_id": json.loads(tracking.read_text())["run_id"] if tracking.is_file() else None,

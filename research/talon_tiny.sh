@@ -23,5 +23,7 @@ TRAIN=(talon train --config tiny_cpu --data "$DATA" --format spades --workdir "$
 BEST=$(sed -n 's/^best checkpoint: //p' "$WORK/logs/train-talon-tiny.log")
 EVALUATE=(talon evaluate --model "$BEST" --data "$HELD_OUT" --format spades --split test --workdir "$WORK" --out "$OUT")
 [ -f "$OUT/summary.json" ] || "${EVALUATE[@]}"
-python research/ship_model.py talon-tiny "$BEST" "$OUT/summary.json" --train-seed "$TRAIN_SEED" --eval-seed "$EVAL_SEED" \
+# The render source draws its sequences with seed `dataset seed + 1 + train.seed` (train.seed 0 here).
+python research/ship_model.py talon-tiny "$BEST" "$OUT/summary.json" --data-seeds "$TRAIN_SEED" "$((TRAIN_SEED + 1))" \
+  --eval-seed "$EVAL_SEED" \
   --train "${TRAIN[*]}" --evaluate "${EVALUATE[*]}"

@@ -148,7 +148,8 @@ SHARED_FIXTURE_GROUPS = {"reference_run": "cluster"}
 def xdist_group(item: pytest.Item) -> str:
     """The pytest-xdist group of a test: its package's where the package holds shared services, the reference
     fit's group where it uses that fit, else its file's."""
-    package = Path(item.path).relative_to(Path(__file__).parent).parts[0]
+    tests = Path(__file__).parent
+    package = Path(item.path).relative_to(tests).parts[0] if Path(item.path).is_relative_to(tests) else ""
     for fixture, group in SHARED_FIXTURE_GROUPS.items():
         if fixture in item.fixturenames:
             return group

@@ -130,7 +130,7 @@ def reach(path: Path) -> list[str]:
     ("Path(__file__).parent / 'ui'", 2, False),  # talon/serve/x.py: its own folder
     ("Path(__file__).resolve().parents[1]", 2, False),  # talon/serve/x.py: talon/
     ("Path(__file__).resolve().parents[2] / 'search_spaces'", 2, True),
-    ("Path(__file__).resolve().parents[1]", 1, True),  # talon/cli/demo.py: the clone
+    ("Path(__file__).resolve().parents[1]", 1, True),  # talon/x.py: the clone
     ("Path(__file__).parent.parent", 1, True),
 ])
 def test_the_reach_check_counts_folders_up(source, depth, leaves):

@@ -11,6 +11,7 @@ import typing
 from talon.cli.arguments import port
 from talon.cli.signals import Stopped
 from talon.config.settings import validated
+from talon.inference import DEFAULT_MODEL
 from talon.serve.options import ServeOptions
 
 FIELDS = ServeOptions.model_fields
@@ -28,7 +29,7 @@ def _flag_type(name: str) -> type:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", default=FIELDS["model"].default, help=FIELDS["model"].description)
+    p.add_argument("--model", default=DEFAULT_MODEL, help=FIELDS["model"].description)
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (loopback unless you mean otherwise)")
     p.add_argument("--port", type=port, default=8000, help="HTTP port, 1-65535 (default: %(default)s)")
     for name in FLAGS:

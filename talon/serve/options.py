@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from talon.inference import BACKENDS, DEFAULT_MODEL, MODEL_HELP
+from talon.inference import BACKENDS, MODEL_HELP
 
 
 class ServeOptions(BaseModel):
@@ -14,7 +14,9 @@ class ServeOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    model: str = Field(default=DEFAULT_MODEL, description=MODEL_HELP)
+    # Required here, so that a Serve config or RayService without a model is an error; `talon serve` alone
+    # defaults to the shipped model (talon.serve.cli).
+    model: str = Field(description=MODEL_HELP)
     backend: Literal[BACKENDS] = Field(
         default="torch", description="torch: the checkpoint; onnx / onnx-int8: its export (`talon export`), found "
         "as the training run's `onnx` artifact for a registry URI")
