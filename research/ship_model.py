@@ -14,10 +14,10 @@ import json
 import os
 import platform
 import shutil
-import subprocess
 from pathlib import Path
 
 from talon.inference.source import CARD, MODELS_DIR
+from talon.tracking.runs import git_commit
 
 FILES = ("model.pt", "state.json", "config.yaml", "keypoints.json")  # what `load_model` reads
 FIGURES = ("failures", "E_R_deg_median", "E_R_deg", "E_t_norm_median", "E_t_norm", "E_P", "E_P_median", "ADD_0.1d",
@@ -60,8 +60,7 @@ def main() -> None:
         "evaluate": args.evaluate,
         "evaluation": {"data_seed": args.eval_seed, "split": summary["split"], "frames": summary["frames"],
                        **{k: summary[k] for k in FIGURES}, "nearer_turn": summary["near_turn"]["nearer_turn"]},
-        "commit": args.commit or subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
-                                                text=True).stdout.strip(),
+        "commit": args.commit or git_commit(),
         "machine": f"{cpu_model()}, {os.cpu_count()} CPUs",
     }
     (dest / CARD).write_text(json.dumps(card, indent=2) + "\n")
