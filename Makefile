@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(VENV)/bin/talon demo --workdir $(WORK)
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 --dist loadgroup  # two workers: the suite waits on its services more than it computes
+	$(PY) -m pytest -n 2 --dist loadgroup --no-loadscope-reorder  # two workers, the longest groups first (tests/conftest.py)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check talon tests benchmarks ray_jobs

@@ -17,7 +17,10 @@ The loop, per layout `WxN` (W DDP workers x N intra-op threads), one fit each, a
   first;
 - data CPU: CPU seconds of the Ray Data loader actors over those of the training workers, whole fit (sampled:
   `ActorCpu`), and the data wait (`train/data_wait_frac`, epochs after the first);
-- start-up: from `fit()` to the end of the first training step (shards and the MLflow run made before).
+- start-up: from `fit()` to the end of the first training step (shards and the MLflow run made before), and the
+  part of it before the worker's function began (Ray Train's: its controller, placement group, worker group).
+Ray Train's floor: a `TorchTrainer` fit of a function that returns at once, on one 1-CPU worker: its wall time,
+when its function began, and the machine's busy CPU seconds over it (every process: /proc/stat).
 Synthetic data (procedural spacecraft, `--sequences` x `--frames` at 640 x 360) in a temporary folder. Figures
 only: nothing here asserts a time.
 """
@@ -127,6 +130,33 @@ class ActorCpu:
         return sum(cpu for name, cpu in self.seen.values() if any(n in name for n in names))
 
 
+def busy_cpu_s() -> float:
+    """CPU seconds this machine has spent busy (every process, not idle or waiting on I/O) since boot."""
+    # The first line: cpu user nice system idle iowait irq softirq steal guest guest_nice (guest within user).
+    ticks = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:9]]
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def return_at_once(config: dict) -> None:
+    """Ray Train's floor: a training function that writes when it began (to a file: the local machine) and returns."""
+    Path(config["began"]).write_text(repr(time.time()))
+
+
+def ray_train_floor(workdir: Path) -> dict[str, float]:
+    """One fit of `return_at_once` on one 1-CPU worker: seconds to its function, in all, and busy CPU seconds."""
+    from ray.train import RunConfig, ScalingConfig
+    from ray.train.torch import TorchTrainer
+
+    began = workdir / "floor-began"
+    trainer = TorchTrainer(return_at_once, train_loop_config={"began": str(began)},
+                           scaling_config=ScalingConfig(num_workers=1, resources_per_worker={"CPU": 1}),
+                           run_config=RunConfig(name="ray-train-floor", storage_path=str(workdir / "floor")))
+    cpu, started = busy_cpu_s(), time.time()
+    trainer.fit()
+    return {"to_function_s": float(began.read_text()) - started, "wall_s": time.time() - started,
+            "cpu_s": busy_cpu_s() - cpu}
+
+
 def loop_figures(cfg: TalonConfig, workdir: Path, data: Path, layout: str) -> dict[str, float]:
     """One fit of `cfg` at `layout` (`WxN`); the loop's figures over the epochs after the first."""
     workers, threads = (int(v) for v in layout.split("x"))
@@ -146,7 +176,8 @@ def loop_figures(cfg: TalonConfig, workdir: Path, data: Path, layout: str) -> di
             "overhead": statistics.mean(other / (train + other) for train, other in spans) if spans else math.nan,
             "data_cpu": cpu.seconds(DATA_ACTORS) / train_cpu if (train_cpu := cpu.seconds(TRAIN_ACTORS)) else math.nan,
             "data_wait": statistics.mean(row["train/data_wait_frac"] for row in steady),
-            "startup_s": history[0]["time/first_step_at"] - started, "epochs": len(history)}
+            "startup_s": history[0]["time/first_step_at"] - started,
+            "ray_train_s": history[0]["time/worker_start_at"] - started, "epochs": len(history)}
 
 
 def main() -> None:
@@ -183,16 +214,21 @@ def main() -> None:
                   flush=True)
         torch.set_num_threads(1)  # the fits' workers own the cores now
         connect()
+        floor = ray_train_floor(Path(tmp))
         rows = {layout: loop_figures(cfg, Path(tmp), data, layout) for layout in args.layouts}
     print(f"\ntraining loop (TorchTrainer, Ray Data, MLflow, checkpoints; {args.epochs} epochs per fit, one Ray "
           f"session; load average now {' '.join(f'{v:.2f}' for v in os.getloadavg())}):")
     print(f"{'layout':>6} {'frames/s':>9} {'/ step':>7} {'overhead':>9} {'data CPU':>9} {'data wait':>10} "
-          f"{'start-up s':>11}")
+          f"{'start-up s':>11} {'of it Ray Train':>16}")
     for layout, r in rows.items():
         workers, threads = (int(v) for v in layout.split("x"))
         ratio = r["frames_per_s"] / (workers * steps[threads]["frames_per_s"])
         print(f"{layout:>6} {r['frames_per_s']:>9.1f} {100 * ratio:>6.1f}% {100 * r['overhead']:>8.1f}% "
-              f"{100 * r['data_cpu']:>8.1f}% {100 * r['data_wait']:>9.1f}% {r['startup_s']:>11.1f}")
+              f"{100 * r['data_cpu']:>8.1f}% {100 * r['data_wait']:>9.1f}% {r['startup_s']:>11.1f} "
+              f"{r['ray_train_s']:>16.1f}")
+    print(f"\nRay Train's floor (a fit of a function that returns at once, 1 worker x 1 CPU, before the fits above): "
+          f"its function began after {floor['to_function_s']:.1f} s; the fit took {floor['wall_s']:.1f} s and "
+          f"{floor['cpu_s']:.1f} busy CPU seconds of the machine's {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

@@ -107,13 +107,15 @@ def tiny_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def reference_run(ray_head, tiny_dataset, tmp_path_factory):
     """One uninterrupted training of the CPU preset on `tiny_dataset` (2 epochs, 1 worker, lr 1e-3, local storage
-    and SQLite): the run that other ways of training the same job (a stream per epoch, remote storage with a
-    resume) must reproduce exactly. Shared because each fit costs about 35 s of Ray start-up here."""
+    and SQLite): the run that other ways of training the same job (remote storage with a resume) must reproduce
+    exactly. It starts a new Ray Data stream at each epoch (`train.epochs_per_stream=1`, where the preset's one
+    stream covers the whole fit): the clips are a pure function of (seed, epoch), so the rollover changes no
+    weight, which the runs compared with it show. Shared because each fit costs Ray start-up."""
     from runs import reference_job
 
     from talon.train.driver import fit, start_tracking
 
-    job = reference_job(tmp_path_factory.mktemp("reference"), tiny_dataset, "reference")
+    job = reference_job(tmp_path_factory.mktemp("reference"), tiny_dataset, "reference", "train.epochs_per_stream=1")
     return fit(job, *start_tracking(job))
 
 
@@ -156,8 +158,17 @@ def xdist_group(item: pytest.Item) -> str:
     return SHARED_GROUPS.get(package, item.nodeid.split("::")[0])
 
 
+# The longest groups, longest first (`pytest --durations=0` on 2 cores). pytest-xdist hands groups out in
+# collection order under `--no-loadscope-reorder` (`make test`); its default order, by number of tests, left
+# these few-test long groups to the end, where one worker ran them while the other idled.
+LONGEST_GROUPS = ("tests/train/test_sweep.py", "tests/test_benchmarks.py", "tests/train/test_training.py", "cluster",
+                  "serve", "tests/eval/test_eval_cli.py", "tests/test_bad_input.py", "tests/train/test_pretrain.py",
+                  "tests/test_errors.py")
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """GPU tests run only where CUDA is present (the lent device machine); every test gets its xdist group."""
+    """GPU tests run only where CUDA is present (the lent device machine); every test gets its xdist group, and
+    the longest groups run first (`LONGEST_GROUPS`), each in its collection order."""
     try:
         import torch
 
@@ -165,10 +176,13 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     except ImportError:
         has_gpu = False
     skip = pytest.mark.skip(reason="needs a CUDA GPU")
+    groups = {item.nodeid: xdist_group(item) for item in items}
     for item in items:
         if "gpu" in item.keywords and not has_gpu:
             item.add_marker(skip)
-        item.add_marker(pytest.mark.xdist_group(xdist_group(item)))
+        item.add_marker(pytest.mark.xdist_group(groups[item.nodeid]))
+    rank = {group: i for i, group in enumerate(LONGEST_GROUPS)}
+    items.sort(key=lambda item: rank.get(groups[item.nodeid], len(LONGEST_GROUPS)))  # stable: order kept within
 
 
 @pytest.fixture(scope="session")

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import math
 import os
+import queue
 import sys
 import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +30,20 @@ import torch
 import torch.distributed as dist
 
 from talon.config.schema import TalonConfig, from_yaml_text
-from talon.data.clips import Augment, clip_dataset, epochs_of, eval_clips, pad_to_batches, partition, train_clips
+from talon.data.clips import (
+    Augment,
+    ClipLoader,
+    clip_dataset,
+    epochs_of,
+    eval_clips,
+    pad_to_batches,
+    partition,
+    train_clips,
+)
 from talon.data.shards import keypoint_model, read_manifest
 from talon.geometry.metrics import frame_metrics, summarize
 from talon.geometry.symmetry import keypoint_symmetries, symmetry_rotations
-from talon.model.checkpoint import TrainState, load_training_state, save_checkpoint
+from talon.model.checkpoint import TrainState, load_training_state, read_state, save_checkpoint
 from talon.model.losses import LossTerms, talon_loss, token_weight
 from talon.model.precision import autocast, describe, resolve_precision
 from talon.model.talon import TalonModel, build_model
@@ -62,31 +73,31 @@ def _mean_across_ranks(values: dict[str, float], device: torch.device) -> dict[s
     return dict(zip(keys, t.tolist(), strict=True))
 
 
-class Started(Iterator):
-    """`items` with its first item fetched at once in a thread: a Ray Data stream's pipeline (its loader actors)
-    starts executing on the first `next`, so this one starts now, beside whatever the caller does next. Later
-    items are fetched in the caller's thread, after the first."""
+class Prefetched(Iterator):
+    """`items` produced by a thread up to `depth` items ahead of the caller, from now on: a Ray Data stream's
+    pipeline starts on its first `next`, and validation batches load while the model runs on the previous one
+    (decoding and Arrow reads release the GIL). An exception raised while producing them is raised in the
+    caller, in its place in the order."""
 
-    def __init__(self, items: Iterator) -> None:
-        self.items, self.first = items, []  # `first`: the item, or the exception fetching it raised
-        self.thread: threading.Thread | None = threading.Thread(target=self._fetch, daemon=True)
-        self.thread.start()
+    def __init__(self, items: Iterator, depth: int = 2) -> None:
+        self.queue: queue.Queue = queue.Queue(maxsize=depth)  # (item, None) or (None, the exception)
+        threading.Thread(target=self._produce, args=(items,), daemon=True).start()
 
-    def _fetch(self) -> None:
+    def _produce(self, items: Iterator) -> None:
         try:
-            self.first.append(next(self.items))
-        except BaseException as err:  # StopIteration included: re-raised in the caller's thread
-            self.first.append(err)
+            for item in items:
+                self.queue.put((item, None))
+        except BaseException as err:  # re-raised in the caller's thread
+            self.queue.put((None, err))
+            return
+        self.queue.put((None, StopIteration()))
 
     def __next__(self) -> Any:
-        if self.thread is None:
-            return next(self.items)
-        self.thread.join()
-        self.thread = None
-        first = self.first.pop()
-        if isinstance(first, BaseException):
-            raise first
-        return first
+        item, err = self.queue.get()
+        if err is not None:
+            self.queue.put((None, err))  # every later `next` raises it too
+            raise err
+        return item
 
 
 def _gather(obj: Any) -> list[Any]:
@@ -101,6 +112,7 @@ class Worker:
     """One rank's training state and the epoch it runs."""
 
     def __init__(self, config: dict[str, Any]) -> None:
+        self.started_at = time.time()  # unix time this rank's function began (`time/`)
         self.cfg: TalonConfig = from_yaml_text(config["config_yaml"], source="train_loop_config")
         torch.set_num_threads(int(config.get("torch_threads", 1)))  # the cores this worker owns (`TrainJob`)
         self.train_dir, self.val_dir = config["train_shards"], config["val_shards"]  # folders or URIs
@@ -118,24 +130,28 @@ class Worker:
         self.pose_symmetries = (symmetry_rotations(self.keypoints.points)
                                 if self.cfg.loss.symmetric else None)  # (G, 3, 3): the val metrics' equivalent poses
         self.size = read_manifest(self.train_dir)["size"]
-        torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
-        model = build_model(self.cfg.model, len(self.keypoints.names), seed=self.cfg.train.seed)
-        self.model: TalonModel = model
-        self.ddp = ray.train.torch.prepare_model(model) if self.world > 1 else model.to(self.device)
-        self.optimizer = build_optimizer(model, self.cfg.optim)
-        # Counted once: every epoch draws the same number of clips (`train_clips`), and validation the same clips.
-        self.clips_per_epoch, self.val_clips = len(self._train_clips(0)), self._val_clips()
-        self.scheduler = build_scheduler(self.optimizer, self.cfg.optim,
-                                         self.clips_per_epoch // self.cfg.train.batch_size)
-        torch.manual_seed(self.cfg.train.seed + 1000 * (self.rank + 1))  # per-rank dropout streams
-        self.state = TrainState()
+        checkpoint = ray.train.get_checkpoint()
+        with checkpoint.as_directory() if checkpoint is not None else nullcontext() as folder:
+            restored = read_state(Path(folder))[0] if folder else TrainState()
+            # The first training stream's pipeline (its loader actors) starts now, in a thread, while the model
+            # is built and restored: a second of a fit's start-up on 2 cores.
+            self.stream, self.chunk_end = self._stream(restored.epoch + 1)
+            torch.manual_seed(self.cfg.train.seed)  # same adapter/decoder init on every rank
+            model = build_model(self.cfg.model, len(self.keypoints.names), seed=self.cfg.train.seed)
+            self.model: TalonModel = model
+            self.ddp = ray.train.torch.prepare_model(model) if self.world > 1 else model.to(self.device)
+            self.optimizer = build_optimizer(model, self.cfg.optim)
+            # Counted once: every epoch draws the same number of clips (`train_clips`), and validation the same.
+            self.clips_per_epoch, self.val_clips = len(self._train_clips(0)), self._val_clips()
+            self.val_loader = ClipLoader(self.val_dir)
+            self.scheduler = build_scheduler(self.optimizer, self.cfg.optim,
+                                             self.clips_per_epoch // self.cfg.train.batch_size)
+            torch.manual_seed(self.cfg.train.seed + 1000 * (self.rank + 1))  # per-rank dropout streams, ...
+            self.state = (load_training_state(Path(folder), model, self.optimizer, self.scheduler, self.rank)
+                          if folder else restored)  # ... or the ones the checkpoint saved
         self.nonfinite = NonFiniteSteps(NONFINITE_LIMIT)
         self.first_step_at: float | None = None  # unix time the first step of this process ended (`time/`)
         self.report_s = math.nan  # seconds the last epoch's checkpoint and report took
-        checkpoint = ray.train.get_checkpoint()
-        if checkpoint is not None:
-            with checkpoint.as_directory() as folder:
-                self.state = load_training_state(Path(folder), model, self.optimizer, self.scheduler, self.rank)
 
     def _train_clips(self, epoch: int) -> list[dict]:
         d = self.cfg.data
@@ -146,11 +162,14 @@ class Worker:
         clips = partition(eval_clips(self.val_dir, self.cfg.data.clip_len), self.rank, self.world)
         return pad_to_batches(clips, self.cfg.train.batch_size)
 
-    def _streams(self, first_epoch: int) -> tuple[Iterator, Iterator, int]:
-        """Train and validation batches of the next `train.epochs_per_stream` epochs, each from one Ray Data
-        stream (its start-up is paid once per chunk, not per epoch; the chunk bounds the clip list in memory).
-        Returns the two iterators and the first epoch after the chunk."""
+    def _stream(self, first_epoch: int) -> tuple[Iterator, int]:
+        """Training batches of the next `train.epochs_per_stream` epochs from one Ray Data stream (its start-up
+        is paid once per chunk, not per epoch; the chunk bounds the clip list in memory), fetched from now on
+        in a thread (`Prefetched`). Returns the iterator and the first epoch after the chunk (no stream, and
+        `first_epoch`, when the run has no epoch left)."""
         end = min(first_epoch + self.cfg.train.epochs_per_stream, self.cfg.optim.epochs)
+        if end <= first_epoch:
+            return iter(()), first_epoch
         epochs = range(first_epoch, end)
         d, t = self.cfg.data, self.cfg.train
         augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
@@ -164,10 +183,17 @@ class Worker:
                                    seed=t.seed, concurrency=t.loader_actors)
         else:
             train = clip_dataset(self.train_dir, clips, augment=augment, seed=t.seed, concurrency=t.loader_actors)
-        val = clip_dataset(self.val_dir, epochs_of(dict.fromkeys(epochs, self.val_clips)), concurrency=t.loader_actors)
-        stream = {"batch_size": t.batch_size, "batch_format": "numpy", "prefetch_batches": t.prefetch_batches}
-        # The validation stream starts now, beside the first training steps, not when the first epoch ends.
-        return iter(train.iter_batches(**stream)), Started(iter(val.iter_batches(**stream))), end
+        batches = train.iter_batches(batch_size=t.batch_size, batch_format="numpy", prefetch_batches=t.prefetch_batches)
+        return Prefetched(iter(batches), depth=1), end
+
+    def _val_batches(self) -> Iterator[dict[str, np.ndarray]]:
+        """This rank's validation clips in batches, unaugmented, read in this process by the `ClipLoader` that
+        Ray Data's actors run for training. They are the same clips every epoch: a Ray Data stream would add
+        an actor pool's start-up and a process to every fit, for no parallelism the `Prefetched` thread lacks."""
+        b = self.cfg.train.batch_size
+        for i in range(0, len(self.val_clips), b):
+            part = self.val_clips[i:i + b]
+            yield self.val_loader({k: [c[k] for c in part] for k in ("clip_id", "file", "frames", "counted")})
 
     def _maybe_fail(self, epoch: int, step: int) -> None:
         """Fault injection for tests: die once, mid-epoch, on the configured rank and epoch."""
@@ -222,8 +248,9 @@ class Worker:
         return {**means, "train/lambda_tok": lam_tok, "train/lr": lr}
 
     @torch.no_grad()
-    def validate(self, epoch: int, stream: Iterator) -> dict[str, float]:
+    def validate(self, epoch: int) -> dict[str, float]:
         n_batches = len(self.val_clips) // self.cfg.train.batch_size
+        stream = Prefetched(self._val_batches())
         lam_tok = token_weight(epoch, self.cfg.optim.warmup_epochs, self.cfg.optim.epochs, self.cfg.loss.token)
         self.model.eval()
         frames: list[dict] = []
@@ -274,19 +301,21 @@ class Worker:
                              checkpoint_dir_name=f"epoch_{epoch:04d}")
 
     def run(self) -> None:
-        chunk_end = self.state.epoch + 1
+        train_stream, chunk_end = self.stream, self.chunk_end
         for epoch in range(self.state.epoch + 1, self.cfg.optim.epochs):
             if epoch == chunk_end:
-                train_stream, val_stream, chunk_end = self._streams(epoch)
+                train_stream, chunk_end = self._stream(epoch)
             started = time.perf_counter()
             metrics = {"epoch": epoch, **self.train_epoch(epoch, train_stream)}
             trained = time.perf_counter()
-            metrics.update(self.validate(epoch, val_stream))
-            # Where the epoch's time went (the previous epoch's report: this one's is not over yet), and when the
-            # first step ended (start-up: `benchmarks/train_step.py`).
+            metrics.update(self.validate(epoch))
+            # Where the epoch's time went (the previous epoch's report: this one's is not over yet), and when this
+            # process's function began and its first step ended (start-up: `benchmarks/train_step.py`).
             metrics.update({"time/train_s": trained - started, "time/val_s": time.perf_counter() - trained,
-                            "time/report_s": self.report_s, "time/first_step_at": self.first_step_at})
-            self._early_stopping(metrics)
+                            "time/report_s": self.report_s, "time/worker_start_at": self.started_at,
+                            "time/first_step_at": self.first_step_at})
+            metrics["val/best_loss_hm"] = early_stopping(self.state, metrics.get("val/loss_hm", math.inf),
+                                                         self.cfg.train.patience)
             self.state.epoch = epoch
             self.state.history.append({k: float(v) for k, v in metrics.items()})
             if self.rank == 0:
@@ -298,15 +327,17 @@ class Worker:
             if self.state.stopped_early or (self.stop_after is not None and epoch >= self.stop_after):
                 break
 
-    def _early_stopping(self, metrics: dict[str, float]) -> None:
-        """Patience on `val/loss_hm` (identical on every rank, so every rank stops at the same epoch)."""
-        loss = metrics.get("val/loss_hm", float("inf"))
-        if loss < self.state.best_val_loss_hm:
-            self.state.best_val_loss_hm, self.state.bad_epochs = loss, 0
-        else:
-            self.state.bad_epochs += 1
-        self.state.stopped_early = self.state.bad_epochs >= self.cfg.train.patience
-        metrics["val/best_loss_hm"] = self.state.best_val_loss_hm
+
+def early_stopping(state: TrainState, loss: float, patience: int) -> float:
+    """Patience on the epoch's validation heatmap loss `loss` (identical on every rank, so every rank stops at
+    the same epoch): `state`'s best loss and count of epochs without improvement updated in place, and
+    `state.stopped_early` once `patience` epochs in a row did not improve on the best. Returns the best loss."""
+    if loss < state.best_val_loss_hm:
+        state.best_val_loss_hm, state.bad_epochs = loss, 0
+    else:
+        state.bad_epochs += 1
+    state.stopped_early = state.bad_epochs >= patience
+    return state.best_val_loss_hm
 
 
 def optimizer_step(model: TalonModel, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer,

@@ -13,7 +13,7 @@ from talon.config.settings import parse_overrides
 from talon.train.space import load_space
 
 SMOKE_SPACE = resources.files("talon.train") / "spaces" / "smoke.yaml"  # package data: the demo's sweep
-SMOKE_EPOCHS = 3  # `--smoke-test` trains every trial this long, whatever its space says
+SMOKE_EPOCHS = 2  # `--smoke-test` trains every trial this long, whatever its space says
 
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,7 +25,7 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alias", default="champion", help="alias given to the best trial's registered model")
     p.add_argument("--resume", action="store_true", help="finish an interrupted sweep; finished trials are kept")
     p.add_argument("--smoke-test", action="store_true",
-                   help="the smallest synthetic data and 3 epochs; the packaged smoke space unless --space is given")
+                   help="the smallest synthetic data and 2 epochs; the packaged smoke space unless --space is given")
     p.add_argument("overrides", nargs="*", help="dotted config overrides applied to every trial")
 
 

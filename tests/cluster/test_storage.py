@@ -121,7 +121,7 @@ def test_a_sweep_on_s3_storage_nests_its_trial_in_postgres(ray_head, s3, trackin
 def test_a_tracking_outage_in_the_middle_of_a_run_loses_and_repeats_no_metric(ray_head, tracking, tiny_dataset,
                                                                                tmp_path, monkeypatch):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
-    job = reference_job(tmp_path, tiny_dataset, "outage", "optim.epochs=4")
+    job = reference_job(tmp_path, tiny_dataset, "outage", "optim.epochs=3")
     store, run_id = start_tracking(job)
     outcome: list[TrainOutcome] = []
     runner = threading.Thread(target=lambda: outcome.append(fit(job, store, run_id)))
@@ -129,16 +129,16 @@ def test_a_tracking_outage_in_the_middle_of_a_run_loses_and_repeats_no_metric(ra
     try:
         _wait(lambda: _steps(store, run_id, "val/E_P") == [0], "epoch 0's metrics in MLflow")
         tracking.stop()
-        # Two more epochs report while the server is down; their checkpoints still land in Ray storage.
+        # The other two epochs report while the server is down; their checkpoints still land in Ray storage.
         _wait(lambda: (tmp_path / "ray_results" / "outage" / "epoch_0002" / "model.pt").is_file(),
               "epoch 2's checkpoint")
     finally:
         tracking.start()
         runner.join(timeout=600)
     assert outcome, "the run did not finish"
-    assert [row["epoch"] for row in outcome[0].history] == [0, 1, 2, 3]
+    assert [row["epoch"] for row in outcome[0].history] == [0, 1, 2]
     for key in KEYS:
-        assert _steps(store, run_id, key) == [0, 1, 2, 3], key
+        assert _steps(store, run_id, key) == [0, 1, 2], key
     values = [m.value for m in store.client().get_metric_history(run_id, "train/loss")]
     assert values == pytest.approx([row["train/loss"] for row in outcome[0].history], rel=1e-6)
     assert store.client().get_run(run_id).info.status == "FINISHED"

@@ -2,10 +2,11 @@
 folder is a package, `__init__.py`, so that `scope="package"` ends with its last test: without one, pytest
 keeps such fixtures to the end of the session, and the replicas held their CPUs through every later test): `/`
 without auth from `models:/talon@champion` on the MLflow server, `/secure` with `TALON_API_TOKEN` set from the
-checkpoint folder. Both serve one tiny model trained for an epoch."""
+checkpoint folder. Both serve one untrained tiny model."""
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Iterator
 
@@ -13,28 +14,30 @@ import numpy as np
 import pytest
 
 from talon.cluster.head import free_port
-from talon.config.schema import load_config
 from talon.data.formats import read_dataset
 from talon.inference import PoseEstimator
+from talon.model.checkpoint import write_tracking
 from talon.serve import pose_app
 from talon.serve.options import ServeOptions
-from talon.train.driver import TrainJob, fit, start_tracking
+from talon.tracking.runs import Store, end_run, ensure_experiment, ensure_run, log_artifact, register_model
 
 from .serving import MAX_FRAMES, MAX_PAYLOAD_MB, STREAM_LIMITS, TOKEN, Clip, Service, Trained
 
 
 @pytest.fixture(scope="package")
-def trained(mlflow_server, tiny_dataset, tmp_path_factory) -> Trained:
-    """One epoch of the tiny preset on 1 worker, registered as `models:/talon@champion` on the MLflow server."""
-    cfg = load_config("tiny_cpu", ["optim.epochs=1", "optim.warmup_epochs=0", "train.num_workers=1"])
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
-        job = TrainJob(cfg=cfg, workdir=tmp_path_factory.mktemp("serve-train"), data=tiny_dataset, format="spades",
-                       run_name="serve-model", register_alias="champion")
-        store, run_id = start_tracking(job)
-        outcome = fit(job, store, run_id)
-        version = store.client().get_model_version_by_alias("talon", "champion").version
-    return Trained(checkpoint=outcome.best_checkpoint, tracking_uri=mlflow_server.uri, version=str(version))
+def trained(mlflow_server, sharp_checkpoint, tmp_path_factory) -> Trained:
+    """The untrained image-dependent tiny model (`sharp_checkpoint`), logged to a run on the MLflow server as a
+    training run logs its checkpoint, and registered as `models:/talon@champion`. Serving's cost and answers
+    depend on the weights only through the network, so no training is needed (a fit costs a minute here)."""
+    folder = tmp_path_factory.mktemp("serve-model") / "checkpoint"
+    shutil.copytree(sharp_checkpoint, folder)
+    store = Store(tracking_uri=mlflow_server.uri, artifact_root=None)
+    run_id = ensure_run(store, ensure_experiment(store, "talon"), "serve-model")
+    write_tracking(folder, store.tracking_uri, run_id)
+    log_artifact(store, run_id, folder, "checkpoint")
+    version = register_model(store, run_id, "checkpoint", "talon", "champion")
+    end_run(store, run_id)
+    return Trained(checkpoint=folder, tracking_uri=mlflow_server.uri, version=str(version))
 
 
 @pytest.fixture(scope="package")

@@ -1,4 +1,4 @@
-"""The loop's pieces that run without Ray: one optimiser step on a stream batch, and the eagerly started stream."""
+"""The loop's pieces that run without Ray: one optimiser step on a stream batch, the prefetching validation loader."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from talon.config.schema import load_config
+from talon.model.checkpoint import TrainState
 from talon.model.talon import build_model
-from talon.train.loop import Started, optimizer_step
+from talon.train.loop import Prefetched, early_stopping, optimizer_step
 from talon.train.optim import build_optimizer
 
 K = 5
@@ -38,25 +39,38 @@ def test_one_step_updates_the_trainable_weights_only():
     assert changed and all(k.startswith(("adapters.", "decoder.")) for k in changed)
 
 
-def test_started_fetches_the_first_item_in_a_thread_then_yields_everything_in_order():
+def test_prefetched_produces_in_a_thread_and_yields_everything_in_order():
     threads = []
 
     def items():
-        threads.append(threading.current_thread())
-        yield from range(3)
+        for i in range(5):
+            threads.append(threading.current_thread())
+            yield i
 
-    started = Started(items())
-    assert list(started) == [0, 1, 2]
-    assert threads[0] is not threading.current_thread()
+    prefetched = Prefetched(items(), depth=2)
+    assert list(prefetched) == [0, 1, 2, 3, 4]
+    assert threads and all(t is not threading.current_thread() for t in threads)
 
 
-def test_started_raises_the_first_fetch_error_in_the_caller():
+def test_prefetched_raises_the_producers_error_in_its_place_and_stays_raising():
     def failing():
+        yield 1
         raise ValueError("no shards")
-        yield
 
-    started = Started(failing())
-    with pytest.raises(ValueError, match="no shards"):
-        next(started)
+    prefetched = Prefetched(failing())
+    assert next(prefetched) == 1
+    for _ in range(2):
+        with pytest.raises(ValueError, match="no shards"):
+            next(prefetched)
     with pytest.raises(StopIteration):
-        next(Started(iter(())))
+        next(Prefetched(iter(())))
+
+
+def test_patience_counts_epochs_without_a_strictly_lower_loss_and_stops_at_the_limit():
+    """Patience 2 over validation losses 1.0, 0.5, 0.5 (equal is no improvement), 0.6: the best stays 0.5 from
+    epoch 1, epochs 2 and 3 do not improve on it, so the run stops after epoch 3, and not before."""
+    state = TrainState()
+    seen = [(early_stopping(state, loss, 2), state.bad_epochs, state.stopped_early) for loss in (1.0, 0.5, 0.5, 0.6)]
+    assert seen == [(1.0, 0, False), (0.5, 0, False), (0.5, 1, False), (0.5, 2, True)]
+    early_stopping(state, 0.4, 2)  # a resumed run that improves again trains on
+    assert (state.best_val_loss_hm, state.bad_epochs, state.stopped_early) == (0.4, 0, False)

@@ -7,7 +7,6 @@ import torch
 from runs import reference_job
 
 from talon.cluster.head import submit
-from talon.config.schema import load_config
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
 from talon.model.checkpoint import CheckpointError, load_model, read_state
@@ -77,17 +76,6 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlfl
     assert evaluation.data.tags["mlflow.parentRunId"] == run_id and result.summary["training_run_id"] == run_id
 
 
-def test_a_new_stream_per_epoch_trains_exactly_as_one_stream_for_all(reference_run, tiny_dataset, tmp_path):
-    """The stream rollover: with `train.epochs_per_stream=1` every epoch starts a new Ray Data stream; the clips
-    are a pure function of (seed, epoch), so the weights equal those of the reference run's one stream for both
-    epochs (the preset's `train.epochs_per_stream` covers the whole fit)."""
-    assert load_config("tiny_cpu").train.epochs_per_stream >= 2
-    job = reference_job(tmp_path, tiny_dataset, "stream-1", "train.epochs_per_stream=1")
-    a, b = (_weights(o.latest_checkpoint) for o in (fit(job, *start_tracking(job)), reference_run))
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
-
-
 def test_resume_and_a_killed_worker_continue_exactly_where_they_stopped(ddp_run, tiny_dataset, tmp_path):
     """A run stopped after epoch 0 and started again (restored from Ray storage) loses rank 1 in epoch 1; Ray Train
     replaces the worker and restores epoch 0's checkpoint once more. Both restarts continue exactly: the weights
@@ -128,20 +116,12 @@ def test_a_failed_run_ends_failed_unless_it_was_stopped_from_outside(ray_head, t
 
 
 def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path, capfd):
+    """The job's entry point on the cluster, its overrides after `--smoke-test`'s (one epoch on one worker here:
+    DDP and a second epoch have their tests above)."""
     status = submit(ray_head.dashboard, REPO, ["python", "ray_jobs/train.py", "--smoke-test", "--workdir",
-                                               str(tmp_path / "work")])
+                                               str(tmp_path / "work"), "optim.epochs=1", "optim.warmup_epochs=0",
+                                               "train.num_workers=1"])
     out = capfd.readouterr().out
     assert status == 0, out[-3000:]
-    assert "epoch 1:" in out and "MLflow store: sqlite:///" in out
+    assert "epoch 0:" in out and "epoch 1:" not in out and "MLflow store: sqlite:///" in out
     assert (tmp_path / "work" / "mlflow.db").is_file()
-
-
-def test_patience_stops_a_run_whose_validation_loss_does_not_improve(ray_head, tiny_dataset, tmp_path):
-    """lr 0: the validation heatmap loss of epoch 1 equals epoch 0's, no improvement, so patience 1 stops the run
-    after epoch 1 of 4."""
-    job = reference_job(tmp_path, tiny_dataset, "patience", "optim.epochs=4", "optim.lr=0", "train.patience=1")
-    outcome = fit(job, *start_tracking(job))
-    assert [row["epoch"] for row in outcome.history] == [0, 1]
-    state = read_state(outcome.latest_checkpoint)[0]
-    assert state.stopped_early and state.bad_epochs == 1
-
