@@ -132,9 +132,11 @@ class ActorCpu:
 
 def busy_cpu_s() -> float:
     """CPU seconds this machine has spent busy (every process, not idle or waiting on I/O) since boot."""
-    # The first line: cpu user nice system idle iowait irq softirq steal guest guest_nice (guest within user).
-    ticks = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:9]]
-    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+    # The first line: cpu user nice system idle iowait irq softirq steal guest guest_nice. Guest time is within
+    # user; steal is time the hypervisor gave other machines, not this one's work.
+    user, nice, system, _idle, _iowait, irq, softirq = (
+        int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:8])
+    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
 
 
 def return_at_once(config: dict) -> None:

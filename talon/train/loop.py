@@ -111,8 +111,8 @@ def _gather(obj: Any) -> list[Any]:
 class Worker:
     """One rank's training state and the epoch it runs."""
 
-    def __init__(self, config: dict[str, Any]) -> None:
-        self.started_at = time.time()  # unix time this rank's function began (`time/`)
+    def __init__(self, config: dict[str, Any], started_at: float) -> None:
+        self.started_at = started_at  # unix time this rank's Ray Train function began (`time/`)
         self.cfg: TalonConfig = from_yaml_text(config["config_yaml"], source="train_loop_config")
         torch.set_num_threads(int(config.get("torch_threads", 1)))  # the cores this worker owns (`TrainJob`)
         self.train_dir, self.val_dir = config["train_shards"], config["val_shards"]  # folders or URIs

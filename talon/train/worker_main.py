@@ -6,11 +6,13 @@ only the workers need the loop (torch, the model, the data path), so it is impor
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 
 def train_loop_per_worker(config: dict[str, Any]) -> None:
     """Ray Train entry point; `config` carries the resolved config YAML, shard folders and fault injection."""
+    started_at = time.time()  # before the loop's imports: Ray Train's share of start-up ends here
     from talon.train.loop import Worker
 
-    Worker(config).run()
+    Worker(config, started_at).run()

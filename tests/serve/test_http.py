@@ -1,8 +1,9 @@
 """The pose service over real HTTP on the session's Ray: results equal the in-process path, API metadata, bad
 input gives a 4xx naming the field while the replica keeps serving, auth, multipart, clip lengths, load.
 
-Two applications serve one tiny model trained for an epoch: `/` without auth from `models:/talon@champion` on
-the MLflow server, `/secure` with `TALON_API_TOKEN` set from the checkpoint folder."""
+Two applications serve one untrained tiny model whose keypoints depend on the image (`sharp_checkpoint`): `/`
+without auth from `models:/talon@champion` on the MLflow server, `/secure` with `TALON_API_TOKEN` set from the
+checkpoint folder."""
 
 from __future__ import annotations
 
@@ -102,12 +103,13 @@ def test_the_onnx_backend_answers_with_the_torch_poses(onnx_url, clip, local_fp3
     assert info["backend"] == "onnx" and info["precision"] == "fp32" and info["clip_len"] == T
     r = httpx.post(f"{onnx_url}/v1/pose", json=clip.payload(boxes=False, frames=slice(0, T + 3)), timeout=60)
     assert r.status_code == 200, r.text
-    # One epoch's keypoints fit no pose (residuals of tens of pixels), and there PnP turns onnxruntime's 1e-5 px
-    # differences from torch into percents of the pose. So the keypoints must be torch's within 1e-3 px, and the
-    # poses those that PnP gives from the served keypoints themselves.
+    # An untrained model's keypoints fit no pose (residuals of tens of pixels), and there PnP turns onnxruntime's
+    # 1e-5 px differences from torch into percents of the pose. So the keypoints must be torch's within 1e-3 px,
+    # and the poses those that PnP gives from the served keypoints themselves.
     # A confidence is the mass within a disc about the keypoint (`talon.model.dsnt.mass_near`): a heatmap pixel
-    # whose centre lies within float error of the disc's edge may fall on either side, so the two may differ by one
-    # pixel's probability, about 1 / (Hw Ww) on a one-epoch model's near-flat maps.
+    # whose centre lies within float error of the disc's edge may fall on either side, so the two may differ by
+    # that pixel's probability. The tolerance is 1.5 times a uniform map's pixel, 1 / (Hw Ww): an edge pixel of a
+    # map no lighter than uniform there, as this model's maps are away from their peaks.
     frames = r.json()["frames"]
     torch_poses = _in_process(local_fp32, clip, slice(0, T + 3), boxes=False)
     heatmap_side = local_fp32.cfg.data.image_size // local_fp32.cfg.model.backbone.patch_size * 8  # 3 2x ups
