@@ -113,6 +113,12 @@ def epochs_of(clips_by_epoch: dict[int, list[dict]]) -> list[dict]:
     return [{**c, "epoch": e} for e, clips in sorted(clips_by_epoch.items()) for c in clips]
 
 
+def references(clips: list[dict]) -> list[dict]:
+    """The fields of each clip that a `ClipLoader` reads (`epoch` 0 where a clip has none: no `epochs_of`)."""
+    return [{"clip_id": c["clip_id"], "file": c["file"], "frames": c["frames"], "counted": c["counted"],
+             "epoch": c.get("epoch", 0)} for c in clips]
+
+
 class ClipLoader:
     """Ray Data `map_batches` callable: clip references -> pixels and labels, `(n, T, ...)` arrays."""
 
@@ -198,6 +204,11 @@ class ClipLoader:
         if dense:
             rows["dense"] = np.stack(dense)
 
+    def load(self, clips: list[dict]) -> dict[str, np.ndarray]:
+        """`clips` (as `clip_dataset` takes them) loaded as one batch in this process, without Ray Data."""
+        refs = references(clips)
+        return self({key: [r[key] for r in refs] for key in refs[0]})
+
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out: dict[str, list] = {}
         epochs = batch.get("epoch", np.zeros(len(batch["clip_id"]), int))
@@ -239,8 +250,7 @@ def clip_dataset(folder: Path | str, clips: list[dict], augment: Augment | None 
     ctx = ray.data.DataContext.get_current()
     ctx.execution_options.preserve_order = True
     ctx.enable_progress_bars = False  # one line per epoch from the loop is the progress report
-    items = [{"clip_id": c["clip_id"], "file": c["file"], "frames": c["frames"], "counted": c["counted"],
-              "epoch": c.get("epoch", 0)} for c in clips]
+    items = references(clips)
     return ray.data.from_items(items, override_num_blocks=max(1, len(items) // clips_per_task)).map_batches(
         loader, fn_constructor_kwargs={"folder": str(folder), "augment": augment, "seed": seed,
                                        **(loader_kwargs or {})},

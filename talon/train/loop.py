@@ -124,12 +124,13 @@ class Worker:
         self.precision = resolve_precision(self.cfg.optim.precision, self.device)
         if self.rank == 0:
             say(describe(self.cfg.optim.precision, self.device))
-        self.keypoints = keypoint_model(read_manifest(self.train_dir))
+        manifest = read_manifest(self.train_dir)
+        self.keypoints = keypoint_model(manifest)
         self.symmetries = (torch.from_numpy(keypoint_symmetries(self.keypoints.points)).to(self.device)
                            if self.cfg.loss.symmetric else None)  # (G, K): the loss's relabellings
         self.pose_symmetries = (symmetry_rotations(self.keypoints.points)
                                 if self.cfg.loss.symmetric else None)  # (G, 3, 3): the val metrics' equivalent poses
-        self.size = read_manifest(self.train_dir)["size"]
+        self.size = manifest["size"]
         checkpoint = ray.train.get_checkpoint()
         with checkpoint.as_directory() if checkpoint is not None else nullcontext() as folder:
             restored = read_state(Path(folder))[0] if folder else TrainState()
@@ -192,8 +193,7 @@ class Worker:
         an actor pool's start-up and a process to every fit, for no parallelism the `Prefetched` thread lacks."""
         b = self.cfg.train.batch_size
         for i in range(0, len(self.val_clips), b):
-            part = self.val_clips[i:i + b]
-            yield self.val_loader({k: [c[k] for c in part] for k in ("clip_id", "file", "frames", "counted")})
+            yield self.val_loader.load(self.val_clips[i:i + b])
 
     def _maybe_fail(self, epoch: int, step: int) -> None:
         """Fault injection for tests: die once, mid-epoch, on the configured rank and epoch."""
