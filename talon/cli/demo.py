@@ -2,9 +2,11 @@
 
 1. generate the synthetic dataset (reused when complete), print each split's summary, write contact sheets;
 2. start a local Ray head (dashboard on loopback);
-3. `ray job submit --working-dir . -- python ray_jobs/sweep.py --space SMOKE` from the clone's root (SMOKE: the
-   packaged smoke space, `talon.train.sweep_cli.SMOKE_SPACE`): two tiny trials, ASHA, nested MLflow runs in the
-   SQLite store of the work folder, the ablation table printed;
+3. `ray job submit --working-dir . -- python ray_jobs/sweep.py --space SMOKE --resume` from the clone's root
+   (SMOKE: the packaged smoke space, `talon.train.sweep_cli.SMOKE_SPACE`): two tiny trials, ASHA, nested MLflow
+   runs in the SQLite store of the work folder, the ablation table printed. `--resume`: a rerun in the same work
+   folder finishes a sweep that a stop (Ctrl-C, SIGTERM) interrupted, keeping its finished trials; after a
+   finished sweep it trains nothing and reprints the table;
 4. stop the head;
 5. `talon evaluate` the sweep's champion (`models:/talon@champion`) on the test split: per-frame CSV, summary,
    trajectory / keypoint / error plots in `<workdir>/evaluations/champion-test`, an MLflow evaluation run.
@@ -38,7 +40,7 @@ def run_demo(workdir: Path, smoke_test: bool = False, fmt: str = "spades") -> in
         print(format_summary(summarize_dataset(ds)))
         print(f"  preview: {contact_sheet(ds, workdir / 'previews' / f'{split}.png')}")
     with resources.as_file(SMOKE_SPACE) as space, local_head() as head:
-        entrypoint = ["python", str(ENTRY), "--space", str(space), "--workdir", str(workdir),
+        entrypoint = ["python", str(ENTRY), "--space", str(space), "--workdir", str(workdir), "--resume",
                       *(["--smoke-test"] if smoke_test else [])]
         print(f"local Ray head: dashboard {head.dashboard}; submitting {' '.join(entrypoint)}", flush=True)
         status = submit(head.dashboard, clone, entrypoint)

@@ -132,6 +132,20 @@ def start_tracking(job: TrainJob, parent_run_id: str | None = None) -> tuple[Sto
     return store, run_id
 
 
+def close_interrupted_run(store: Store, run_id: str, stop: BaseException, stopped: bool) -> None:
+    """End the run of a fit that `stop` interrupted: KILLED on a signal (SIGTERM's `Stopped`, Ctrl-C), FAILED on any
+    other error; left as it is when whatever runs the job (Tune) had `stopped` it before, since the failure is then
+    the stop's doing and the status the stopper's to write. An unreachable tracking server is reported, not
+    raised, so that `stop` propagates."""
+    if stopped:
+        return
+    status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) else "FAILED"
+    try:
+        end_run(store, run_id, status)
+    except UNREACHABLE as err:
+        print(f"could not mark run {run_id} {status}: {err}", flush=True)
+
+
 def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     """Run the `TorchTrainer` to the end (or early stop) and log the checkpoint and config to MLflow."""
     shards = shard_splits(job.cfg, job.workdir, job.data, job.format, storage=job.storage)
@@ -160,13 +174,7 @@ def fit(job: TrainJob, store: Store, run_id: str) -> TrainOutcome:
     try:
         result = interruptibly(trainer.fit)  # Train V2 raises TrainingFailedError when the run fails
     except BaseException as stop:
-        if job.stopped():
-            raise
-        status = "KILLED" if isinstance(stop, Stopped | KeyboardInterrupt) else "FAILED"
-        try:
-            end_run(store, run_id, status)
-        except UNREACHABLE as err:
-            print(f"could not mark run {run_id} {status}: {err}", flush=True)
+        close_interrupted_run(store, run_id, stop, stopped=job.stopped())
         raise
     best = min(result.best_checkpoints, key=lambda cm: _score(cm[1], job.metric, job.mode))[0]
     cache = Path(job.workdir) / "checkpoints" / job.run_name  # local copies of checkpoints on remote storage

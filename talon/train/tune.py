@@ -112,6 +112,12 @@ def run_trial(sampled: dict[str, Any], sweep: Sweep, parent_run_id: str, data: s
                    run_name=f"{space.name}-{name}", experiment=sweep.experiment, cpus_per_worker=res.cpus_per_worker,
                    gpus_per_worker=res.gpus_per_worker, metric=space.metric, mode=space.mode,
                    callbacks=(TuneReportCallback(),), storage=sweep.storage, store=store, stopped=_trial_stopped)
+    # Tune saves its experiment's state every few seconds, not at each trial's end: a sweep stopped just after a
+    # trial finished restarts that trial on `--resume`. Its MLflow run says it finished; it is kept as it is.
+    done = find_run(store, ensure_experiment(store, sweep.experiment), job.run_name, parent_run_id)
+    if done is not None and store.client().get_run(done).info.status == "FINISHED":
+        print(f"trial {name}: its run {done} finished before the sweep stopped; kept, not trained again", flush=True)
+        return
     store, run_id = start_tracking(job, parent_run_id=parent_run_id)
     set_tags(store, run_id, {TRIAL_TAG: tune.get_context().get_trial_id()})
     log_params(store, run_id, {f"{SAMPLED}{k}": v for k, v in space.trial_overrides(sampled).items()})

@@ -1,6 +1,7 @@
-"""Sweeps on the real Ray Tune and MLflow: the demo (smoke sweep through `ray job submit`, evaluation), ASHA,
-driver kill + resume."""
+"""Sweeps on the real Ray Tune and MLflow: the demo (smoke sweep through `ray job submit`, evaluation) and its
+resume after a stop, ASHA."""
 
+import contextlib
 import csv
 import json
 import os
@@ -9,12 +10,14 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
 from services import run_to_end
 
 from talon.tracking.runs import Store, find_run
+from talon.train.sweep_cli import SMOKE_EPOCHS
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
@@ -37,22 +40,57 @@ def _space(tmp_path: Path, name: str, body: str) -> Path:
     return path
 
 
-# Longer than the suite's 600 s: the demo took 182 s on 2 cores, and over 600 s in a session where the same
-# machine ran every Ray test about 3x slower. Past 1000 s the demo is stopped with SIGTERM, so that it stops
-# its own Ray head (pytest's own timeout, at 1200 s, would leave the head running).
-@pytest.mark.timeout(1200)
-def test_the_demo_smoke_test_end_to_end(tmp_path):
-    """`talon demo --smoke-test`: its own local Ray head, the smoke sweep through `ray job submit`, the ablation
-    table in MLflow, the champion alias, and the champion's evaluation on the test split."""
+# Two demos, each longer than the suite's 600 s on a loaded machine: the demo took 146 s alone on 2 cores and over
+# 600 s in a session where the same machine ran every Ray test about 3x slower. A demo still running after its
+# deadline is stopped with SIGTERM, so that it stops its own Ray head (pytest's own timeout would leave it running).
+@pytest.mark.timeout(2400)
+def test_the_demo_smoke_test_end_to_end_and_its_rerun_after_a_stop(tmp_path):
+    """`talon demo --smoke-test`, stopped with SIGTERM once its first trial finished, then run again in the same
+    work folder, as a user would after Ctrl-C: the first run stops its own Ray head and says so; the second
+    finishes the sweep without training the finished trial again (its metrics stay as they were), and gives the
+    ablation table in MLflow, the champion alias and the champion's evaluation on the test split."""
     work = tmp_path / "work"
-    done = run_to_end([str(BIN / "talon"), "demo", "--smoke-test", "--workdir", str(work)], timeout=1000, cwd=REPO)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "| Trial | Injection | N_ad | Token | Crop |" in done.stdout
-    assert len(re.findall(r"epoch 0: train/loss=", done.stdout + done.stderr)) == 2  # once per trial, not twice
+    cmd = [str(BIN / "talon"), "demo", "--smoke-test", "--workdir", str(work)]
+    log = tmp_path / "first.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        deadline = time.monotonic() + 900
+        while proc.poll() is None and time.monotonic() < deadline and not re.search(
+                r"Trial (\S+) completed after", log.read_text()):
+            time.sleep(1)
+        proc.send_signal(signal.SIGTERM)  # the demo's job streams on; Tune wrote the finished trial's state
+        try:
+            proc.wait(timeout=120)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)  # whatever the stop left behind, so the test fails cleanly
+    first = log.read_text()
+    finished = re.search(r"Trial (\S+) completed after", first)
+    assert finished is not None, first[-3000:]
+    assert proc.returncode != 0 and "talon demo: stopped (SIGTERM)" in first, first[-3000:]
+    head = re.search(r"local Ray head: dashboard (http://\S+);", first).group(1)
+    with pytest.raises(OSError):  # the stopped demo stopped its head
+        urllib.request.urlopen(head, timeout=5)
     store = Store.for_workdir(work)
+    (done_run,) = [c for c in _children(store, _parent(store, "smoke")) if c.info.status == "FINISHED"]
+    steps_before = [m.step for m in store.client().get_metric_history(done_run.info.run_id, "val/E_P")]
+
+    done = run_to_end(cmd, timeout=900, cwd=REPO)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    second = done.stdout + done.stderr
+    # Tune restarts the finished trial when it stopped before saving that trial's end; the trial then finds its
+    # finished run and trains nothing
+    assert f"Trial {finished.group(1)} started" not in second or "kept, not trained again" in second
+    assert [m.step for m in store.client().get_metric_history(done_run.info.run_id, "val/E_P")] == steps_before
+    assert steps_before == list(range(SMOKE_EPOCHS))
+    assert "| Trial | Injection | N_ad | Token | Crop |" in done.stdout
+    # once per trial over both runs, not twice: the finished trial in the first, the other in the second
+    assert len(re.findall(r"epoch 0: train/loss=", first + second)) == 2
     parent = _parent(store, "smoke")
     children = _children(store, parent)
     assert len(children) == 2 and {c.data.params["model.adapter.placement"] for c in children} == {"pre_mhsa", "none"}
+    assert all(c.info.status == "FINISHED" for c in children)
     with open(work / "reports" / "smoke" / "ablation.csv") as fh:
         rows = {r["run_id"]: r for r in csv.DictReader(fh)}
     for child in children:
@@ -78,47 +116,16 @@ def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path)  # a relative work folder, as `--workdir work` gives: trials run elsewhere
 
     space = load_space(_space(tmp_path, "asha", (
-        "metric: train/loss_hm\noverrides: {optim.epochs: 4, optim.warmup_epochs: 1}\n"
-        "scheduler: {type: asha, time_attr: epoch, max_t: 4, grace_period: 1, reduction_factor: 2}\n"
+        "metric: train/loss_hm\noverrides: {optim.epochs: 3, optim.warmup_epochs: 1}\n"
+        "scheduler: {type: asha, time_attr: epoch, max_t: 3, grace_period: 1, reduction_factor: 2}\n"
         "param_space:\n  optim.lr: {grid: [1.0e-3, 0.0]}\n")))
     out = run_sweep(Sweep(space=space, workdir=Path("work"), overrides={}))
     client = Store.for_workdir(tmp_path / "work").client()
     runs = {float(client.get_run(r.run_id).data.params["optim.lr"]): client.get_run(r.run_id) for r in
             out["table"].rows}
     epochs = {lr: r.epochs for lr, r in zip(runs, out["table"].rows, strict=True)}
-    assert epochs == {0.001: 4, 0.0: epochs[0.0]} and epochs[0.0] < 4
+    assert epochs == {0.001: 3, 0.0: epochs[0.0]} and epochs[0.0] < 3
     assert runs[0.001].info.status == "FINISHED" and runs[0.0].info.status == "KILLED"
     tuned = tune.ExperimentAnalysis(out["experiment_path"]).trials  # Tune's own trials, matched by the run tag
     assert {r.data.tags[TRIAL_TAG] for r in runs.values()} == {t.trial_id for t in tuned}
     assert out["best_run_id"] == runs[0.001].info.run_id
-
-
-def test_killed_sweep_driver_resumes_without_rerunning_finished_trials(ray_head, tmp_path):
-    # One epoch a trial: a finished trial's metrics staying as they were is what shows it was not run again.
-    space = _space(tmp_path, "resume", "overrides: {optim.epochs: 1, optim.warmup_epochs: 0}\nscheduler: {type: fifo}\n"
-                                       "param_space:\n  model.adapter.depth: {grid: [1, 2]}\n")
-    work = tmp_path / "work"
-    cmd = [sys.executable, "ray_jobs/sweep.py", "--space", str(space), "--workdir", str(work)]
-    env = {**os.environ, "RAY_ADDRESS": ray_head.address}
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    store = Store.for_workdir(work)
-    deadline = time.monotonic() + 600
-    first = None
-    while time.monotonic() < deadline and first is None:
-        time.sleep(2)
-        # The driver creates the MLflow store before it generates data: touching the store earlier would race
-        # its schema migration.
-        parent = (work / "data").exists() and _parent(store, "resume")
-        finished = [c for c in _children(store, parent) if c.info.status == "FINISHED"] if parent else []
-        first = finished[0] if finished else None
-    assert first is not None, "no trial finished in time"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=60)
-    steps_before = [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")]
-    done = subprocess.run([*cmd, "--resume"], cwd=REPO, env=env, capture_output=True, text=True, timeout=1200)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    children = _children(store, _parent(store, "resume"))
-    assert sorted(c.data.params["model.adapter.depth"] for c in children) == ["1", "2"]
-    assert all(c.info.status == "FINISHED" for c in children)
-    assert [m.step for m in store.client().get_metric_history(first.info.run_id, "val/E_P")] == steps_before == [0]

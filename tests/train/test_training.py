@@ -99,20 +99,18 @@ def test_resume_and_a_killed_worker_continue_exactly_where_they_stopped(ddp_run,
     assert resumed.history[-1]["train/loss"] == pytest.approx(ddp_run.history[-1]["train/loss"], rel=1e-5)
 
 
-@pytest.mark.parametrize(("stopped", "status"), [(False, "FAILED"), (True, "RUNNING")])
-def test_a_failed_run_ends_failed_unless_it_was_stopped_from_outside(ray_head, tiny_dataset, tmp_path, stopped,
-                                                                     status):
-    """The only worker dies in epoch 0 and no retry is allowed, so training fails. When whatever runs the job
-    (Tune) has stopped it before, the failure is the stop's doing and the run's status is the stopper's to write."""
+def test_a_failed_run_ends_failed(ray_head, tiny_dataset, tmp_path):
+    """The only worker dies in epoch 0 and no retry is allowed, so training fails and the run ends FAILED (the
+    other endings of an interrupted fit: tests/train/test_interrupted_run.py)."""
     from ray.train import TrainingFailedError
 
-    job = reference_job(tmp_path, tiny_dataset, f"fails-{status}", max_failures=0, stopped=lambda: stopped,
+    job = reference_job(tmp_path, tiny_dataset, "fails", max_failures=0,
                         fault={"epoch": 0, "rank": 0, "marker": str(tmp_path / "killed")})
     store, run_id = start_tracking(job)
     with pytest.raises(TrainingFailedError):
         fit(job, store, run_id)
     assert (tmp_path / "killed").exists()
-    assert store.client().get_run(run_id).info.status == status
+    assert store.client().get_run(run_id).info.status == "FAILED"
 
 
 def test_train_job_smoke_test_through_ray_job_submit(ray_head, tmp_path, capfd):
