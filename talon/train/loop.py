@@ -245,7 +245,11 @@ class Worker:
         means.update({"train/clips_per_s": self.clips_per_epoch / elapsed, "train/data_wait_frac": waited / elapsed})
         means = _mean_across_ranks(means, self.device)
         means["train/clips_per_s"] *= self.world
-        return {**means, "train/lambda_tok": lam_tok, "train/lr": lr}
+        # Frames trained on by every rank since the run's start, at this epoch's end: each epoch has the same
+        # steps, each step a batch of clips of `clip_len` frames per rank (skipped steps count: their frames
+        # were seen). The x axis of the sweeps' learning curves (`talon.train.report`).
+        frames_seen = (epoch + 1) * steps * self.cfg.train.batch_size * self.world * self.cfg.data.clip_len
+        return {**means, "train/lambda_tok": lam_tok, "train/lr": lr, "train/frames_seen": float(frames_seen)}
 
     @torch.no_grad()
     def validate(self, epoch: int) -> dict[str, float]:

@@ -1,5 +1,6 @@
-"""The paper's ablation table (`tab:ablation`) built from a sweep's MLflow runs, as markdown and CSV, and a
-plot of the sweep metric per epoch for every trial.
+"""The paper's ablation table (`tab:ablation`) built from a sweep's MLflow runs, as markdown and CSV, a plot of
+the sweep metric per epoch for every trial, and learning curves: validation E_R against the frames trained on
+(`train/frames_seen`), one line per trial, so that rows of different speeds compare at equal data.
 
 Each row is one trial (a child run of the sweep's parent run): Injection, N_ad, Token, Crop and Backbone (the
 weights file's name or `random`, with `fine-tuned` when the backbone trains) from its params, then `E_t_norm`,
@@ -29,6 +30,7 @@ FINE_TUNE = "Full fine-tune"  # no adapters, every backbone weight trained
 COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg", "E_P", "best epoch",
            "epochs")
 METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
+LEARNING = ("train/frames_seen", "val/E_R_deg")  # a learning curve's x and y
 # The settings the fixed columns already show.
 SHOWN = frozenset({"model.adapter.placement", "model.adapter.depth", "model.backbone.depth", "loss.token.enabled",
                    "data.crop", "model.backbone.weights", "model.backbone.trainable"})
@@ -51,6 +53,7 @@ class Row:
     best_epoch: int
     epochs: int
     curve: list[tuple[int, float]]
+    learning: list[tuple[float, float]]  # (frames seen, val/E_R_deg) per epoch that logged both
     finished: bool
     overrides: dict[str, str]  # the trial's own settings: dotted key -> value as logged
 
@@ -130,6 +133,8 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
         at = [m.value for m in client.get_metric_history(run.info.run_id, key) if m.step == best.step]
         values[key] = at[-1] if at else float("nan")
     values[metric] = best.value
+    x, y = ({m.step: m.value for m in client.get_metric_history(run.info.run_id, key)} for key in LEARNING)
+    learning = [(x[step], y[step]) for step in sorted(x.keys() & y.keys())]
     p = run.data.params
     placement = p.get("model.adapter.placement", "pre_mhsa")
     cfg = load_config(None, {"model.adapter.placement": placement, "model.adapter.depth": int(p["model.adapter.depth"]),
@@ -144,7 +149,7 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
     return Row(run_id=run.info.run_id, trial=run.info.run_name, injection=injection,
                n_ad=n_ad, token=p.get("loss.token.enabled") == "True" and n_ad > 0,
                crop=p.get("data.crop", "bbox") == "bbox", backbone=backbone, values=values, best_epoch=best.step,
-               epochs=len(history), curve=sorted((m.step, m.value) for m in history),
+               epochs=len(history), curve=sorted((m.step, m.value) for m in history), learning=learning,
                finished=run.info.status == "FINISHED",
                overrides={k.removeprefix(SAMPLED): v for k, v in p.items() if k.startswith(SAMPLED)})
 
@@ -160,32 +165,50 @@ def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric:
     return Table(metric=metric, mode=mode, rows=rows)
 
 
-def curves_plot(table: Table, path: Path, title: str) -> Path:
+def _label(table: Table, r: Row) -> str:
+    return (f"{r.injection} L={r.n_ad} tok={'y' if r.token else 'n'} crop={'y' if r.crop else 'n'} {r.backbone}"
+            f"{' ' + table.setting(r) if table.varied else ''} ({r.trial[-5:]})")
+
+
+def _lines_plot(lines: dict[str, list[tuple[float, float]]], path: Path, title: str, xlabel: str, ylabel: str
+                ) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for r in table.rows:
-        steps, values = zip(*r.curve, strict=True)
-        ax.plot(steps, values, marker="o", label=f"{r.injection} L={r.n_ad} tok={'y' if r.token else 'n'} "
-                f"crop={'y' if r.crop else 'n'} {r.backbone}{' ' + table.setting(r) if table.varied else ''} "
-                f"({r.trial[-5:]})")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel(table.metric)
+    for label, points in lines.items():
+        xs, ys = zip(*points, strict=True)
+        ax.plot(xs, ys, marker="o", label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     return save_figure(fig, path)
 
 
+def curves_plot(table: Table, path: Path, title: str) -> Path:
+    """The sweep metric per epoch, one line per trial."""
+    return _lines_plot({_label(table, r): r.curve for r in table.rows}, path, title, "epoch", table.metric)
+
+
+def learning_plot(table: Table, path: Path) -> Path:
+    """Validation E_R against the frames trained on, one line per trial that logged both."""
+    lines = {_label(table, r): r.learning for r in table.rows if r.learning}
+    return _lines_plot(lines, path, "validation E_R against frames seen", "frames seen (all workers)", LEARNING[1])
+
+
 def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> dict[str, Path]:
-    """Write `ablation.md`, `ablation.csv` and `curves.png` into `folder` and log them to the parent run, with the
-    table as an MLflow table (`report/ablation.json`, shown in the UI's artifact view) and the champion's best-epoch
-    metrics as the parent's own, so that the runs table shows the sweep's result on its row. The folder is
-    written whole and replaces only an earlier report (`check_report_folder`)."""
+    """Write `ablation.md`, `ablation.csv`, `curves.png` and `learning_curves.png` (when the trials logged frames
+    seen) into `folder` and log them to the parent run, with the table as an MLflow table (`report/ablation.json`,
+    shown in the UI's artifact view) and the champion's best-epoch metrics as the parent's own, so that the runs
+    table shows the sweep's result on its row. The folder is written whole and replaces only an earlier report
+    (`check_report_folder`)."""
     folder = Path(folder)
     with staged_output(folder, COMMAND, flag=FLAG) as tmp:
         written = {"md": atomic_write_text(tmp / "ablation.md", table.markdown()),
                    "csv": atomic_write_text(tmp / "ablation.csv", table.csv())}
         if table.rows:
             written["png"] = curves_plot(table, tmp / "curves.png", f"{table.metric} per epoch")
+        if any(r.learning for r in table.rows):
+            written["learning"] = learning_plot(table, tmp / "learning_curves.png")
     files = {kind: folder / path.name for kind, path in written.items()}
     for path in files.values():
         log_artifact(store, parent_run_id, path, "report")

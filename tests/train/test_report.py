@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from talon.tracking.runs import Store, end_run, ensure_experiment, ensure_run, log_metrics, log_params
 from talon.train.report import ablation_table, log_report
 
@@ -26,10 +28,14 @@ def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> No
                                 "model.adapter.placement": placement, "model.adapter.depth": 4,
                                 "model.backbone.depth": 6, "loss.token.enabled": True, "data.crop": "bbox"})
         for epoch, value in enumerate(curve):
-            log_metrics(store, run, {"val/E_P": value, "val/E_R_deg": 100 * value, "val/E_t_norm": value / 10},
-                        step=epoch)
+            seen = {"train/frames_seen": 640.0 * (epoch + 1)} if name != "random" else {}  # one row logged none
+            log_metrics(store, run, {"val/E_P": value, "val/E_R_deg": 100 * value, "val/E_t_norm": value / 10,
+                                     **seen}, step=epoch)
         end_run(store, run, "FINISHED")
     table = ablation_table(store, exp, parent)
+    learning = {r.trial: r.learning for r in table.rows}
+    assert [v for point in learning["stand-in"] for v in point] == pytest.approx([640, 90, 1280, 40, 1920, 50])
+    assert learning["random"] == []
     cells = {r.trial: dict(zip(("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg",
                                 "E_P", "best epoch", "epochs"), r.cells(), strict=True)) for r in table.rows}
     assert cells["stand-in"]["Backbone"] == "standin" and cells["stand-in"]["N_ad"] == "4"
@@ -48,6 +54,7 @@ def test_rows_name_the_backbone_and_take_the_best_epochs_metrics(tmp_path) -> No
     logged = json.loads(Path(client.download_artifacts(parent, "report/ablation.json", str(tmp_path / "download")))
                         .read_text())
     assert logged["columns"][:2] == ["run_id", "Trial"] and len(logged["data"]) == 3
+    assert "report/learning_curves.png" in {a.path for a in client.list_artifacts(parent, "report")}
 
 
 

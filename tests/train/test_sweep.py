@@ -99,7 +99,8 @@ def test_the_demo_smoke_test_end_to_end_and_its_rerun_after_a_stop(tmp_path):
         assert float(rows[child.info.run_id]["E_P"]) == pytest.approx(best.value, abs=5e-5)
         assert int(rows[child.info.run_id]["best epoch"]) == best.step
     artifacts = {a.path for a in store.client().list_artifacts(parent, "report")}
-    assert {"report/ablation.md", "report/ablation.csv", "report/curves.png", "report/ablation.json"} <= artifacts
+    assert {"report/ablation.md", "report/ablation.csv", "report/curves.png", "report/learning_curves.png",
+            "report/ablation.json"} <= artifacts
     version = store.client().get_model_version_by_alias("talon", "champion")
     assert version.run_id in rows
     summary = json.loads((work / "evaluations" / "champion-test" / "summary.json").read_text())
