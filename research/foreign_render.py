@@ -34,9 +34,14 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from talon.cli.errors import InputError
 from talon.data.formats import read_dataset
 from talon.geometry.camera import Camera
 from talon.storage.files import atomic_write_json, staged_dir
+
+
+class ForeignRenderError(ValueError):
+    """An input the foreign render cannot use: printed as one line, exit status 2."""
 
 
 def lens_maps(camera: Camera, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,8 +56,9 @@ def lens_maps(camera: Camera, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def motion_kernel(length: int, angle_rad: float) -> np.ndarray:
-    """A normalised line of `length` pixels through the centre at `angle_rad`: `(L, L)` float32 (identity for
-    `length` below 2)."""
+    """A normalised streak through the centre of an `(L, L)` float32 kernel at `angle_rad`, from end to end of
+    the kernel along that direction (`length` pixels along an axis, fewer on a diagonal); the identity for
+    `length` below 2."""
     size = max(int(length), 1)
     kernel = np.zeros((size, size), np.float32)
     c = (size - 1) / 2.0
@@ -80,9 +86,12 @@ def write_foreign(data: Path, out: Path, split: str, dist: np.ndarray, motion: i
                   seed: int, command: str) -> Path:
     """Write the foreign render of `data`'s `split` to the new folder `out` (staged: complete or absent)."""
     if out.exists():
-        raise SystemExit(f"foreign_render.py: error: OUT {out}: exists; give a new folder")
+        raise ForeignRenderError(f"OUT {out}: exists; give a new folder")
     ds = read_dataset(data, "spades", split)
     camera = Camera.from_json(data / "camera.json")
+    if np.any(camera.dist):
+        raise ForeignRenderError(f"DATA {data}: its camera has distortion {camera.dist.tolist()}; the lens needs a "
+                                 "pinhole source")
     foreign = Camera(K=camera.K, width=camera.width, height=camera.height, dist=dist)
     maps = lens_maps(camera, foreign.dist)
     rng = np.random.default_rng(seed)
@@ -95,8 +104,10 @@ def write_foreign(data: Path, out: Path, split: str, dist: np.ndarray, motion: i
             shutil.copy2(src_dir / "labels.csv", dst.parent / "labels.csv")
             for frame in seq.frames:
                 if frame.image.suffix.lower() not in (".jpg", ".jpeg"):
-                    raise SystemExit(f"foreign_render.py: error: {frame.image}: not a JPEG; the chain ends in JPEG")
+                    raise ForeignRenderError(f"{frame.image}: not a JPEG; the chain ends in JPEG")
                 image = cv2.imread(str(frame.image), cv2.IMREAD_COLOR)
+                if image is None:
+                    raise ForeignRenderError(f"{frame.image}: not a readable image")
                 (dst / frame.image.name).write_bytes(foreign_image(image, maps, kernel, blur, jpeg))
         shutil.copy2(data / "keypoints.json", tmp / "keypoints.json")
         atomic_write_json(tmp / "camera.json", foreign.to_json())
@@ -143,8 +154,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("DATA and OUT are required (or --smoke-test)")
     if not 1 <= args.jpeg <= 100:
         parser.error(f"--jpeg {args.jpeg}: must be 1-100")
-    write_foreign(args.data, args.out, args.split, np.array([args.k1, args.k2, 0.0, 0.0, 0.0]), args.motion,
-                  args.blur, args.jpeg, args.seed, " ".join(["python", "research/foreign_render.py", *sys.argv[1:]]))
+    if args.motion < 0 or args.blur < 0:
+        parser.error(f"--motion {args.motion} / --blur {args.blur}: must not be negative")
+    try:
+        write_foreign(args.data, args.out, args.split, np.array([args.k1, args.k2, 0.0, 0.0, 0.0]), args.motion,
+                      args.blur, args.jpeg, args.seed, " ".join(["python", "research/foreign_render.py",
+                                                                 *sys.argv[1:]]))
+    except (ForeignRenderError, InputError) as err:
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
     print(f"wrote {args.out} ({json.dumps({'k1': args.k1, 'k2': args.k2, 'motion': args.motion, 'blur': args.blur})}"
           f", JPEG {args.jpeg})")
     return 0

@@ -4,7 +4,7 @@ reads back with that lens: the keypoints a reader derives are the distorted proj
 import cv2
 import numpy as np
 import pytest
-from foreign_render import lens_maps, motion_kernel, write_foreign
+from foreign_render import ForeignRenderError, lens_maps, motion_kernel, write_foreign
 
 from talon.data.formats import read_dataset
 from talon.geometry.camera import Camera
@@ -47,5 +47,5 @@ def test_the_written_split_reads_back_with_the_lens_and_the_same_poses(tiny_data
             expected, _ = cv2.projectPoints(points, cv2.Rodrigues(quat_to_matrix(b.q))[0], b.t, s.camera.K, DIST)
             assert np.allclose(a.keypoints_2d, expected.reshape(-1, 2), atol=1e-6)
             assert cv2.imread(str(a.image)).shape == cv2.imread(str(b.image)).shape
-    with pytest.raises(SystemExit, match="exists; give a new folder"):
+    with pytest.raises(ForeignRenderError, match="exists; give a new folder"):
         write_foreign(tiny_dataset, out, "test", DIST, 5, 1.0, 40, 0, "test")

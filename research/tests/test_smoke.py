@@ -2,6 +2,7 @@
 has them (keypoint_names, near_symmetries), every backbone's row where it fits probes (feature_probe,
 half_turn_probe)."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -24,6 +25,12 @@ def test_near_symmetries_folds_the_half_turn_out_of_a_10_degree_error():
     out = smoke("near_symmetries.py")
     assert "| 180 deg about (0, 0, 1) | 0.50 |" in out
     assert "| up to the rotations | 10.0 | 10.0 | 1.00 |" in out
+
+
+def test_the_foreign_render_writes_its_split_and_the_lens_moves_keypoints():
+    out = smoke("foreign_render.py")
+    moved = re.search(r"(\d+) frames written; the lens moves keypoints by up to ([0-9.]+) px", out)
+    assert moved and int(moved.group(1)) > 0 and float(moved.group(2)) > 0
 
 
 def test_feature_probe_reports_each_backbone_by_each_probe():

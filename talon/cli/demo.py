@@ -5,8 +5,8 @@
 3. `ray job submit --working-dir . -- python ray_jobs/sweep.py --space SMOKE --resume` from the clone's root
    (SMOKE: the packaged smoke space, `talon.train.sweep_cli.SMOKE_SPACE`): two tiny trials, ASHA, nested MLflow
    runs in the SQLite store of the work folder, the ablation table printed. `--resume`: a rerun in the same work
-   folder finishes a sweep that a stop (Ctrl-C, SIGTERM) interrupted, keeping its finished trials; after a
-   finished sweep it trains nothing and reprints the table;
+   folder finishes a sweep that a stop (Ctrl-C, SIGTERM) interrupted, keeping its finished trials (failed ones
+   train again); one whose trials trained on other data is refused;
 4. stop the head;
 5. `talon evaluate` the sweep's champion (`models:/talon@champion`) on the test split: per-frame CSV, summary,
    trajectory / keypoint / error plots in `<workdir>/evaluations/champion-test`, an MLflow evaluation run.

@@ -247,7 +247,8 @@ class Worker:
         means["train/clips_per_s"] *= self.world
         # Frames trained on by every rank since the run's start, at this epoch's end: each epoch has the same
         # steps, each step a batch of clips of `clip_len` frames per rank (skipped steps count: their frames
-        # were seen). The x axis of the sweeps' learning curves (`talon.train.report`).
+        # were seen). A resume with other workers, batch or T counts the earlier epochs at the new rate. The x axis
+        # of the sweeps' learning curves (`talon.train.report`).
         frames_seen = (epoch + 1) * steps * self.cfg.train.batch_size * self.world * self.cfg.data.clip_len
         return {**means, "train/lambda_tok": lam_tok, "train/lr": lr, "train/frames_seen": float(frames_seen)}
 

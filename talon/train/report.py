@@ -170,10 +170,11 @@ def _label(table: Table, r: Row) -> str:
             f"{' ' + table.setting(r) if table.varied else ''} ({r.trial[-5:]})")
 
 
-def _lines_plot(lines: dict[str, list[tuple[float, float]]], path: Path, title: str, xlabel: str, ylabel: str
-                ) -> Path:
+def _lines_plot(lines: list[tuple[str, list[tuple[float, float]]]], path: Path, title: str, xlabel: str,
+                ylabel: str) -> Path:
+    """One line per `(label, points)`; rows whose labels coincide each keep their own line."""
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for label, points in lines.items():
+    for label, points in lines:
         xs, ys = zip(*points, strict=True)
         ax.plot(xs, ys, marker="o", label=label)
     ax.set_xlabel(xlabel)
@@ -186,12 +187,12 @@ def _lines_plot(lines: dict[str, list[tuple[float, float]]], path: Path, title: 
 
 def curves_plot(table: Table, path: Path, title: str) -> Path:
     """The sweep metric per epoch, one line per trial."""
-    return _lines_plot({_label(table, r): r.curve for r in table.rows}, path, title, "epoch", table.metric)
+    return _lines_plot([(_label(table, r), r.curve) for r in table.rows], path, title, "epoch", table.metric)
 
 
 def learning_plot(table: Table, path: Path) -> Path:
     """Validation E_R against the frames trained on, one line per trial that logged both."""
-    lines = {_label(table, r): r.learning for r in table.rows if r.learning}
+    lines = [(_label(table, r), r.learning) for r in table.rows if r.learning]
     return _lines_plot(lines, path, "validation E_R against frames seen", "frames seen (all workers)", LEARNING[1])
 
 

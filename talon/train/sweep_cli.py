@@ -24,7 +24,8 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--experiment", default="talon")
     p.add_argument("--alias", default="champion", help="alias given to the best trial's registered model")
     p.add_argument("--resume", action="store_true",
-                   help="finish an interrupted sweep, keeping its finished trials (a new sweep when there is none)")
+                   help="finish an interrupted sweep, keeping its finished trials (Tune's grid from the start when "
+                        "its state is gone)")
     p.add_argument("--smoke-test", action="store_true",
                    help="the smallest synthetic data and 2 epochs; the packaged smoke space unless --space is given")
     p.add_argument("overrides", nargs="*", help="dotted config overrides applied to every trial")

@@ -146,6 +146,16 @@ def _close_stopped_runs(store: Store, experiment_id: str, parent: str, results: 
             end_run(store, run.info.run_id, "FAILED" if failed else "KILLED")
 
 
+def _check_same_data(store: Store, experiment_id: str, parent: str, dataset: str, name: str) -> None:
+    """A resumed sweep must be the sweep its trials in MLflow belong to. Trials that trained on another dataset
+    (`format:root`, their `dataset` tag: the demo's sweep and its smoke test's share the space's name) are
+    refused, not silently restored."""
+    other = sorted({run.data.tags.get("dataset") for run in children(store, experiment_id, parent)} - {dataset, None})
+    if other:
+        raise InputError(f"sweep {name!r}: its trials in MLflow ({store.tracking_uri}) trained on {other[0]}, not "
+                         f"{dataset}; use another --workdir, or give the space another `name`")
+
+
 def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     """Run (or, with `resume`, finish) a sweep; returns the parent run id, the table and the best trial."""
     space = sweep.space
@@ -159,6 +169,8 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
     log_params(store, parent, {"space": str(space.path), "base": space.base, "metric": space.metric,
                                "trials": trial_count(space)})
     data = _data_root(sweep)
+    if resume:
+        _check_same_data(store, experiment_id, parent, f"{space.dataset.format}:{Path(data).resolve()}", space.name)
     trainable = tune.with_resources(tune.with_parameters(run_trial, sweep=sweep, parent_run_id=parent, data=str(data),
                                                          store=store),
                                     {"cpu": TRIAL_CPUS})

@@ -54,9 +54,12 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlfl
     assert run.data.tags["backbone_weights"] == "builtin:standin-body2"
     assert run.data.params["optim.precision"] == "auto"
     assert run.data.params["optim.precision_resolved"] in {"bf16", "fp32"}
-    # frames seen: 2 workers x the batch x T frames per step, over the optimiser steps the checkpoint counted
+    # frames seen: workers x batch x T frames per step, over the optimiser steps the checkpoint counted (every step
+    # applied: no non-finite step in this run)
+    assert all(row["train/nonfinite_steps"] == 0 for row in outcome.history)
     seen = [m.value for m in client.get_metric_history(run_id, "train/frames_seen")]
-    per_step = 2 * int(run.data.params["train.batch_size"]) * int(run.data.params["data.clip_len"])
+    per_step = (int(run.data.params["train.num_workers"]) * int(run.data.params["train.batch_size"])
+                * int(run.data.params["data.clip_len"]))
     assert seen == [seen[0], 2 * seen[0]] and seen[1] == read_state(outcome.latest_checkpoint)[0].step * per_step
     assert run.info.status == "FINISHED"
     names = {a.path for a in client.list_artifacts(run_id, "checkpoint")}
