@@ -120,6 +120,11 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
     return out
 
 
+def dataset_tag(fmt: str, data: Path | str) -> str:
+    """The `dataset` tag of a training run: `format:resolved root` (what a resumed sweep compares)."""
+    return f"{fmt}:{Path(data).resolve()}"
+
+
 def start_tracking(job: TrainJob, parent_run_id: str | None = None) -> tuple[Store, str]:
     """Create (or find) the experiment and the run, with the flattened config as params."""
     store = job.store or Store.for_workdir(job.workdir)
@@ -127,7 +132,7 @@ def start_tracking(job: TrainJob, parent_run_id: str | None = None) -> tuple[Sto
     run_id = ensure_run(store, experiment_id, job.run_name, parent_run_id=parent_run_id)
     log_params(store, run_id, flatten(job.cfg))
     weights = job.cfg.model.backbone.weights
-    set_tags(store, run_id, {"dataset": f"{job.format}:{Path(job.data).resolve()}", "git_commit": git_commit(),
+    set_tags(store, run_id, {"dataset": dataset_tag(job.format, job.data), "git_commit": git_commit(),
                              "backbone_weights": weights or "random-init"})
     return store, run_id
 

@@ -128,12 +128,13 @@ def _row(store: Store, run, metric: str, mode: str) -> Row | None:
         return None
     pick = min if mode == "min" else max
     best = pick(history, key=lambda m: m.value)
+    histories = {key: client.get_metric_history(run.info.run_id, key) for key in {*METRICS, *LEARNING}}
     values = {}
     for key in METRICS:
-        at = [m.value for m in client.get_metric_history(run.info.run_id, key) if m.step == best.step]
+        at = [m.value for m in histories[key] if m.step == best.step]
         values[key] = at[-1] if at else float("nan")
     values[metric] = best.value
-    x, y = ({m.step: m.value for m in client.get_metric_history(run.info.run_id, key)} for key in LEARNING)
+    x, y = ({m.step: m.value for m in histories[key]} for key in LEARNING)
     learning = [(x[step], y[step]) for step in sorted(x.keys() & y.keys())]
     p = run.data.params
     placement = p.get("model.adapter.placement", "pre_mhsa")

@@ -34,7 +34,7 @@ from talon.tracking.runs import (
     register_model,
     set_tags,
 )
-from talon.train.driver import MODEL_NAME, TrainJob, fit, start_tracking
+from talon.train.driver import MODEL_NAME, TrainJob, dataset_tag, fit, start_tracking
 from talon.train.report import SAMPLED, ablation_table, log_report
 from talon.train.space import ROW_KEY, SearchSpace
 
@@ -170,7 +170,7 @@ def run_sweep(sweep: Sweep, resume: bool = False) -> dict[str, Any]:
                                "trials": trial_count(space)})
     data = _data_root(sweep)
     if resume:
-        _check_same_data(store, experiment_id, parent, f"{space.dataset.format}:{Path(data).resolve()}", space.name)
+        _check_same_data(store, experiment_id, parent, dataset_tag(space.dataset.format, data), space.name)
     trainable = tune.with_resources(tune.with_parameters(run_trial, sweep=sweep, parent_run_id=parent, data=str(data),
                                                          store=store),
                                     {"cpu": TRIAL_CPUS})
