@@ -173,8 +173,9 @@ def _label(table: Table, r: Row) -> str:
 
 def _lines_plot(lines: list[tuple[str, list[tuple[float, float]]]], path: Path, title: str, xlabel: str,
                 ylabel: str) -> Path:
-    """One line per `(label, points)`; rows whose labels coincide each keep their own line."""
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    """One line per `(label, points)`; rows whose labels coincide each keep their own line. The legend goes
+    under the axes, which it would cover with a sweep's long labels."""
+    fig, ax = plt.subplots(figsize=(7.5, 4 + 0.16 * len(lines)), layout="constrained")
     for label, points in lines:
         xs, ys = zip(*points, strict=True)
         ax.plot(xs, ys, marker="o", label=label)
@@ -182,7 +183,7 @@ def _lines_plot(lines: list[tuple[str, list[tuple[float, float]]]], path: Path, 
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    fig.legend(fontsize=7, loc="outside lower center")
     return save_figure(fig, path)
 
 

@@ -3,10 +3,13 @@
 name: smoke
 base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
-overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 1.0e-3, train.patience: 12}
+# lr 3e-3 and the render source: the lever study's best rate (docs/results.md, "The lever study"), on clips
+# rendered on the fly, so that no clip is seen twice.
+overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 3.0e-3, train.patience: 12, data.source: render}
 metric: val/E_P
 mode: min
-scheduler: {type: asha, time_attr: epoch, max_t: 12, grace_period: 4, reduction_factor: 2}
+# Rungs after epochs 2, 4 and 8 (0-based), so a clearly worse baseline stops after 3 epochs.
+scheduler: {type: asha, time_attr: epoch, max_t: 12, grace_period: 2, reduction_factor: 2}
 resources: {workers: 2, cpus_per_worker: 1.0, gpus_per_worker: 0}
 max_concurrent_trials: 1
 param_space:
