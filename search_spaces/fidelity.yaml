@@ -1,12 +1,12 @@
 # The paper-fidelity switches (README "Paper-fidelity switches", defaults in talon/config/schema.py), each flipped
 # alone against TALON as the CPU ablation trains it (cpu_ablation.yaml's pre-MHSA row with the token loss, on
 # the stand-in, the embedded demo data, the same recipe), so each row differs from the first in one setting.
-# FIFO: every row trains to the end. About 32 minutes on 2 cores: `python ray_jobs/sweep.py --space
-# search_spaces/fidelity.yaml`.
+# FIFO: every row trains to the end. Its table in docs/results.md (32 minutes on 2 AVX-512-BF16 cores) is commit
+# aae6a68's version, at lr 1e-3 on shards: `python ray_jobs/sweep.py --space search_spaces/fidelity.yaml`.
 name: fidelity
 base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
-overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 1.0e-3, train.patience: 12}
+overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 3.0e-3, train.patience: 12, data.source: render}
 metric: val/E_P
 mode: min
 scheduler: {type: fifo}
