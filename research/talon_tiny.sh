@@ -4,7 +4,7 @@
 # with a seed it never trained on, then written into the package with its card (command, checksums, evaluation).
 #   research/talon_tiny.sh WORK [EPOCHS]     # WORK: a work folder (data, runs, MLflow); EPOCHS default 48
 # lr 3e-3 on 2 DDP workers x 1 thread: the lever study's best rate, at the layout it was measured on
-# (docs/results.md, "The lever study").
+# (docs/results.md, "The lever study on the new target").
 # Rerunning resumes the training run from its last checkpoint and reuses finished steps.
 set -euo pipefail
 WORK=${1:?usage: research/talon_tiny.sh WORK [EPOCHS]}

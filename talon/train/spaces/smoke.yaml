@@ -3,8 +3,8 @@
 name: smoke
 base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
-# lr 3e-3 and the render source: the lever study's best rate (docs/results.md, "The lever study"), on clips
-# rendered on the fly, so that no clip is seen twice.
+# lr 3e-3 and the render source: the lever study's best rate (docs/results.md, "The lever study on the new
+# target"), on clips rendered on the fly, so that no clip is seen twice.
 overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 3.0e-3, train.patience: 12, data.source: render}
 metric: val/E_P
 mode: min
