@@ -120,6 +120,9 @@ class TokenLossConfig(Settings):
     detach_prototype: bool = False  # eq. (5)'s mu as a fixed target (no gradient through it) or not
 
 
+DENSE_KINDS = ("normals", "coords")  # what dense labels' vectors are (`talon.data.dense`)
+
+
 class LossConfig(Settings):
     kp_weight: NonNegative = 1.0
     kp_beta: Positive = 0.02
@@ -139,7 +142,17 @@ class LossConfig(Settings):
     # by the image), or `body`, the craft's own frame (names the surface, which needs the craft's attitude;
     # `talon pretrain` then renders crafts that show their frame).
     dense_frame: Literal["camera", "body"] = "camera"
+    # What the dense labels' vectors are (`talon.data.dense`), and with it how they are compared: `normals` by
+    # `1 - cos`, `coords` (object coordinates in the body frame) by their L1 distance. The data must hold the
+    # same kind (`SynthConfig.dense_kind`; `talon pretrain` renders it).
+    dense_kind: Literal[DENSE_KINDS] = "normals"
     token: TokenLossConfig = TokenLossConfig()
+
+    @model_validator(mode="after")
+    def _coords_frame(self) -> LossConfig:
+        if self.dense_kind == "coords" and self.dense_frame != "body":
+            raise ValueError("dense_kind: coords are object coordinates; they need dense_frame: body")
+        return self
 
 
 class DataConfig(Settings):

@@ -1,19 +1,27 @@
-"""Dense labels: each pixel's camera-frame surface normal and spacecraft coverage, stored as a 4-channel image.
+"""Dense labels: a vector per pixel and the spacecraft's coverage, stored as a 4-channel image.
 
-The view-determined pretraining objective (`model.dense_head`): unlike the corners of a box, the direction a
-surface faces and where the spacecraft is are fixed by the image alone, with no symmetry to leave ambiguous,
-and they are local, so every patch token has to describe its own piece of the surface.
+The view-determined pretraining objective (`model.dense_head`): unlike the corners of a box, what each pixel
+shows is fixed by the image and the craft alone, and it is local, so every patch token has to describe its own
+piece of the surface. The vector is one of `talon.config.schema.DENSE_KINDS` (`SynthConfig.dense_kind`,
+`loss.dense_kind`):
+- `normals`: the unit surface normal, in the camera frame (x right, y down, z forward: a face seen head-on has
+  `n = (0, 0, -1)`); the direction a surface faces;
+- `coords`: the offset of the surface point from the centre `c` of the craft's bounding box, over half that
+  box's diagonal `s` (`Spacecraft.coord_frame`), in the camera frame: `v = R (p - c) / s`, `|v_i| <= 1`. In the
+  body frame (`to_body_frame`) it is the point's normalised object coordinates `(p - c) / s`: which part of the
+  craft a pixel shows, and with it the attitude.
 
-Encoding `(H, W, 4) uint8`: channels 0-2 hold `128 + 127 * coverage * n` (camera frame: x right, y down,
-z forward, so a face seen head-on has `n = (0, 0, -1)`), channel 3 holds `255 * coverage`; the background,
-and the fill of a crop that reaches past the frame, is `BACKGROUND = (128, 128, 128, 0)`. The encoding is
-linear in `coverage * n`, so resampling it (the crop's area filter and bilinear warp, the jitter, average
-pooling) gives the coverage-weighted mean normal of the new pixel, whose direction is the mean surface
-direction and whose alpha is the spacecraft's share of the pixel.
+Encoding `(H, W, 4) uint8`: channels 0-2 hold `128 + 127 * coverage * v`, channel 3 holds `255 * coverage`;
+the background, and the fill of a crop that reaches past the frame, is `BACKGROUND = (128, 128, 128, 0)`. The
+encoding is linear in `coverage * v`, so resampling it (the crop's area filter and bilinear warp, the jitter,
+average pooling) gives the coverage-weighted mean vector of the new pixel (for normals, whose direction is the
+mean surface direction), and its alpha is the spacecraft's share of the pixel. Both kinds are camera-frame
+vectors, so a picture turned about the optical axis turns them alike (`turn_dense`).
 
 The generator writes it beside each frame as `<frame>.dense.png` (`talon synth --dense`); shards carry it
-cropped like the image. `to_body_frame` re-expresses the normals in the spacecraft's own frame
-(`loss.dense_frame: body`), which names the surface a patch shows rather than the way it faces the camera.
+cropped like the image. `to_body_frame` re-expresses the vectors in the spacecraft's own frame
+(`loss.dense_frame: body`): normals then name the surface a patch shows rather than the way it faces the
+camera, and coords become object coordinates.
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ from talon.geometry.rotations import quat_to_matrix
 
 CHANNELS = 4
 SUFFIX = ".dense.png"
-MID, HALF_RANGE, FULL = 128.0, 127.0, 255.0  # normal channel = MID + HALF_RANGE * coverage * n; alpha = FULL * c
+MID, HALF_RANGE, FULL = 128.0, 127.0, 255.0  # vector channel = MID + HALF_RANGE * coverage * v; alpha = FULL * c
 BACKGROUND = (MID, MID, MID, 0.0)  # what no spacecraft encodes to: the crop's fill outside the frame
 
 
@@ -38,9 +46,10 @@ def dense_path(image: Path) -> Path:
     return image.with_name(image.stem + SUFFIX)
 
 
-def encode_dense(normals: np.ndarray, coverage: np.ndarray) -> np.ndarray:
-    """Unit camera-frame normals `(H, W, 3)` and coverage `(H, W)` in [0, 1] -> `(H, W, 4) uint8`."""
-    scaled = np.clip(normals, -1.0, 1.0) * coverage[..., None]
+def encode_dense(vectors: np.ndarray, coverage: np.ndarray) -> np.ndarray:
+    """Camera-frame vectors `(H, W, 3)` (components in [-1, 1]) and coverage `(H, W)` in [0, 1] ->
+    `(H, W, 4) uint8`."""
+    scaled = np.clip(vectors, -1.0, 1.0) * coverage[..., None]
     out = np.empty((*coverage.shape, CHANNELS), np.uint8)
     out[..., :3] = np.rint(MID + HALF_RANGE * scaled)
     out[..., 3] = np.rint(FULL * np.clip(coverage, 0.0, 1.0))
@@ -48,16 +57,16 @@ def encode_dense(normals: np.ndarray, coverage: np.ndarray) -> np.ndarray:
 
 
 def decode_dense(encoded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`(..., 4)` encoded values (uint8 or resampled floats) -> `coverage * n (..., 3)` and coverage `(...)`,
+    """`(..., 4)` encoded values (uint8 or resampled floats) -> `coverage * v (..., 3)` and coverage `(...)`,
     both float32."""
     x = np.asarray(encoded, np.float32)
     return (x[..., :3] - MID) / HALF_RANGE, x[..., 3] / FULL
 
 
 def turn_dense(encoded: np.ndarray, angle: float) -> np.ndarray:
-    """The normals of encoded labels `(..., 4) uint8` turned with a picture turned by `angle`
-    (`talon.geometry.crop.turn_matrix`: the camera turned about its optical axis, which turns each normal's
-    (x, y) by the same `R`; z and coverage are unchanged). The encoding is linear in `coverage * n`, so this is
+    """The vectors of encoded labels `(..., 4) uint8` turned with a picture turned by `angle`
+    (`talon.geometry.crop.turn_matrix`: the camera turned about its optical axis, which turns each camera-frame
+    vector's (x, y) by the same `R`; z and coverage are unchanged). The encoding is linear in `coverage * n`, so this is
     exact up to the rounding back to uint8."""
     out = np.asarray(encoded, np.float32).copy()
     cos, sin = np.float32(np.cos(angle)), np.float32(np.sin(angle))
@@ -68,8 +77,8 @@ def turn_dense(encoded: np.ndarray, angle: float) -> np.ndarray:
 
 def to_body_frame(encoded: np.ndarray, q: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Encoded labels `(..., S, S, 4) uint8` of frames with poses `q (..., 4)` (xyzw, body -> camera: a camera
-    normal is `n_c = R n_b`) whose pictures were turned by `angle (...)` (`turn_dense`: `n' = T n_c`) -> the
-    same labels with body-frame normals `n_b = R^T T^T n'`; coverage unchanged. Linear in `coverage * n`, so
+    vector is `v_c = R v_b`) whose pictures were turned by `angle (...)` (`turn_dense`: `v' = T v_c`) -> the
+    same labels with body-frame vectors `v_b = R^T T^T v'`; coverage unchanged. Linear in `coverage * n`, so
     exact up to the rounding back to uint8."""
     # T (..., 3, 3): the picture's turn is the camera's about its optical axis
     turn = Rotation.from_euler("z", np.reshape(angle, (-1, 1))).as_matrix().reshape(*np.shape(angle), 3, 3)

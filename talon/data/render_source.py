@@ -32,12 +32,12 @@ import cv2
 import numpy as np
 
 from talon.cli.errors import InputError
-from talon.config.settings import validated
 from talon.data.clips import Augment, ClipLoader, clip_dataset
-from talon.data.formats.base import CARD, read_json
+from talon.data.formats.base import CARD
 from talon.data.shards import ShardError, keypoint_model, read_manifest, schema
 from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.crop_render import CropRenderer
+from talon.data.synthetic.generator import generator_config
 from talon.data.synthetic.sequence import keypoint_craft
 
 EPOCH_SHIFT = 32  # bits of a render index below the epoch: clip ids of one epoch stay below 2**32
@@ -64,10 +64,10 @@ def render_config(train_dir: Path | str, train_seed: int) -> SynthConfig:
     config's target's, raises `InputError` naming it."""
     manifest = read_manifest(train_dir)
     card = Path(manifest["source"]) / CARD
-    if not card.is_file():
+    cfg = generator_config(Path(manifest["source"]))
+    if cfg is None:
         raise InputError(f"{card}: not found; data.source=render renders the target of a dataset made by "
                          "`talon synth` (its dataset card holds the generator config)")
-    cfg = validated(SynthConfig, read_json(card)["config"], source=str(card))
     shards, target = keypoint_model(manifest).points, keypoint_craft(cfg).keypoints
     if shards.shape != target.shape or not np.allclose(shards, target, atol=1e-9):
         raise InputError(f"{card}: its generator config's target has other keypoints than the shards at "

@@ -1,11 +1,13 @@
-"""The dense-label objective (`model.dense_head`, `talon.data.dense`): each patch token predicts the surface
-normal and the spacecraft coverage of the `SUB x SUB` cells of its patch.
+"""The dense-label objective (`model.dense_head`, `talon.data.dense`): each patch token predicts the dense vector
+(a surface normal or object coordinates, `loss.dense_kind`) and the spacecraft coverage of the `SUB x SUB` cells
+of its patch.
 
 The head is one linear map per token, on purpose: whatever the targets ask for has to be in the backbone's
 tokens, where the frozen TALON model finds it later; a deep head would learn it instead and be thrown away.
 
     tokens (B, T, Hp * Wp, D) -> Linear D -> 4 SUB^2 -> (B, T, 4, SUB Hp, SUB Wp)
-    channels 0-2: the normal (any length; its direction is compared), channel 3: the coverage logit
+    channels 0-2: the vector (a normal of any length, its direction compared; coordinates as they are),
+    channel 3: the coverage logit
 """
 
 from __future__ import annotations
@@ -43,14 +45,18 @@ def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tenso
     return (x[:, :, :3] - MID) / HALF_RANGE, x[:, :, 3] / FULL
 
 
-def dense_loss(pred: Tensor, encoded: Tensor, frames: Tensor) -> Tensor:
-    """Coverage BCE over every cell plus `1 - cos` between predicted and labelled normals over the covered
-    cells (`coverage >= COVERED`), each averaged over the frames `frames (B, T)` bool marks; `pred` as
-    `DenseHead` returns it, `encoded (B, T, S, S, 4)` uint8."""
-    normal, coverage = dense_targets(encoded, pred.shape[-2:])
+def dense_loss(pred: Tensor, encoded: Tensor, frames: Tensor, kind: str) -> Tensor:
+    """Coverage BCE over every cell plus, over the covered cells (`coverage >= COVERED`), the vector term of
+    `kind`: `1 - cos` between predicted and labelled normals, or the L1 distance (summed over the 3 axes)
+    between predicted and labelled coordinates, the coverage-weighted mean of the cell's; each term averaged
+    over the frames `frames (B, T)` bool marks. `pred` as `DenseHead` returns it, `encoded (B, T, S, S, 4)` uint8."""
+    scaled, coverage = dense_targets(encoded, pred.shape[-2:])  # coverage * v (B, T, 3, h, w), (B, T, h, w)
     weight = frames.float()[..., None, None].expand_as(coverage)  # (B, T, h, w)
     bce = F.binary_cross_entropy_with_logits(pred[:, :, 3], coverage, reduction="none")
     bce = (bce * weight).sum() / weight.sum().clamp_min(1.0)
     covered = weight * (coverage >= COVERED).float()
-    cos = F.cosine_similarity(pred[:, :, :3], normal, dim=2, eps=1e-6)  # (B, T, h, w)
-    return bce + ((1.0 - cos) * covered).sum() / covered.sum().clamp_min(1.0)
+    if kind == "normals":
+        error = 1.0 - F.cosine_similarity(pred[:, :, :3], scaled, dim=2, eps=1e-6)  # (B, T, h, w)
+    else:
+        error = (pred[:, :, :3] - scaled / coverage.clamp_min(COVERED)[:, :, None]).abs().sum(2)
+    return bce + (error * covered).sum() / covered.sum().clamp_min(1.0)

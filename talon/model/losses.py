@@ -213,7 +213,7 @@ def talon_loss(output: TalonOutput, keypoints: Tensor, visibility: Tensor, cfg: 
         if dense is None:
             raise ValueError("talon_loss: the model has a dense head but the batch has no dense labels")
         owned = frames if frames is not None else torch.ones(dense.shape[:2], dtype=torch.bool, device=dense.device)
-        dense_term = dense_loss(output.dense, dense, owned)
+        dense_term = dense_loss(output.dense, dense, owned, cfg.dense_kind)
     total = (cfg.kp_weight * kp + cfg.hm_weight * hm + tok_weight * tok + cfg.smooth_weight * smooth
              + cfg.dense_weight * dense_term)
     return LossTerms(total=total, kp=kp, hm=hm, tok=tok, smooth=smooth, dense=dense_term)

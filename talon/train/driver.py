@@ -20,11 +20,14 @@ from typing import Any
 from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
 from ray.train.torch import TorchTrainer
 
+from talon.cli.errors import InputError
 from talon.cli.signals import Stopped, interruptibly
 from talon.config.schema import TalonConfig, dump_yaml
 from talon.config.settings import flatten
 from talon.data.formats import read_dataset
+from talon.data.formats.base import CARD
 from talon.data.shards import ShardSpec, shard_paths, write_shards
+from talon.data.synthetic.generator import generator_config
 from talon.model.checkpoint import TRACKING_FILE, read_state, write_tracking
 from talon.storage.location import is_remote, join, local_checkpoint, put_file, storage_uri
 from talon.tracking.plots import training_curves
@@ -109,6 +112,8 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
     when the run's storage is an object store, so that workers on every node read the same shards."""
     spec = ShardSpec(size=cfg.data.image_size, crop=cfg.data.crop, margin=cfg.data.crop_margin,
                      dense=cfg.model.dense_head)
+    if spec.dense:
+        check_dense_kind(Path(data), cfg.loss.dense_kind)
     root = join(storage, "shards") if storage and is_remote(storage) else Path(workdir) / "shards"
     out = {}
     for split in splits:
@@ -118,6 +123,15 @@ def shard_splits(cfg: TalonConfig, workdir: Path, data: Path, fmt: str, splits: 
         shard_paths(folder, verify=True)  # a corrupt shard fails here, naming the file, not mid-training
         out[split] = folder
     return out
+
+
+def check_dense_kind(data: Path, kind: str) -> None:
+    """Dense labels of a dataset `talon synth` made must hold the vectors `loss.dense_kind` asks for (else an
+    `InputError` naming its card); another dataset's cannot be told apart and are taken as they are."""
+    made = generator_config(data)
+    if made is not None and made.dense_kind != kind:
+        raise InputError(f"{data / CARD}: its dense labels hold {made.dense_kind}, loss.dense_kind asks for {kind} "
+                         f"(generate the data with --dense-kind {kind})")
 
 
 def dataset_tag(fmt: str, data: Path | str) -> str:

@@ -7,7 +7,9 @@ each craft's box: generic keypoints that carry over to any spacecraft. The prese
 every clip a new random craft rendered at crop size, so the dataset's training split only sets an epoch's
 length; its validation split is the fixed set the best checkpoint is chosen on. `model.dense_head=true` adds the
 view-determined dense objective (`talon.model.dense`: each patch's surface normals and coverage, rendered with
-the data); `loss.dense_frame=body` asks for the normals in the craft's own frame instead. It runs on the same
+the data); `loss.dense_frame=body` asks for the normals in the craft's own frame instead, and
+`loss.dense_kind=coords` for each pixel's object coordinates (which part of the craft it shows) instead of its
+normal. It runs on the same
 machinery as `talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume
 by run name, an MLflow run), so a user with GPUs pretrains a larger one the same way, with a bigger preset and
 more data.
@@ -53,12 +55,13 @@ class PretrainData:
     image: int = 384
     seed: int = 1000  # other seeds than the embedded target datasets' (0, 7, ...)
     dense: bool = False  # with each frame's dense labels, for `model.dense_head` (`talon.data.dense`)
+    dense_kind: str = "normals"  # what they hold: `loss.dense_kind`
     frame_cues: bool = False  # crafts that show their frame: for named corners or body-frame normals
 
     def synth_config(self) -> SynthConfig:
         return SynthConfig(format="spades", craft="random", sequences=self.sequences, frames=self.frames,
                            width=self.image, height=self.image, seed=self.seed, split_fractions=(0.97, 0.02, 0.01),
-                           dense=self.dense, frame_cues=self.frame_cues)
+                           dense=self.dense, dense_kind=self.dense_kind, frame_cues=self.frame_cues)
 
 
 SMOKE_DATA = PretrainData(sequences=12, frames=2, image=128, seed=1000)
@@ -68,7 +71,8 @@ SMOKE_OVERRIDES = ("optim.epochs=2", "train.batch_size=2", "model.backbone.depth
 def ensure_data(workdir: Path, data: PretrainData) -> Path:
     """The random-craft dataset under `workdir/data/`, generated once (a complete folder is reused)."""
     cfg = data.synth_config()
-    name = (f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px{'-dense' * data.dense}"
+    dense = f"-dense{'-coords' * (data.dense_kind == 'coords')}" if data.dense else ""  # normals: the older name
+    name = (f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px{dense}"
             f"{'-framed' * data.frame_cues}")
     root = Path(workdir) / "data" / name
     if (root / CARD).is_file():
@@ -132,7 +136,8 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     # The data follows the objective: a dense head needs each frame's dense labels rendered with it, and named
     # corners or body-frame normals need crafts that show their frame.
     named = not cfg.loss.symmetric or (cfg.model.dense_head and cfg.loss.dense_frame == "body")
-    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, frame_cues=named))
+    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, dense_kind=cfg.loss.dense_kind,
+                                    frame_cues=named))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",

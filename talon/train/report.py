@@ -7,6 +7,11 @@ weights file's name or `random`, with `fine-tuned` when the backbone trains) fro
 `E_R_deg`, `E_P` at the trial's best epoch by the sweep metric (what its best checkpoint holds). When the
 trials also differ in settings those columns do not show (`search_spaces/fidelity.yaml` flips one switch per
 row), a Setting column after Backbone lists each trial's own values of them (its `sampled.<key>` params).
+
+When the trials repeat rows over seeds (`train.seed` varies, `search_spaces/cpu_ablation.yaml`), the report also
+has the table over seeds (`ablation_seeds.md`): one line per row, the mean and sample standard deviation of each
+metric over its seeds; and the learning curves are then one line per row, the mean over its seeds at each epoch
+(frames seen and E_R), with the seeds' range shaded.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from functools import cached_property
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 
 from talon.config.schema import load_config
 from talon.model.adapter import adapted_blocks
@@ -38,6 +44,7 @@ COMMAND = "talon report"  # the writer named in the report folder's ledger (talo
 FLAG = "--workdir"  # the report folder is <workdir>/reports/<sweep>
 SAMPLED = "sampled."  # the prefix of a trial's own settings among its params (talon.train.tune)
 SETTING_AT = COLUMNS.index("Backbone") + 1  # where the Setting column goes, when there is one
+SEED = "train.seed"  # the setting a row is repeated over
 
 
 @dataclass(frozen=True)
@@ -93,9 +100,34 @@ class Table:
         """The column names: COLUMNS, with Setting after Backbone when the trials vary in other settings."""
         return [*COLUMNS[:SETTING_AT], *(["Setting"] if self.varied else []), *COLUMNS[SETTING_AT:]]
 
-    def setting(self, row: Row) -> str:
-        """`row`'s own values of the varied settings, `key=value, ...`; `-` where it keeps every default."""
-        return ", ".join(f"{k}={row.overrides[k]}" for k in self.varied if k in row.overrides) or "-"
+    def setting(self, row: Row, skip: tuple[str, ...] = ()) -> str:
+        """`row`'s own values of the varied settings but `skip`, `key=value, ...`; `-` where it keeps every
+        default."""
+        return ", ".join(f"{k}={row.overrides[k]}" for k in self.varied if k in row.overrides and k not in skip) or "-"
+
+    def seeded(self) -> dict[tuple[str, ...], list[Row]]:
+        """The rows repeated over `SEED`, grouped by everything but it (their cells before the metrics, Trial
+        left out, and their other varied settings), in the table's order; empty when no seed varies."""
+        if SEED not in self.varied:
+            return {}
+        groups: dict[tuple[str, ...], list[Row]] = {}
+        for r in self.rows:
+            shown = tuple(r.cells()[1:SETTING_AT])
+            key = (*shown, self.setting(r, (SEED,))) if len(self.varied) > 1 else shown
+            groups.setdefault(key, []).append(r)
+        return groups
+
+    def seed_markdown(self) -> str:
+        """The table over seeds: per row, `mean ± sd` of each metric over its seeds (the sd of one seed: `-`)."""
+        names = [*COLUMNS[1:SETTING_AT], *(["Setting"] if len(self.varied) > 1 else []), "seeds",
+                 *(m.removeprefix("val/") for m in METRICS)]
+        lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(names)]
+        for key, rows in self.seeded().items():
+            stats = [_mean_sd([r.values[m] for r in rows], digits) for m, digits in zip(METRICS, (4, 2, 4),
+                                                                                         strict=True)]
+            seeds = ", ".join(sorted(r.overrides.get(SEED, "-") for r in rows))
+            lines.append("| " + " | ".join([*key, seeds, *stats]) + " |")
+        return "\n".join(lines) + "\n"
 
     def cells(self, row: Row) -> list[str]:
         cells = row.cells()
@@ -119,6 +151,13 @@ class Table:
         writer.writerow(["run_id", *self.names()])
         writer.writerows([r.run_id, *self.cells(r)] for r in self.rows)
         return buf.getvalue()
+
+
+def _mean_sd(values: list[float], digits: int) -> str:
+    """`mean ± sd` (sample standard deviation) to `digits` decimals; `-` for the sd of a single value."""
+    mean = float(np.mean(values))
+    sd = f"{float(np.std(values, ddof=1)):.{digits}f}" if len(values) > 1 else "-"
+    return f"{mean:.{digits}f} ± {sd}"
 
 
 def _row(store: Store, run, metric: str, mode: str) -> Row | None:
@@ -172,13 +211,16 @@ def _label(table: Table, r: Row) -> str:
 
 
 def _lines_plot(lines: list[tuple[str, list[tuple[float, float]]]], path: Path, title: str, xlabel: str,
-                ylabel: str) -> Path:
-    """One line per `(label, points)`; rows whose labels coincide each keep their own line. The legend goes
-    under the axes, which it would cover with a sweep's long labels."""
+                ylabel: str, bands: list[tuple[list[float], list[float]]] | None = None) -> Path:
+    """One line per `(label, points)`; rows whose labels coincide each keep their own line; `bands`, one
+    `(low, high)` per line, shade a range of y about it. The legend goes under the axes, which it would cover
+    with a sweep's long labels."""
     fig, ax = plt.subplots(figsize=(7.5, 4 + 0.16 * len(lines)), layout="constrained")
-    for label, points in lines:
+    for i, (label, points) in enumerate(lines):
         xs, ys = zip(*points, strict=True)
-        ax.plot(xs, ys, marker="o", label=label)
+        (line,) = ax.plot(xs, ys, marker="o", label=label)
+        if bands is not None:
+            ax.fill_between(xs, *bands[i], color=line.get_color(), alpha=0.15, linewidth=0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -193,21 +235,38 @@ def curves_plot(table: Table, path: Path, title: str) -> Path:
 
 
 def learning_plot(table: Table, path: Path) -> Path:
-    """Validation E_R against the frames trained on, one line per trial that logged both."""
-    lines = [(_label(table, r), r.learning) for r in table.rows if r.learning]
-    return _lines_plot(lines, path, "validation E_R against frames seen", "frames seen (all workers)", LEARNING[1])
+    """Validation E_R against the frames trained on, one line per trial that logged both; over seeds
+    (`Table.seeded`), one line per row: the mean over its seeds at each epoch all of them reached, shaded
+    between the seeds' lowest and highest E_R."""
+    title, xlabel = "validation E_R against frames seen", "frames seen (all workers)"
+    groups = table.seeded()
+    if not groups:
+        lines = [(_label(table, r), r.learning) for r in table.rows if r.learning]
+        return _lines_plot(lines, path, title, xlabel, LEARNING[1])
+    lines, bands = [], []
+    for key, rows in groups.items():
+        epochs = min(len(r.learning) for r in rows)
+        if epochs == 0:
+            continue
+        points = np.array([r.learning[:epochs] for r in rows])  # (seeds, epochs, 2): frames seen, E_R
+        lines.append((f"{' '.join(key)} ({len(rows)} seeds)", [tuple(p) for p in points.mean(0).tolist()]))
+        bands.append((points[..., 1].min(0).tolist(), points[..., 1].max(0).tolist()))
+    return _lines_plot(lines, path, f"{title}, mean over seeds", xlabel, LEARNING[1], bands)
 
 
 def log_report(store: Store, parent_run_id: str, table: Table, folder: Path) -> dict[str, Path]:
-    """Write `ablation.md`, `ablation.csv`, `curves.png` and `learning_curves.png` (when the trials logged frames
-    seen) into `folder` and log them to the parent run, with the table as an MLflow table (`report/ablation.json`,
-    shown in the UI's artifact view) and the champion's best-epoch metrics as the parent's own, so that the runs
-    table shows the sweep's result on its row. The folder is written whole and replaces only an earlier report
+    """Write `ablation.md`, `ablation.csv`, `ablation_seeds.md` (over seeds), `curves.png` and
+    `learning_curves.png` (when the trials logged frames seen) into `folder` and log them to the parent run,
+    with the table as an MLflow table (`report/ablation.json`, shown in the UI's artifact view) and the
+    champion's best-epoch metrics as the parent's own, so that the runs table shows the sweep's result on its
+    row. The folder is written whole and replaces only an earlier report
     (`check_report_folder`)."""
     folder = Path(folder)
     with staged_output(folder, COMMAND, flag=FLAG) as tmp:
         written = {"md": atomic_write_text(tmp / "ablation.md", table.markdown()),
                    "csv": atomic_write_text(tmp / "ablation.csv", table.csv())}
+        if table.seeded():
+            written["seeds"] = atomic_write_text(tmp / "ablation_seeds.md", table.seed_markdown())
         if table.rows:
             written["png"] = curves_plot(table, tmp / "curves.png", f"{table.metric} per epoch")
         if any(r.learning for r in table.rows):

@@ -1,5 +1,5 @@
-"""Dense labels (`talon.data.dense`): rendered, written beside each frame, sharded and jittered like the image,
-and the dense head's loss (`talon.model.dense`) on closed-form cases."""
+"""Dense labels (`talon.data.dense`), normals and object coordinates: rendered, written beside each frame,
+sharded and jittered like the image, and the dense head's loss (`talon.model.dense`) on closed-form cases."""
 
 from __future__ import annotations
 
@@ -9,20 +9,25 @@ import numpy as np
 import pytest
 import torch
 
+from talon.cli.errors import InputError
 from talon.cli.main import main
 from talon.config.schema import load_config
 from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
 from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense, to_body_frame, turn_dense
 from talon.data.formats import DatasetError, read_dataset
+from talon.data.formats.base import CARD
 from talon.data.shards import ShardSpec, write_shards
 from talon.data.synthetic import SynthConfig
+from talon.data.synthetic.crop_render import CropRenderer
 from talon.data.synthetic.materials import crinkle_texture
 from talon.data.synthetic.random_craft import CANONICAL_HALF, canonical_box
-from talon.data.synthetic.render import render
+from talon.data.synthetic.render import dense_labels, render
 from talon.data.synthetic.shading import Lighting
 from talon.geometry.crop import CropTransform, turn
+from talon.geometry.rotations import matrix_to_quat
 from talon.model.dense import SUB, DenseHead, dense_loss
 from talon.model.summary import parameter_table
+from talon.train.driver import check_dense_kind
 
 SIZE = 64
 
@@ -70,6 +75,50 @@ def test_a_box_seen_face_on_shows_one_normal_over_its_projected_area():
     f, depth = cam.K[0, 0], t[2] - CANONICAL_HALF[0]
     area = (2 * f * CANONICAL_HALF[2] / depth) * (2 * f * CANONICAL_HALF[1] / depth)
     assert covered.sum() == pytest.approx(area, rel=0.03)
+
+
+def test_object_coordinates_of_a_box_seen_face_on_are_the_points_of_its_face():
+    # The pose above: body +x at the camera, whose centre is 10 m away, so the +x face lies at depth 9 m. With
+    # camera x = body z and camera y = body y, pixel (u, v) sees the face's point x_b = 1, y_b = 9 (v - cy) / f,
+    # z_b = 9 (u - cx) / f. The box is centred on the origin, so its object coordinates are those over half its
+    # diagonal, |CANONICAL_HALF|. R applied the wrong way round would put the face at x_b = -1.
+    cam = SynthConfig(width=320, height=320).camera
+    R, t = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), np.array([0.0, 0.0, 10.0])
+    light = Lighting(sun=np.array([0.0, 0.0, -1.0]), intensity=1.0, ambient=np.zeros(3))
+    craft = canonical_box()
+    encoded = dense_labels(render(craft, crinkle_texture(), R, t, cam, light), "coords", craft, R, t, cam)
+    vec, coverage = decode_dense(to_body_frame(encoded[None], matrix_to_quat(R)[None], np.zeros(1))[0])
+    full = coverage == 1.0
+    v, u = np.nonzero(full)
+    (f, cx), cy = cam.K[0, [0, 2]], cam.K[1, 2]
+    expected = np.stack([np.ones(len(u)), 9 * (v - cy) / f, 9 * (u - cx) / f], axis=1)
+    np.testing.assert_allclose(vec[full] * np.linalg.norm(CANONICAL_HALF), expected, atol=0.05)
+    assert full.sum() > 1000 and (vec[~full] == 0).all()
+
+
+@pytest.mark.parametrize("craft", [{"craft": "random", "frame_cues": True}, {"craft": "target"}])
+def test_the_crop_renderers_object_coordinates_reproject_onto_their_own_pixels(craft):
+    """Crafts rendered as crops with `dense_kind: coords`: each covered pixel's point, `c + s v` in the camera
+    frame with `c` and `s` the centre and half diagonal of the craft's vertices' bounding box, projects back onto
+    that pixel through the crop's camera, within the uint8 encoding's steps (s / 127 m). The random crafts are
+    centred on their box; the default target's box centre is off its origin."""
+    cfg = SynthConfig(format="spades", **craft, sequences=2, frames=3, width=320, height=240, seed=4, dense=True,
+                      dense_kind="coords")
+    for index in range(cfg.sequences):
+        renderer = CropRenderer(cfg, index, [0, 2], SIZE)
+        lo, hi = renderer.craft.mesh.vertices.min(0), renderer.craft.mesh.vertices.max(0)
+        centre, scale = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
+        for i in renderer.frames:
+            frame = renderer.frame(i)
+            vec, coverage = decode_dense(renderer.dense(frame))
+            full = coverage == 1.0
+            assert full.sum() > 50
+            points = frame.R @ centre + frame.t + scale * vec[full]  # (N, 3) camera frame
+            K = renderer.labels[i].crop.crop_intrinsics(renderer.camera.K)
+            uv = points[:, :2] / points[:, 2:] * K[[0, 1], [0, 1]] + K[[0, 1], [2, 2]]
+            v, u = np.nonzero(full)
+            error = np.linalg.norm(uv - np.stack([u, v], axis=1), axis=1)
+            assert np.median(error) < 0.3 and np.quantile(error, 0.99) < 1.0, (index, i, np.quantile(error, 0.99))
 
 
 def test_the_generator_writes_unit_normals_facing_the_camera_beside_each_frame(dense_data):
@@ -216,8 +265,45 @@ def test_the_dense_loss_is_log1p_exp_of_the_margin_plus_one_minus_the_cosine():
     pred[:, :, 3, :, w // 2:] = -margin
     frames = torch.ones(2, 3, dtype=torch.bool)
     expected = math.log1p(math.exp(-margin)) + 1.0 - math.cos(angle)
-    assert float(dense_loss(pred, encoded, frames)) == pytest.approx(expected, rel=1e-4)
+    assert float(dense_loss(pred, encoded, frames, "normals")) == pytest.approx(expected, rel=1e-4)
     # Frames left out do not count: wrong predictions there change nothing.
     frames[1] = False
     pred[1] *= -1.0
-    assert float(dense_loss(pred, encoded, frames)) == pytest.approx(expected, rel=1e-4)
+    assert float(dense_loss(pred, encoded, frames, "normals")) == pytest.approx(expected, rel=1e-4)
+
+
+def test_the_coordinates_loss_is_log1p_exp_of_the_margin_plus_the_l1_distance():
+    # Left half of every frame covered by points at object coordinates v, right half background; the prediction
+    # is off by 0.1 on each axis from the labels as stored (128 + 127 v rounded).
+    v = np.array([0.2, -0.4, 0.1])
+    coords = np.zeros((SIZE, SIZE, 3))
+    coords[:, : SIZE // 2] = v
+    coverage = np.zeros((SIZE, SIZE))
+    coverage[:, : SIZE // 2] = 1.0
+    encoded = torch.from_numpy(encode_dense(coords, coverage)).expand(2, 3, SIZE, SIZE, 4)
+    stored = (np.rint(128 + 127 * v) - 128) / 127
+    h = w = SIZE // 4
+    margin = 3.0
+    pred = torch.zeros(2, 3, 4, h, w)
+    pred[:, :, :3] = torch.tensor(stored + [0.1, -0.1, 0.1], dtype=torch.float32)[:, None, None]
+    pred[:, :, 3, :, : w // 2] = margin
+    pred[:, :, 3, :, w // 2:] = -margin
+    frames = torch.ones(2, 3, dtype=torch.bool)
+    expected = math.log1p(math.exp(-margin)) + 0.3
+    assert float(dense_loss(pred, encoded, frames, "coords")) == pytest.approx(expected, rel=1e-4)
+    # As normals, the same prediction is a different loss: the kind decides the term.
+    assert float(dense_loss(pred, encoded, frames, "normals")) != pytest.approx(expected, rel=1e-2)
+
+
+def test_a_dense_kind_the_data_does_not_hold_is_one_clear_error(dense_data, tmp_path, capsys):
+    check_dense_kind(dense_data, "normals")
+    with pytest.raises(InputError, match=rf"{CARD}: its dense labels hold normals, loss.dense_kind asks for coords "
+                                         r"\(generate the data with --dense-kind coords\)"):
+        check_dense_kind(dense_data, "coords")
+    with pytest.raises(ValueError, match="dense_kind: coords are object coordinates; they need dense_frame: body"):
+        load_config("pretrain_cpu", ["model.dense_head=true", "loss.dense_kind=coords"])
+    assert main(["synth", "--out", str(tmp_path / "data"), "--dense-kind", "coords", "--sequences", "3",
+                 "--frames", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "dense_kind: describes the dense labels; it needs dense" in err
+    assert not (tmp_path / "data").exists()

@@ -22,10 +22,11 @@ def _sha256(path: Path) -> str:
 
 
 def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_its_init(ray_head, tmp_path) -> None:
-    # With the dense objective in the craft's frame on top of the box corners: its data is rendered with dense
-    # labels and with crafts that show their frame, to match, and the loop turns each batch's normals into it.
+    # With the dense objective of object coordinates on top of the box corners: its data is rendered with dense
+    # labels of that kind and with crafts that show their frame, to match, and the loop turns each batch's
+    # camera-frame offsets into the craft's frame.
     out = tmp_path / "standin-smoke.pth"
-    objective = ["model.dense_head=true", "loss.dense_frame=body"]
+    objective = ["model.dense_head=true", "loss.dense_frame=body", "loss.dense_kind=coords"]
     assert main(["pretrain", "--smoke-test", "--workdir", str(tmp_path / "work"), "--out", str(out), *objective]) == 0
     cfg = load_config("pretrain_cpu", [*SMOKE_OVERRIDES, *objective])
     loaded = build_backbone(cfg.model.backbone)
@@ -43,9 +44,10 @@ def test_smoke_pretraining_writes_a_strictly_loadable_backbone_that_moved_from_i
     assert run.metrics["train/loss_dense"] > 0 and run.metrics["val/loss_dense"] > 0
     assert recipe["data"]["dense"] and recipe["data"]["synth"]["dense"] and recipe["best"]["val/loss_dense"] > 0
     assert recipe["data"]["frame_cues"] and recipe["data"]["synth"]["frame_cues"]
-    assert (tmp_path / "work" / "data" / "random-craft-seed1000-12x2-128px-dense-framed").is_dir()
+    assert recipe["data"]["dense_kind"] == recipe["data"]["synth"]["dense_kind"] == "coords"
+    assert (tmp_path / "work" / "data" / "random-craft-seed1000-12x2-128px-dense-coords-framed").is_dir()
     assert recipe["regenerate"].startswith(f"talon pretrain --out {out} --sequences 12 ")
-    assert recipe["regenerate"].endswith("model.dense_head=true loss.dense_frame=body")
+    assert recipe["regenerate"].endswith("model.dense_head=true loss.dense_frame=body loss.dense_kind=coords")
 
 
 @pytest.mark.parametrize("name", ["standin", "standin-body2"])

@@ -79,3 +79,34 @@ def test_a_setting_column_names_what_each_trial_changed_that_no_other_column_sho
     settings = {line.split("|")[1].strip(): line.split("|")[7].strip() for line in lines}
     assert settings == {"t0": "-", "t1": "loss.smooth_on=prediction", "t2": "optim.lr_step=epoch", "t3": "-"}
     assert table.csv().splitlines()[0].split(",")[6:8] == ["Backbone", "Setting"]
+
+
+def test_rows_repeated_over_seeds_get_a_table_of_means_and_standard_deviations(tmp_path) -> None:
+    store = Store.for_workdir(tmp_path)
+    exp = ensure_experiment(store, "talon")
+    parent = ensure_run(store, exp, "sweep/s")
+    # Two rows (frozen decoder-only, pre-MHSA) x 3 seeds; each trial's best val/E_P is its seed's value.
+    best = {"none": [1.0, 1.2, 1.4], "pre_mhsa": [0.4, 0.5, 0.6]}
+    for placement, values in best.items():
+        for seed, value in enumerate(values):
+            run = ensure_run(store, exp, f"{placement}-{seed}", parent_run_id=parent)
+            log_params(store, run, {"model.adapter.depth": 4, "model.backbone.depth": 6, "data.crop": "bbox",
+                                    "model.backbone.weights": "builtin:standin", "loss.token.enabled": True,
+                                    "model.adapter.placement": placement, "sampled.train.seed": seed,
+                                    "sampled.model.adapter.placement": placement})
+            for epoch, e_p in enumerate([value + 0.5, value]):
+                log_metrics(store, run, {"val/E_P": e_p, "val/E_R_deg": 100 * e_p, "val/E_t_norm": e_p / 10,
+                                         "train/frames_seen": 640.0 * (epoch + 1)}, step=epoch)
+            end_run(store, run, "FINISHED")
+    table = ablation_table(store, exp, parent)
+    assert {r.trial: table.setting(r) for r in table.rows}["none-2"] == "train.seed=2"
+    header, rule, *lines = table.seed_markdown().splitlines()
+    assert [c.strip() for c in header.strip("|").split("|")] == [
+        "Injection", "N_ad", "Token", "Crop", "Backbone", "seeds", "E_t_norm", "E_R_deg", "E_P"]
+    cells = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in lines}
+    # mean and sample sd of (1.0, 1.2, 1.4): 1.2 and 0.2; of (0.4, 0.5, 0.6): 0.5 and 0.1
+    assert cells["Frozen"][5:] == ["0, 1, 2", "0.1200 ± 0.0200", "120.00 ± 20.00", "1.2000 ± 0.2000"]
+    assert cells["Pre-MHSA"][5:] == ["0, 1, 2", "0.0500 ± 0.0100", "50.00 ± 10.00", "0.5000 ± 0.1000"]
+    files = log_report(store, parent, table, tmp_path / "report")
+    assert files["seeds"].read_text() == table.seed_markdown() and files["learning"].stat().st_size > 0
+    assert "report/ablation_seeds.md" in {a.path for a in store.client().list_artifacts(parent, "report")}

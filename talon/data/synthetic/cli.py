@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from talon.config.schema import DENSE_KINDS
 from talon.config.settings import validated
 from talon.data.synthetic.config import CRAFTS, FORMATS, PROFILES, TARGET_NAMES, SynthConfig
 from talon.data.synthetic.generator import generate_dataset
@@ -44,7 +45,9 @@ HELP = {
     "jpeg_quality": "JPEG quality 1-100",
     "visibility_tolerance": "keypoint occlusion tolerance, in diameters",
     "split_fractions": "fractions of sequences per split",
-    "dense": "also write each frame's surface normals and coverage beside it, <frame>.dense.png",
+    "dense": "also write each frame's dense labels (--dense-kind) and coverage beside it, <frame>.dense.png",
+    "dense_kind": "what those labels hold: normals (surface normals) or coords (the surface point's offset from the "
+                  "craft's box centre over half its diagonal)",
     "frame_cues": "random craft show their frame: boom and dish leaning to +x, wings' -z faces panel backs",
 }
 
@@ -61,6 +64,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
             kwargs["choices"] = CRAFTS
         elif name == "target":
             kwargs["choices"] = TARGET_NAMES
+        elif name == "dense_kind":
+            kwargs["choices"] = DENSE_KINDS
         elif isinstance(default, bool):
             kwargs.update(action=argparse.BooleanOptionalAction)
         elif name == "profiles":

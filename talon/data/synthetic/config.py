@@ -8,6 +8,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from talon.cli.errors import InputError
+from talon.config.schema import DENSE_KINDS
 from talon.config.settings import Count, NonNegative, Positive, Settings, Share, validated
 from talon.data.synthetic.spacecraft import DEFAULT_TARGET, TARGETS
 from talon.geometry.camera import SPADES_K, Camera
@@ -70,6 +71,7 @@ class SynthConfig(Settings):
     visibility_tolerance: NonNegative = 0.03
     split_fractions: tuple[Share, Share, Share] = (0.7, 0.15, 0.15)
     dense: bool = False  # also write each frame's dense labels, `<frame>.dense.png` (`talon.data.dense`)
+    dense_kind: Literal[DENSE_KINDS] = "normals"  # the vectors those labels hold (`talon.data.dense`)
     frame_cues: bool = False  # random craft show their frame in large parts (`talon.data.synthetic.random_craft`)
 
     @model_validator(mode="after")
@@ -90,6 +92,8 @@ class SynthConfig(Settings):
                                               ("num_keypoints", self.num_keypoints != MESH_KEYPOINTS)) if given]
         if mesh_only and self.mesh is None:
             raise ValueError(f"{mesh_only[0]}: describes a mesh target; it needs mesh")
+        if self.dense_kind != "normals" and not self.dense:
+            raise ValueError("dense_kind: describes the dense labels; it needs dense")
         if not np.isclose(sum(self.split_fractions), 1.0):
             raise ValueError(f"split_fractions: must sum to 1, got {self.split_fractions}")
         return self

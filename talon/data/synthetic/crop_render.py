@@ -45,7 +45,7 @@ from talon.data.shards import CROPS, ShardSpec
 from talon.data.synthetic.backgrounds import blend, earth_affine
 from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.effects import GLARE, SensorNoise, add_glare
-from talon.data.synthetic.render import SHADOW_TEXELS, keypoint_visibility, render
+from talon.data.synthetic.render import SHADOW_TEXELS, dense_labels, keypoint_visibility, render
 from talon.data.synthetic.sequence import FRAME, PSF_SIGMA, Frame, SequenceRenderer, stream
 from talon.geometry.camera import Camera
 from talon.geometry.crop import CropTransform
@@ -120,7 +120,7 @@ class CropRenderer(SequenceRenderer):
             raise ValueError(f"frame {i}: not one of the frames this renderer placed crops for ({self.frames})")
         cfg, traj, kind, label = self.cfg, self.trajectory, self.hard[i], self.labels[i]
         S, crop = self.spec.size, label.crop
-        camera = Camera(K=crop.crop_intrinsics(self.camera.K), width=S, height=S)
+        camera = self._crop_camera(crop)
         rng = stream(cfg, self.index, FRAME, i)
         R, t = traj.R[i], traj.t[i]
         layer = render(self.craft, self.crinkle, R, t, camera, self.lighting(i),
@@ -156,12 +156,17 @@ class CropRenderer(SequenceRenderer):
         return Frame(index=i, image=out, R=R, t=t, q=label.q, visibility=visibility, hard=kind, layer=layer)
 
     def dense(self, frame: Frame) -> np.ndarray:
-        """The dense labels `(S, S, 4) uint8` of `frame` (one `frame(i)` returned): camera-frame normals and
-        coverage of the crop camera's pixels, `BACKGROUND` outside the camera's image (as the shard's warp fills)."""
-        S = self.spec.size
-        out = frame.layer.dense_labels(S, S)
-        self._fill_outside_image(out, self.labels[frame.index].crop, BACKGROUND)
+        """The dense labels `(S, S, 4) uint8` of `frame` (one `frame(i)` returned): `cfg.dense_kind`'s vectors and
+        the coverage of the crop camera's pixels, `BACKGROUND` outside the camera's image (as the shard's warp
+        fills)."""
+        crop = self.labels[frame.index].crop
+        out = dense_labels(frame.layer, self.cfg.dense_kind, self.craft, frame.R, frame.t, self._crop_camera(crop))
+        self._fill_outside_image(out, crop, BACKGROUND)
         return out
+
+    def _crop_camera(self, crop: CropTransform) -> Camera:
+        """The pinhole camera of `crop`'s `S x S` pixels (module docstring)."""
+        return Camera(K=crop.crop_intrinsics(self.camera.K), width=self.spec.size, height=self.spec.size)
 
     def _fill_outside_image(self, image: np.ndarray, crop: CropTransform, fill: float | tuple) -> None:
         """Set the crop pixels `(S, S, C)` whose centres fall outside the camera's image to `fill`, in place."""

@@ -21,8 +21,9 @@ import numpy as np
 from tqdm import tqdm
 
 from talon.cli.errors import InputError
+from talon.config.settings import validated
 from talon.data.dense import dense_path, write_dense
-from talon.data.formats.base import CARD
+from talon.data.formats.base import CARD, read_json
 from talon.data.synthetic.config import SynthConfig
 from talon.data.synthetic.layouts import (
     SPLITS,
@@ -31,6 +32,7 @@ from talon.data.synthetic.layouts import (
     sequence_id,
     write_layout,
 )
+from talon.data.synthetic.render import dense_labels
 from talon.data.synthetic.sequence import SPLIT_STREAM, SequenceRenderer, keypoint_craft
 from talon.geometry.metrics import DEPTH_BINS, depth_bin_edges
 from talon.storage.files import atomic_write_json, staged_output
@@ -90,7 +92,8 @@ def render_sequence_to(cfg: SynthConfig, index: int, split: str, root: Path) -> 
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(jpeg.tobytes())
         if cfg.dense:
-            write_dense(dense_path(path), frame.layer.dense_labels(cfg.width, cfg.height))
+            write_dense(dense_path(path), dense_labels(frame.layer, cfg.dense_kind, renderer.craft, frame.R, frame.t,
+                                                       renderer.camera))
         R.append(frame.R)
         t.append(frame.t)
         q.append(frame.q)
@@ -166,6 +169,15 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
         # Last: the card marks a complete dataset.
         atomic_write_json(partial / CARD, _card(cfg, splits, labels))
     return out
+
+
+def generator_config(root: Path) -> SynthConfig | None:
+    """The config `talon synth` made the dataset at `root` with (its card's), or None for a dataset it did not
+    make; a card that does not validate raises `InputError` naming it."""
+    card = Path(root) / CARD
+    if not card.is_file():
+        return None
+    return validated(SynthConfig, read_json(card)["config"], source=str(card))
 
 
 def generate(out_dir: str | Path, format: str | SynthConfig = "spades", sequences: int | None = None,

@@ -41,12 +41,34 @@ class Layer:
         out[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.mask
         return out
 
-    def dense_labels(self, width: int, height: int) -> np.ndarray:
-        """The whole image's dense labels `(height, width, 4) uint8` (`talon.data.dense`)."""
-        normals = np.zeros((height, width, 3), np.float32)
+    def camera_points(self, K: np.ndarray) -> np.ndarray:
+        """The camera-frame point `(h, w, 3)` each pixel of the box sees (0 outside the mask), from its depth:
+        `p = z ((u - cx) / fx, (v - cy) / fy, 1)`, `u = x0 + column`, as `render` keys the z-buffer."""
         h, w = self.mask.shape
-        normals[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.normals
-        return encode_dense(normals, self.full_mask(width, height).astype(np.float32))
+        rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
+        rays = np.stack([(self.x0 + cols - K[0, 2]) / K[0, 0], (self.y0 + rows - K[1, 2]) / K[1, 1],
+                         np.ones_like(rows)], axis=-1)  # (h, w, 3)
+        depth = np.divide(1.0, self.inv_depth, out=np.zeros_like(self.inv_depth), where=self.mask)
+        return (rays * depth[..., None]).astype(np.float32)
+
+    def dense_labels(self, width: int, height: int, vectors: np.ndarray | None = None) -> np.ndarray:
+        """The whole image's dense labels `(height, width, 4) uint8` (`talon.data.dense`): the box's
+        `vectors (h, w, 3)`, its surface normals by default."""
+        full = np.zeros((height, width, 3), np.float32)
+        h, w = self.mask.shape
+        full[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.normals if vectors is None else vectors
+        return encode_dense(full, self.full_mask(width, height).astype(np.float32))
+
+
+def dense_labels(layer: Layer, kind: str, craft: Spacecraft, R: np.ndarray, t: np.ndarray, camera: Camera
+                 ) -> np.ndarray:
+    """The dense labels `(H, W, 4) uint8` of `camera`'s image of `craft` rendered as `layer` with pose `(R, t)`:
+    `kind` one of `talon.data.dense.DENSE_KINDS`; `coords` is `R (p - c) / s` in `craft.coord_frame`."""
+    if kind == "normals":
+        return layer.dense_labels(camera.width, camera.height)
+    centre, scale = craft.coord_frame
+    offsets = (layer.camera_points(camera.K) - (R @ centre + t)) / scale  # R (p_b - c) = p_c - (R c + t)
+    return layer.dense_labels(camera.width, camera.height, offsets * layer.mask[..., None])
 
 
 class ShadowMap:

@@ -65,6 +65,14 @@ class Spacecraft:
     names: tuple[str, ...]
     diameter: float
 
+    @property
+    def coord_frame(self) -> tuple[np.ndarray, float]:
+        """The frame of the craft's object coordinates (`talon.data.dense`, `coords`): the centre `(3,)` of its
+        vertices' axis-aligned bounding box and half that box's diagonal (metres), so that every surface point
+        `p` has `|(p - centre) / scale|_i <= 1`."""
+        lo, hi = self.mesh.vertices.min(0), self.mesh.vertices.max(0)
+        return (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+
 
 class _Builder:
     """Collects polygons; each polygon owns its vertices (the mesh is small, sharing buys nothing)."""
