@@ -123,7 +123,7 @@ class Table:
                  *(m.removeprefix("val/") for m in METRICS)]
         lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(names)]
         for key, rows in self.seeded().items():
-            stats = [_mean_sd([r.values[m] for r in rows], digits) for m, digits in zip(METRICS, (4, 2, 4),
+            stats = [mean_sd([r.values[m] for r in rows], digits) for m, digits in zip(METRICS, (4, 2, 4),
                                                                                          strict=True)]
             seeds = ", ".join(sorted(r.overrides.get(SEED, "-") for r in rows))
             lines.append("| " + " | ".join([*key, seeds, *stats]) + " |")
@@ -153,7 +153,7 @@ class Table:
         return buf.getvalue()
 
 
-def _mean_sd(values: list[float], digits: int) -> str:
+def mean_sd(values: list[float], digits: int) -> str:
     """`mean ± sd` (sample standard deviation) to `digits` decimals; `-` for the sd of a single value."""
     mean = float(np.mean(values))
     sd = f"{float(np.std(values, ddof=1)):.{digits}f}" if len(values) > 1 else "-"
