@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 
 from talon.tracking.runs import Store, find_run
-from talon.train.report import METRICS, Table, ablation_table, mean_sd
+from talon.train.report import DIGITS as REPORT_DIGITS
+from talon.train.report import METRICS, SEED, Table, ablation_table, mean_sd, seed_list
 
 TEST = ("E_R_deg_median", "E_R_deg", "E_P", "E_t_norm_median", "ADD_0.1d", "nearer_turn")  # test/<name>
 DIGITS = (2, 2, 4, 4, 3, 3)
@@ -45,21 +46,21 @@ def evaluate_missing(store: Store, table: Table, workdir: Path, data: Path, spli
 
 
 def test_table(store: Store, table: Table, data: str | None, split: str) -> str:
-    """Per row of `table.seeded()` (or per trial when no seed varies): `mean ± sd` of each `TEST` figure over
-    the trials that have an evaluation, with the validation metric beside it."""
-    groups = table.seeded() or {(r.trial,): [r] for r in table.rows}
+    """Per row of `table.seeded()` (or per finished trial when no seed varies): `mean ± sd` of each `TEST` figure
+    over the trials that have an evaluation, with the validation metric beside it."""
+    groups = table.seeded() or [[r] for r in table.rows if r.finished]
     names = ["row", "seeds evaluated", f"{METRICS[-1]} (best epoch)", *(f"test {m}" for m in TEST)]
     lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(names)]
-    for key, rows in groups.items():
+    for rows in groups:
         found = [(r, evaluations(store, r.run_id, data, split)) for r in rows]
         found = [(r, runs[0].data.metrics) for r, runs in found if runs]
         if not found:
             continue
         cells = [mean_sd([m[f"test/{name}"] for _, m in found], digits) for name, digits in zip(TEST, DIGITS,
-                                                                                                  strict=True)]
-        val = mean_sd([r.values[METRICS[-1]] for r, _ in found], 4)
-        seeds = ", ".join(sorted(r.overrides.get("train.seed", "-") for r, _ in found))
-        lines.append("| " + " | ".join([" ".join(key), seeds, val, *cells]) + " |")
+                                                                                                 strict=True)]
+        val = mean_sd([r.values[METRICS[-1]] for r, _ in found], REPORT_DIGITS[METRICS[-1]])
+        name = " ".join(table.group_cells(rows)) if SEED in table.varied else rows[0].trial
+        lines.append("| " + " | ".join([name, seed_list([r for r, _ in found]), val, *cells]) + " |")
     return "\n".join(lines) + "\n"
 
 

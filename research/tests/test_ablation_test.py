@@ -21,7 +21,7 @@ def test_each_rows_test_figures_are_the_mean_and_sd_over_its_evaluated_seeds(tmp
             run = ensure_run(store, exp, f"{placement}-{seed}", parent_run_id=parent)
             log_params(store, run, {"model.adapter.depth": 4, "model.backbone.depth": 6,
                                     "model.adapter.placement": placement, "model.backbone.weights": "None",
-                                    "sampled.train.seed": seed})
+                                    "sampled.train.seed": seed, "sampled.model.adapter.placement": placement})
             log_metrics(store, run, {"val/E_P": 1.0 + seed, "val/E_R_deg": 9.0, "val/E_t_norm": 0.1}, step=0)
             end_run(store, run, "FINISHED")
             for split, value in (("test", median), ("val", 99.0)):

@@ -41,6 +41,12 @@ MID, HALF_RANGE, FULL = 128.0, 127.0, 255.0  # vector channel = MID + HALF_RANGE
 BACKGROUND = (MID, MID, MID, 0.0)  # what no spacecraft encodes to: the crop's fill outside the frame
 
 
+def dense_suffix(dense: bool, kind: str) -> str:
+    """What a folder of data with (or without) dense labels of `kind` adds to its name: `-dense`, `-dense-coords`
+    or nothing (normals keep the name they had before there was another kind)."""
+    return f"-dense{'-coords' * (kind == 'coords')}" if dense else ""
+
+
 def dense_path(image: Path) -> Path:
     """Where the dense labels of the frame image `image` are: `<stem>.dense.png` beside it."""
     return image.with_name(image.stem + SUFFIX)
@@ -66,7 +72,7 @@ def decode_dense(encoded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def turn_dense(encoded: np.ndarray, angle: float) -> np.ndarray:
     """The vectors of encoded labels `(..., 4) uint8` turned with a picture turned by `angle`
     (`talon.geometry.crop.turn_matrix`: the camera turned about its optical axis, which turns each camera-frame
-    vector's (x, y) by the same `R`; z and coverage are unchanged). The encoding is linear in `coverage * n`, so this is
+    vector's (x, y) by the same `R`; z and coverage are unchanged). The encoding is linear in `coverage * v`, so this is
     exact up to the rounding back to uint8."""
     out = np.asarray(encoded, np.float32).copy()
     cos, sin = np.float32(np.cos(angle)), np.float32(np.sin(angle))
@@ -78,7 +84,7 @@ def turn_dense(encoded: np.ndarray, angle: float) -> np.ndarray:
 def to_body_frame(encoded: np.ndarray, q: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Encoded labels `(..., S, S, 4) uint8` of frames with poses `q (..., 4)` (xyzw, body -> camera: a camera
     vector is `v_c = R v_b`) whose pictures were turned by `angle (...)` (`turn_dense`: `v' = T v_c`) -> the
-    same labels with body-frame vectors `v_b = R^T T^T v'`; coverage unchanged. Linear in `coverage * n`, so
+    same labels with body-frame vectors `v_b = R^T T^T v'`; coverage unchanged. Linear in `coverage * v`, so
     exact up to the rounding back to uint8."""
     # T (..., 3, 3): the picture's turn is the camera's about its optical axis
     turn = Rotation.from_euler("z", np.reshape(angle, (-1, 1))).as_matrix().reshape(*np.shape(angle), 3, 3)

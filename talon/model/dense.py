@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from talon.data.dense import CHANNELS, FULL, HALF_RANGE, MID
 
 SUB = 4  # cells per patch side: 4 x 4 cells of 4 x 4 pixels for patch 16
-COVERED = 0.5  # cells at least this much spacecraft count in the normal term
+COVERED = 0.5  # cells at least this much spacecraft count in the vector term
 
 
 class DenseHead(nn.Module):
@@ -37,7 +37,7 @@ class DenseHead(nn.Module):
 
 
 def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
-    """Encoded dense labels `(B, T, S, S, 4)` uint8 -> per cell `coverage * n (B, T, 3, h, w)` and coverage
+    """Encoded dense labels `(B, T, S, S, 4)` uint8 -> per cell `coverage * v (B, T, 3, h, w)` and coverage
     `(B, T, h, w)`, averaged over each cell (the encoding is linear, `talon.data.dense`); `size = (h, w)`."""
     b, t = encoded.shape[:2]
     x = encoded.float().flatten(0, 1).permute(0, 3, 1, 2)  # (B * T, 4, S, S)
@@ -45,18 +45,28 @@ def dense_targets(encoded: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tenso
     return (x[:, :, :3] - MID) / HALF_RANGE, x[:, :, 3] / FULL
 
 
+def _normal_error(pred: Tensor, scaled: Tensor, coverage: Tensor) -> Tensor:
+    """`1 - cos` between predicted and labelled normals (`scaled = coverage * n`: its direction is the normal's)."""
+    return 1.0 - F.cosine_similarity(pred, scaled, dim=2, eps=1e-6)
+
+
+def _coord_error(pred: Tensor, scaled: Tensor, coverage: Tensor) -> Tensor:
+    """The L1 distance, summed over the 3 axes, between predicted coordinates and the cell's coverage-weighted
+    mean (`scaled / coverage`; the clamp only touches cells the mask leaves out)."""
+    return (pred - scaled / coverage.clamp_min(COVERED)[:, :, None]).abs().sum(2)
+
+
+VECTOR_ERRORS = {"normals": _normal_error, "coords": _coord_error}  # keyed by talon.config.schema.DENSE_KINDS
+
+
 def dense_loss(pred: Tensor, encoded: Tensor, frames: Tensor, kind: str) -> Tensor:
     """Coverage BCE over every cell plus, over the covered cells (`coverage >= COVERED`), the vector term of
-    `kind`: `1 - cos` between predicted and labelled normals, or the L1 distance (summed over the 3 axes)
-    between predicted and labelled coordinates, the coverage-weighted mean of the cell's; each term averaged
-    over the frames `frames (B, T)` bool marks. `pred` as `DenseHead` returns it, `encoded (B, T, S, S, 4)` uint8."""
+    `kind` (`VECTOR_ERRORS`), each averaged over the frames `frames (B, T)` bool marks; `pred` as `DenseHead`
+    returns it, `encoded (B, T, S, S, 4)` uint8."""
     scaled, coverage = dense_targets(encoded, pred.shape[-2:])  # coverage * v (B, T, 3, h, w), (B, T, h, w)
     weight = frames.float()[..., None, None].expand_as(coverage)  # (B, T, h, w)
     bce = F.binary_cross_entropy_with_logits(pred[:, :, 3], coverage, reduction="none")
     bce = (bce * weight).sum() / weight.sum().clamp_min(1.0)
     covered = weight * (coverage >= COVERED).float()
-    if kind == "normals":
-        error = 1.0 - F.cosine_similarity(pred[:, :, :3], scaled, dim=2, eps=1e-6)  # (B, T, h, w)
-    else:
-        error = (pred[:, :, :3] - scaled / coverage.clamp_min(COVERED)[:, :, None]).abs().sum(2)
+    error = VECTOR_ERRORS[kind](pred[:, :, :3], scaled, coverage)  # (B, T, h, w)
     return bce + (error * covered).sum() / covered.sum().clamp_min(1.0)

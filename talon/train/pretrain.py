@@ -6,13 +6,11 @@ sequence, never the target, at random attitudes, ranges, lighting and background
 each craft's box: generic keypoints that carry over to any spacecraft. The preset trains on `data.source: render`:
 every clip a new random craft rendered at crop size, so the dataset's training split only sets an epoch's
 length; its validation split is the fixed set the best checkpoint is chosen on. `model.dense_head=true` adds the
-view-determined dense objective (`talon.model.dense`: each patch's surface normals and coverage, rendered with
-the data); `loss.dense_frame=body` asks for the normals in the craft's own frame instead, and
-`loss.dense_kind=coords` for each pixel's object coordinates (which part of the craft it shows) instead of its
-normal. It runs on the same
-machinery as `talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume
-by run name, an MLflow run), so a user with GPUs pretrains a larger one the same way, with a bigger preset and
-more data.
+dense objective (`talon.model.dense`: each patch's dense vectors and coverage, rendered with the data): surface
+normals, in the camera frame or (`loss.dense_frame=body`) the craft's own, or (`loss.dense_kind=coords`, body
+frame) each pixel's object coordinates, which part of the craft it shows. It runs on the same machinery as
+`talon train` (shards, the Ray Data clip stream, `TorchTrainer` DDP workers, checkpoints, resume by run name,
+an MLflow run), so a user with GPUs pretrains a larger one the same way, with a bigger preset and more data.
 
 Outputs, beside each other: `<out>.pth`, the backbone's weights in the official DINOv3 key layout (the strict
 loader reads it as it reads a downloaded checkpoint), and `<out>.json`, its recipe: the resolved config, the
@@ -27,10 +25,11 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from talon.cli.errors import InputError
-from talon.config.schema import BUILTIN_DIR, dump_yaml, load_config
+from talon.config.schema import BUILTIN_DIR, DENSE_KINDS, dump_yaml, load_config
+from talon.data.dense import dense_suffix
 from talon.data.formats.base import CARD
 from talon.data.synthetic import SynthConfig, generate
 from talon.storage.files import atomic_write_json, check_file_output, file_sha256
@@ -55,7 +54,7 @@ class PretrainData:
     image: int = 384
     seed: int = 1000  # other seeds than the embedded target datasets' (0, 7, ...)
     dense: bool = False  # with each frame's dense labels, for `model.dense_head` (`talon.data.dense`)
-    dense_kind: str = "normals"  # what they hold: `loss.dense_kind`
+    dense_kind: Literal[DENSE_KINDS] = "normals"  # what they hold: `loss.dense_kind`
     frame_cues: bool = False  # crafts that show their frame: for named corners or body-frame normals
 
     def synth_config(self) -> SynthConfig:
@@ -71,9 +70,8 @@ SMOKE_OVERRIDES = ("optim.epochs=2", "train.batch_size=2", "model.backbone.depth
 def ensure_data(workdir: Path, data: PretrainData) -> Path:
     """The random-craft dataset under `workdir/data/`, generated once (a complete folder is reused)."""
     cfg = data.synth_config()
-    dense = f"-dense{'-coords' * (data.dense_kind == 'coords')}" if data.dense else ""  # normals: the older name
-    name = (f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px{dense}"
-            f"{'-framed' * data.frame_cues}")
+    name = (f"random-craft-seed{data.seed}-{data.sequences}x{data.frames}-{data.image}px"
+            f"{dense_suffix(data.dense, data.dense_kind)}{'-framed' * data.frame_cues}")
     root = Path(workdir) / "data" / name
     if (root / CARD).is_file():
         print(f"reusing the pretraining data at {root}")

@@ -36,6 +36,7 @@ FINE_TUNE = "Full fine-tune"  # no adapters, every backbone weight trained
 COLUMNS = ("Trial", "Injection", "N_ad", "Token", "Crop", "Backbone", "E_t_norm", "E_R_deg", "E_P", "best epoch",
            "epochs")
 METRICS = ("val/E_t_norm", "val/E_R_deg", "val/E_P")
+DIGITS = {"val/E_t_norm": 4, "val/E_R_deg": 2, "val/E_P": 4}  # decimals each metric is shown with
 LEARNING = ("train/frames_seen", "val/E_R_deg")  # a learning curve's x and y
 # The settings the fixed columns already show.
 SHOWN = frozenset({"model.adapter.placement", "model.adapter.depth", "model.backbone.depth", "loss.token.enabled",
@@ -67,8 +68,7 @@ class Row:
     def cells(self) -> list[str]:
         mark = {True: "yes", False: "no"}
         return [self.trial, self.injection, str(self.n_ad), mark[self.token], mark[self.crop], self.backbone,
-                f"{self.values['val/E_t_norm']:.4f}", f"{self.values['val/E_R_deg']:.2f}",
-                f"{self.values['val/E_P']:.4f}", str(self.best_epoch), str(self.epochs)]
+                *(f"{self.values[m]:.{DIGITS[m]}f}" for m in METRICS), str(self.best_epoch), str(self.epochs)]
 
 
 @dataclass(frozen=True)
@@ -105,28 +105,31 @@ class Table:
         default."""
         return ", ".join(f"{k}={row.overrides[k]}" for k in self.varied if k in row.overrides and k not in skip) or "-"
 
-    def seeded(self) -> dict[tuple[str, ...], list[Row]]:
-        """The rows repeated over `SEED`, grouped by everything but it (their cells before the metrics, Trial
-        left out, and their other varied settings), in the table's order; empty when no seed varies."""
+    def seeded(self) -> list[list[Row]]:
+        """The finished rows repeated over `SEED`, grouped by all their own settings but it, in the table's order;
+        empty when no seed varies. Unfinished trials (stopped, failed) are left out, as from `best_row`."""
         if SEED not in self.varied:
-            return {}
-        groups: dict[tuple[str, ...], list[Row]] = {}
+            return []
+        groups: dict[tuple[tuple[str, str], ...], list[Row]] = {}
         for r in self.rows:
-            shown = tuple(r.cells()[1:SETTING_AT])
-            key = (*shown, self.setting(r, (SEED,))) if len(self.varied) > 1 else shown
-            groups.setdefault(key, []).append(r)
-        return groups
+            if r.finished:
+                groups.setdefault(tuple(sorted((k, v) for k, v in r.overrides.items() if k != SEED)), []).append(r)
+        return list(groups.values())
+
+    def group_cells(self, rows: list[Row]) -> list[str]:
+        """The cells that name a group of `seeded`: Injection to Backbone, and Setting but the seed when other
+        settings vary too."""
+        first = rows[0]
+        return [*first.cells()[1:SETTING_AT], *([self.setting(first, (SEED,))] if len(self.varied) > 1 else [])]
 
     def seed_markdown(self) -> str:
         """The table over seeds: per row, `mean ± sd` of each metric over its seeds (the sd of one seed: `-`)."""
         names = [*COLUMNS[1:SETTING_AT], *(["Setting"] if len(self.varied) > 1 else []), "seeds",
                  *(m.removeprefix("val/") for m in METRICS)]
         lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(names)]
-        for key, rows in self.seeded().items():
-            stats = [mean_sd([r.values[m] for r in rows], digits) for m, digits in zip(METRICS, (4, 2, 4),
-                                                                                         strict=True)]
-            seeds = ", ".join(sorted(r.overrides.get(SEED, "-") for r in rows))
-            lines.append("| " + " | ".join([*key, seeds, *stats]) + " |")
+        for rows in self.seeded():
+            stats = [mean_sd([r.values[m] for r in rows], DIGITS[m]) for m in METRICS]
+            lines.append("| " + " | ".join([*self.group_cells(rows), seed_list(rows), *stats]) + " |")
         return "\n".join(lines) + "\n"
 
     def cells(self, row: Row) -> list[str]:
@@ -151,6 +154,11 @@ class Table:
         writer.writerow(["run_id", *self.names()])
         writer.writerows([r.run_id, *self.cells(r)] for r in self.rows)
         return buf.getvalue()
+
+
+def seed_list(rows: list[Row]) -> str:
+    """The seeds of a group of rows (`Table.seeded`), `0, 1, 2`."""
+    return ", ".join(sorted(r.overrides.get(SEED, "-") for r in rows))
 
 
 def mean_sd(values: list[float], digits: int) -> str:
@@ -205,9 +213,12 @@ def ablation_table(store: Store, experiment_id: str, parent_run_id: str, metric:
     return Table(metric=metric, mode=mode, rows=rows)
 
 
-def _label(table: Table, r: Row) -> str:
+def _label(table: Table, r: Row, seeds: int | None = None) -> str:
+    """A plot's name for trial `r`, or with `seeds` for the group of that many seeds it stands for."""
+    setting = table.setting(r, (SEED,) if seeds else ())
     return (f"{r.injection} L={r.n_ad} tok={'y' if r.token else 'n'} crop={'y' if r.crop else 'n'} {r.backbone}"
-            f"{' ' + table.setting(r) if table.varied else ''} ({r.trial[-5:]})")
+            f"{' ' + setting if table.varied and setting != '-' else ''}"
+            f" ({f'{seeds} seeds' if seeds else r.trial[-5:]})")
 
 
 def _lines_plot(lines: list[tuple[str, list[tuple[float, float]]]], path: Path, title: str, xlabel: str,
@@ -244,12 +255,12 @@ def learning_plot(table: Table, path: Path) -> Path:
         lines = [(_label(table, r), r.learning) for r in table.rows if r.learning]
         return _lines_plot(lines, path, title, xlabel, LEARNING[1])
     lines, bands = [], []
-    for key, rows in groups.items():
+    for rows in groups:
         epochs = min(len(r.learning) for r in rows)
         if epochs == 0:
             continue
         points = np.array([r.learning[:epochs] for r in rows])  # (seeds, epochs, 2): frames seen, E_R
-        lines.append((f"{' '.join(key)} ({len(rows)} seeds)", [tuple(p) for p in points.mean(0).tolist()]))
+        lines.append((_label(table, rows[0], len(rows)), [tuple(p) for p in points.mean(0).tolist()]))
         bands.append((points[..., 1].min(0).tolist(), points[..., 1].max(0).tolist()))
     return _lines_plot(lines, path, f"{title}, mean over seeds", xlabel, LEARNING[1], bands)
 

@@ -97,28 +97,35 @@ def test_object_coordinates_of_a_box_seen_face_on_are_the_points_of_its_face():
 
 
 @pytest.mark.parametrize("craft", [{"craft": "random", "frame_cues": True}, {"craft": "target"}])
-def test_the_crop_renderers_object_coordinates_reproject_onto_their_own_pixels(craft):
-    """Crafts rendered as crops with `dense_kind: coords`: each covered pixel's point, `c + s v` in the camera
-    frame with `c` and `s` the centre and half diagonal of the craft's vertices' bounding box, projects back onto
-    that pixel through the crop's camera, within the uint8 encoding's steps (s / 127 m). The random crafts are
-    centred on their box; the default target's box centre is off its origin."""
+def test_the_crop_renderers_object_coordinates_are_points_of_the_faces_each_pixel_shows(craft):
+    """Crafts rendered as crops with `dense_kind: coords`: each covered pixel's object coordinates, turned into
+    the body frame (`to_body_frame`) and scaled back (`c + s v`, `c` and `s` the centre and half diagonal of the
+    craft's vertices' bounding box, derived here), give a point of the face the renderer says the pixel shows:
+    on that face's plane and inside its vertices' box, within the uint8 encoding's steps (s / 127 m per axis,
+    the rounding done twice). The random crafts are centred on their box; the default target's box centre is off
+    its origin, so a wrong centre moves the points off their faces."""
     cfg = SynthConfig(format="spades", **craft, sequences=2, frames=3, width=320, height=240, seed=4, dense=True,
                       dense_kind="coords")
     for index in range(cfg.sequences):
         renderer = CropRenderer(cfg, index, [0, 2], SIZE)
-        lo, hi = renderer.craft.mesh.vertices.min(0), renderer.craft.mesh.vertices.max(0)
+        mesh = renderer.craft.mesh
+        lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
         centre, scale = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
+        step = 2 * np.sqrt(3) * scale / 127
         for i in renderer.frames:
             frame = renderer.frame(i)
-            vec, coverage = decode_dense(renderer.dense(frame))
+            vec, coverage = decode_dense(to_body_frame(renderer.dense(frame)[None], frame.q[None], np.zeros(1))[0])
             full = coverage == 1.0
             assert full.sum() > 50
-            points = frame.R @ centre + frame.t + scale * vec[full]  # (N, 3) camera frame
-            K = renderer.labels[i].crop.crop_intrinsics(renderer.camera.K)
-            uv = points[:, :2] / points[:, 2:] * K[[0, 1], [0, 1]] + K[[0, 1], [2, 2]]
-            v, u = np.nonzero(full)
-            error = np.linalg.norm(uv - np.stack([u, v], axis=1), axis=1)
-            assert np.median(error) < 0.3 and np.quantile(error, 0.99) < 1.0, (index, i, np.quantile(error, 0.99))
+            layer = frame.layer
+            face = np.full((SIZE, SIZE), -1)
+            face[layer.y0:layer.y0 + layer.face.shape[0], layer.x0:layer.x0 + layer.face.shape[1]] = layer.face
+            faces = face[full]
+            points = centre + scale * vec[full]  # (N, 3) body frame
+            corners = mesh.vertices[mesh.faces[faces]]  # (N, P, 3)
+            outside = np.maximum(corners.min(1) - points, points - corners.max(1)).max(1)
+            off_plane = np.abs(np.einsum("ij,ij->i", mesh.normals[faces], points) - mesh.offsets[faces])
+            assert outside.max() < step and off_plane.max() < step, (index, i, outside.max(), off_plane.max())
 
 
 def test_the_generator_writes_unit_normals_facing_the_camera_beside_each_frame(dense_data):

@@ -85,28 +85,40 @@ def test_rows_repeated_over_seeds_get_a_table_of_means_and_standard_deviations(t
     store = Store.for_workdir(tmp_path)
     exp = ensure_experiment(store, "talon")
     parent = ensure_run(store, exp, "sweep/s")
-    # Two rows (frozen decoder-only, pre-MHSA) x 3 seeds; each trial's best val/E_P is its seed's value.
-    best = {"none": [1.0, 1.2, 1.4], "pre_mhsa": [0.4, 0.5, 0.6]}
-    for placement, values in best.items():
+    # Three rows x 3 seeds; each trial's best val/E_P is its seed's value. Two rows differ only in a setting no
+    # fixed column shows (optim.lr), and one trial of the frozen row was stopped: it is left out.
+    best = {("none", "1e-3"): [1.0, 1.2, 1.4], ("pre_mhsa", "1e-3"): [0.4, 0.5, 0.6],
+            ("pre_mhsa", "3e-3"): [0.2, 0.3, 0.4]}
+    for (placement, lr), values in best.items():
         for seed, value in enumerate(values):
-            run = ensure_run(store, exp, f"{placement}-{seed}", parent_run_id=parent)
+            run = ensure_run(store, exp, f"{placement}-{lr}-{seed}", parent_run_id=parent)
             log_params(store, run, {"model.adapter.depth": 4, "model.backbone.depth": 6, "data.crop": "bbox",
                                     "model.backbone.weights": "builtin:standin", "loss.token.enabled": True,
                                     "model.adapter.placement": placement, "sampled.train.seed": seed,
-                                    "sampled.model.adapter.placement": placement})
+                                    "sampled.model.adapter.placement": placement, "sampled.optim.lr": lr})
             for epoch, e_p in enumerate([value + 0.5, value]):
                 log_metrics(store, run, {"val/E_P": e_p, "val/E_R_deg": 100 * e_p, "val/E_t_norm": e_p / 10,
                                          "train/frames_seen": 640.0 * (epoch + 1)}, step=epoch)
             end_run(store, run, "FINISHED")
+    stopped = ensure_run(store, exp, "none-1e-3-3", parent_run_id=parent)
+    log_params(store, stopped, {"model.adapter.depth": 4, "model.backbone.depth": 6, "data.crop": "bbox",
+                                "model.backbone.weights": "builtin:standin", "model.adapter.placement": "none",
+                                "sampled.train.seed": 3, "sampled.model.adapter.placement": "none",
+                                "sampled.optim.lr": "1e-3"})
+    log_metrics(store, stopped, {"val/E_P": 9.0, "val/E_R_deg": 900.0, "val/E_t_norm": 0.9}, step=0)
+    end_run(store, stopped, "KILLED")
     table = ablation_table(store, exp, parent)
-    assert {r.trial: table.setting(r) for r in table.rows}["none-2"] == "train.seed=2"
+    assert {r.trial: table.setting(r) for r in table.rows}["none-1e-3-2"] == "optim.lr=1e-3, train.seed=2"
     header, rule, *lines = table.seed_markdown().splitlines()
     assert [c.strip() for c in header.strip("|").split("|")] == [
-        "Injection", "N_ad", "Token", "Crop", "Backbone", "seeds", "E_t_norm", "E_R_deg", "E_P"]
-    cells = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in lines}
-    # mean and sample sd of (1.0, 1.2, 1.4): 1.2 and 0.2; of (0.4, 0.5, 0.6): 0.5 and 0.1
-    assert cells["Frozen"][5:] == ["0, 1, 2", "0.1200 ± 0.0200", "120.00 ± 20.00", "1.2000 ± 0.2000"]
-    assert cells["Pre-MHSA"][5:] == ["0, 1, 2", "0.0500 ± 0.0100", "50.00 ± 10.00", "0.5000 ± 0.1000"]
+        "Injection", "N_ad", "Token", "Crop", "Backbone", "Setting", "seeds", "E_t_norm", "E_R_deg", "E_P"]
+    cells = {(line.split("|")[1].strip(), line.split("|")[6].strip()): [c.strip() for c in line.strip("|").split("|")]
+             for line in lines}
+    assert set(cells) == {("Frozen", "optim.lr=1e-3"), ("Pre-MHSA", "optim.lr=1e-3"), ("Pre-MHSA", "optim.lr=3e-3")}
+    # mean and sample sd of (1.0, 1.2, 1.4): 1.2 and 0.2; of (0.4, 0.5, 0.6): 0.5 and 0.1; of (0.2, 0.3, 0.4): 0.3
+    assert cells["Frozen", "optim.lr=1e-3"][6:] == ["0, 1, 2", "0.1200 ± 0.0200", "120.00 ± 20.00", "1.2000 ± 0.2000"]
+    assert cells["Pre-MHSA", "optim.lr=1e-3"][6:] == ["0, 1, 2", "0.0500 ± 0.0100", "50.00 ± 10.00", "0.5000 ± 0.1000"]
+    assert cells["Pre-MHSA", "optim.lr=3e-3"][9] == "0.3000 ± 0.1000"
     files = log_report(store, parent, table, tmp_path / "report")
     assert files["seeds"].read_text() == table.seed_markdown() and files["learning"].stat().st_size > 0
     assert "report/ablation_seeds.md" in {a.path for a in store.client().list_artifacts(parent, "report")}

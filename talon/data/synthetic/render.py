@@ -43,7 +43,9 @@ class Layer:
 
     def camera_points(self, K: np.ndarray) -> np.ndarray:
         """The camera-frame point `(h, w, 3)` each pixel of the box sees (0 outside the mask), from its depth:
-        `p = z ((u - cx) / fx, (v - cy) / fy, 1)`, `u = x0 + column`, as `render` keys the z-buffer."""
+        `p = z ((u - cx) / fx, (v - cy) / fy, 1)`, `u = x0 + column`, as `render` keys the z-buffer. A pixel
+        whose centre lies just past the edge of the face it shows (the rasteriser fills those too) gets that
+        face's plane extrapolated, which is far from the face when it is seen nearly edge-on."""
         h, w = self.mask.shape
         rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
         rays = np.stack([(self.x0 + cols - K[0, 2]) / K[0, 0], (self.y0 + rows - K[1, 2]) / K[1, 1],
@@ -62,13 +64,29 @@ class Layer:
 
 def dense_labels(layer: Layer, kind: str, craft: Spacecraft, R: np.ndarray, t: np.ndarray, camera: Camera
                  ) -> np.ndarray:
-    """The dense labels `(H, W, 4) uint8` of `camera`'s image of `craft` rendered as `layer` with pose `(R, t)`:
-    `kind` one of `talon.data.dense.DENSE_KINDS`; `coords` is `R (p - c) / s` in `craft.coord_frame`."""
-    if kind == "normals":
-        return layer.dense_labels(camera.width, camera.height)
+    """The dense labels `(H, W, 4) uint8` of `camera`'s image of `craft` rendered as `layer` with pose `(R, t)`,
+    of `kind` (`talon.config.schema.DENSE_KINDS`)."""
+    return DENSE_VECTORS[kind](layer, craft, R, t, camera)
+
+
+def _object_offsets(layer: Layer, craft: Spacecraft, R: np.ndarray, t: np.ndarray, camera: Camera) -> np.ndarray:
+    """`coords` labels: each pixel's `R (p - c) / s` in `craft.coord_frame` (`talon.data.dense`), its point `p`
+    clamped into the bounding box of the face it shows (`Layer.camera_points`: past a face's edge its plane
+    runs on; 1-8 % of a crop's pixels lay more than 2 cm outside that box, 0.2-0.8 % more than 10 cm)."""
     centre, scale = craft.coord_frame
-    offsets = (layer.camera_points(camera.K) - (R @ centre + t)) / scale  # R (p_b - c) = p_c - (R c + t)
-    return layer.dense_labels(camera.width, camera.height, offsets * layer.mask[..., None])
+    corners = craft.mesh.vertices[craft.mesh.faces]  # (F, P, 3), padding repeats a vertex
+    seen = np.where(layer.mask, layer.face, 0)  # (h, w): the face each pixel shows (0 outside: masked anyway)
+    points = (layer.camera_points(camera.K) - t) @ R  # (h, w, 3) body frame: R^T (p_c - t)
+    points = np.clip(points, corners.min(1)[seen], corners.max(1)[seen])
+    return layer.dense_labels(camera.width, camera.height, (points - centre) @ R.T / scale)
+
+
+def _surface_normals(layer: Layer, craft: Spacecraft, R: np.ndarray, t: np.ndarray, camera: Camera) -> np.ndarray:
+    """`normals` labels: the layer's own camera-frame surface normals."""
+    return layer.dense_labels(camera.width, camera.height)
+
+
+DENSE_VECTORS = {"normals": _surface_normals, "coords": _object_offsets}  # keyed by DENSE_KINDS
 
 
 class ShadowMap:
