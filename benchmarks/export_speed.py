@@ -4,8 +4,9 @@ Every cell runs the network object the service itself uses (`talon.inference.Tor
 `talon.inference.onnx_backend.OnnxNetwork`) on one float32 clip `(B, T, 3, S, S)`. The backbones have RANDOM weights
 (the architecture sets the cost); the INT8 file is calibrated on random clips, which changes its activation ranges,
 not its speed. The cells' repeats run in turns (one call of each backend per round), so that the machine's drift
-falls on all of them alike. The same run measures the CPU's GEMM peaks (fp32 2048^2, bf16 1024^2), and each cell
-is reported against the peak of the precision it computes in (INT8 against fp32's: no INT8 peak is measured).
+falls on all of them alike. The same run measures the CPU's GEMM peaks (fp32 2048^2, bf16 1024^2; 256^2 in the
+smoke test), and each cell is reported against the peak of the precision it computes in (INT8 against fp32's: no
+INT8 peak is measured).
 
     python benchmarks/export_speed.py                     # CPU preset (128 px, T = 4) and ViT-S/16 (512 px, T = 8)
     python benchmarks/export_speed.py --presets tiny --repeats 9
@@ -30,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _peak import DTYPES
 from _timing import median_seconds, medians_in_turns
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -140,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--profile", action="store_true",
                         help="print each onnxruntime cell's kernel seconds per operator type")
     parser.add_argument("--smoke-test", action="store_true",
-                        help="tiny config at 32 x 32, T = 2, one repeat, with --profile")
+                        help="tiny config at 32 x 32, T = 2, one repeat, with --profile, 256^2 GEMM peaks")
     args = parser.parse_args(argv)
     threads = torch.get_num_threads()
     overrides: dict = {"model.backbone.weights": None}
@@ -148,10 +150,11 @@ def main(argv: list[str] | None = None) -> None:
         args.presets, args.repeats, args.warmup, args.profile = ["tiny"], 1, 0, True
         overrides |= {"data.image_size": 32, "data.clip_len": 2}
     print(describe("auto", torch.device("cpu")))
-    peaks = {"fp32": gemm_peak(torch.float32, 2048), "bf16": gemm_peak(torch.bfloat16, 1024)}
-    print(f"GEMM peak, this run: fp32 {peaks['fp32']:.3f} TFLOP/s (2048^2), bf16 {peaks['bf16']:.3f} TFLOP/s "
-          f"(1024^2); torch {torch.__version__}, {threads} threads (onnxruntime too); median of {args.repeats}, "
-          f"{args.warmup} warm-up, the backends in turns; RANDOM weights")
+    sizes = {"fp32": 256, "bf16": 256} if args.smoke_test else {"fp32": 2048, "bf16": 1024}
+    peaks = {p: gemm_peak(DTYPES[p], n) for p, n in sizes.items()}
+    print(f"GEMM peak, this run: fp32 {peaks['fp32']:.3f} TFLOP/s ({sizes['fp32']}^2), bf16 {peaks['bf16']:.3f} "
+          f"TFLOP/s ({sizes['bf16']}^2); torch {torch.__version__}, {threads} threads (onnxruntime too); median of "
+          f"{args.repeats}, {args.warmup} warm-up, the backends in turns; RANDOM weights")
     header = (f"{'preset':<8}{'S':>5}{'T':>3}  {'backend':<18}{'s/clip':>9}{'TFLOP/s':>9}{'of peak':>9}"
               f"{'vs torch fp32':>15}")
     print(header)

@@ -5,6 +5,9 @@ step, for each worker layout asked for.
     python benchmarks/train_step.py                                  # tiny_cpu, its batch, layouts 1x2 and 2x1
     python benchmarks/train_step.py --config tiny_cpu --batch 2 --layouts 1x2 --epochs 4
     python benchmarks/train_step.py --smoke-test                     # tiny data, 1 layout, 2 epochs
+    python benchmarks/train_step.py --layouts 2x1 model.backbone.embed_dim=384 model.backbone.num_heads=6 \
+        model.backbone.weights=null                                  # other shapes: config overrides
+    python benchmarks/train_step.py --step-only model.backbone.embed_dim=384 ...    # the in-process step alone
 
 In-process step (no Ray): `talon.train.loop.optimizer_step` on a random batch of the preset's shapes (the token
 loss on), FLOPs per step counted by torch's FLOP counter, the median step time over `--repeats`, and the same
@@ -67,8 +70,10 @@ def random_batch(cfg: TalonConfig, num_keypoints: int, batch: int, seed: int = 0
             "visibility": np.ones((b, t, k), bool)}
 
 
-def in_process_step(cfg: TalonConfig, num_keypoints: int, batch: int, threads: int, repeats: int) -> dict[str, float]:
-    """The optimiser step without Ray at `threads` intra-op threads: FLOPs, median seconds, GEMM peak."""
+def in_process_step(cfg: TalonConfig, num_keypoints: int, batch: int, threads: int, repeats: int,
+                    peak_max_n: int = 4096) -> dict[str, float]:
+    """The optimiser step without Ray at `threads` intra-op threads: FLOPs, median seconds, GEMM peak (square
+    products up to `peak_max_n`)."""
     torch.set_num_threads(threads)
     precision = resolve_precision(cfg.optim.precision, CPU)
     torch.manual_seed(cfg.train.seed)
@@ -82,7 +87,7 @@ def in_process_step(cfg: TalonConfig, num_keypoints: int, batch: int, threads: i
 
     flops = count_flops(step)
     seconds = median_seconds(step, repeats, warmup=3)
-    peak, n = gemm_peak(precision, repeats=5)
+    peak, n = gemm_peak(precision, repeats=5, max_n=peak_max_n)
     return {"flops": flops, "seconds": seconds, "peak": peak, "peak_n": n,
             "frames_per_s": batch * cfg.data.clip_len / seconds}
 
@@ -192,13 +197,17 @@ def main() -> None:
     parser.add_argument("--sequences", type=int, default=24)
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--smoke-test", action="store_true", help="small data, one 1x1 layout, 2 epochs")
+    parser.add_argument("--step-only", action="store_true", help="the in-process step at the layouts' thread counts "
+                        "alone, no fits")
+    parser.add_argument("overrides", nargs="*", help="config overrides (key=value) on the preset")
     args = parser.parse_args()
     if args.smoke_test:
         args.layouts, args.epochs, args.repeats, args.sequences, args.frames = ["1x1"], 2, 2, 5, 12
     overrides = [f"optim.epochs={args.epochs}", "optim.warmup_epochs=1", "train.use_gpu=false"]
-    cfg = load_config(args.config, overrides + [f"train.batch_size={args.batch}"] * bool(args.batch))
+    batch = [f"train.batch_size={args.batch}"] * bool(args.batch)
+    cfg = load_config(args.config, [*overrides, *batch, *args.overrides])
     d, b = cfg.data, cfg.train.batch_size
-    print(f"{args.config}: S={d.image_size}, T={d.clip_len}, batch {b} clips/worker step, "
+    print(f"{' '.join([args.config, *args.overrides])}: S={d.image_size}, T={d.clip_len}, batch {b} clips/worker step, "
           f"{describe(cfg.optim.precision, CPU)}, torch {torch.__version__}, {os.cpu_count()} CPUs, "
           f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -206,7 +215,7 @@ def main() -> None:
                                                         width=640, height=360), progress=False)
         shards = shard_splits(cfg, Path(tmp), data, "spades")  # made here, so fit's start-up is Ray's alone
         k = len(keypoint_model(read_manifest(shards["train"])).names)
-        steps = {n: in_process_step(cfg, k, b, n, args.repeats)
+        steps = {n: in_process_step(cfg, k, b, n, args.repeats, 512 if args.smoke_test else 4096)
                  for n in sorted({int(layout.split("x")[1]) for layout in args.layouts})}
         print(f"\nin-process optimiser step ({k} keypoints, token loss on; median of {args.repeats}):")
         print(f"{'threads':>7} {'GFLOP':>7} {'ms/step':>8} {'frames/s':>9} {'GEMM peak GFLOP/s':>18} {'% peak':>7}")
@@ -214,6 +223,8 @@ def main() -> None:
             print(f"{n:>7} {s['flops'] / 1e9:>7.2f} {1e3 * s['seconds']:>8.1f} {s['frames_per_s']:>9.1f} "
                   f"{s['peak'] / 1e9:>11.1f} (n={s['peak_n']}) {100 * s['flops'] / s['seconds'] / s['peak']:>6.1f}",
                   flush=True)
+        if args.step_only:
+            return
         torch.set_num_threads(1)  # the fits' workers own the cores now
         connect()
         floor = ray_train_floor(Path(tmp))
