@@ -218,7 +218,8 @@ def pose_figures(pred: np.ndarray, split: Split, points: np.ndarray) -> tuple[fl
 
 
 def probe_arguments(description: str, weights: tuple[str, ...]) -> argparse.ArgumentParser:
-    """The options every probe of `research/` takes: the data, the preset, the backbones (default `weights`)."""
+    """The options every probe of `research/` takes: the data, the preset and its overrides, the backbones
+    (default `weights`)."""
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, help="a labelled dataset (default: the embedded demo data)")
     parser.add_argument("--format", default="spades")
@@ -227,6 +228,8 @@ def probe_arguments(description: str, weights: tuple[str, ...]) -> argparse.Argu
     parser.add_argument("--weights", nargs="+", default=list(weights),
                         help="backbones to probe: 'random', builtin:NAME, or a .pth / Hugging Face folder")
     parser.add_argument("--smoke-test", action="store_true", help="a small generated dataset, for tests")
+    parser.add_argument("overrides", nargs="*", help="config overrides (key=value) on the preset, e.g. a wider "
+                        "backbone's model.backbone.embed_dim; before --weights, whose list would take them")
     return parser
 
 
@@ -246,7 +249,7 @@ def probe_data(args: argparse.Namespace, size: int, margin: float) -> tuple[Path
 
 def main() -> None:
     args = probe_arguments(__doc__, DEFAULT_WEIGHTS).parse_args()
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.overrides)
     size, margin = cfg.data.image_size, cfg.data.crop_margin
     steps = 50 if args.smoke_test else HEATMAP_STEPS
     grid = (size // cfg.model.backbone.patch_size,) * 2

@@ -116,7 +116,7 @@ def main() -> None:
     parser.add_argument("--probes", nargs="+", choices=("pixels", "tokens"), default=["pixels", "tokens"])
     parser.add_argument("--seeds", type=int, default=1, help="fit each probe this many times (seeds 0, 1, ...)")
     args = parser.parse_args()
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.overrides)
     epochs = 2 if args.smoke_test else EPOCHS
     data, _, splits = probe_data(args, cfg.data.image_size, cfg.data.crop_margin)
     targets, clear = {}, {}

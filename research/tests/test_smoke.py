@@ -10,9 +10,9 @@ from pathlib import Path
 RESEARCH = Path(__file__).resolve().parents[1]
 
 
-def smoke(script: str) -> str:
-    done = subprocess.run([sys.executable, str(RESEARCH / script), "--smoke-test"], capture_output=True, text=True,
-                          timeout=600, cwd=RESEARCH.parent)
+def smoke(script: str, *args: str) -> str:
+    done = subprocess.run([sys.executable, str(RESEARCH / script), "--smoke-test", *args], capture_output=True,
+                          text=True, timeout=600, cwd=RESEARCH.parent)
     assert done.returncode == 0, done.stderr[-3000:]
     return done.stdout
 
@@ -42,3 +42,11 @@ def test_feature_probe_reports_each_backbone_by_each_probe():
 def test_half_turn_probe_reports_the_pixel_cnn_and_each_backbones_tokens():
     rows = [line.split()[:2] for line in smoke("half_turn_probe.py").splitlines()]
     assert ["pixels", "(CNN"] in rows and ["tokens", "random"] in rows and ["tokens", "builtin:standin"] in rows
+
+
+def test_feature_probe_probes_the_backbone_its_config_overrides_describe():
+    # the overrides before `--weights`, whose list would take them too
+    out = smoke("feature_probe.py", "model.backbone.embed_dim=64", "model.backbone.num_heads=2", "--weights", "random")
+    assert "linear probes of frozen 64-wide, 6-block backbones" in out
+    rows = [line.split()[:2] for line in out.splitlines()]
+    assert ["random", "ridge"] in rows and ["random", "heatmap"] in rows
