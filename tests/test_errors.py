@@ -33,10 +33,13 @@ def test_a_bug_surfaces_with_its_traceback():
         reporting_input_errors("talon x", bug)
 
 
-def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_path):
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sigterm_stops_a_long_command_with_status_143_and_no_partial_output(tmp_path, workers):
+    """In process and with a pool of renderers: a pool that rendered its queued sequences before stopping would
+    take minutes here, past the 15 s the test waits."""
     out = tmp_path / "data"
     proc = subprocess.Popen([TALON, "synth", "--out", str(out), "--sequences", "500", "--frames", "20", "--workers",
-                             "1", "--width", "320", "--height", "180"], stdout=subprocess.PIPE,
+                             workers, "--width", "320", "--height", "180"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob(".data.*.partial/train")) and time.monotonic() < deadline:

@@ -158,13 +158,18 @@ def generate_dataset(out_dir: str | Path, cfg: SynthConfig, workers: int = 2, pr
                     bar.update()
             else:
                 # spawn, not fork: a forked child inherits OpenCV's thread pool in an undefined state.
+                # The pool is shut down with its queued sequences cancelled: on a stop (SIGTERM, Ctrl-C) or a failed
+                # sequence, `with ProcessPoolExecutor` would first render every queued sequence.
                 ctx = multiprocessing.get_context("spawn")
-                with _single_threaded_children(), ProcessPoolExecutor(min(workers, cfg.sequences), mp_context=ctx,
-                                                                      initializer=_init_worker) as pool:
-                    for fut in as_completed([pool.submit(render_sequence_to, *job) for job in jobs]):
-                        lab = fut.result()
-                        labels[lab.sequence] = lab
-                        bar.update()
+                with _single_threaded_children():
+                    pool = ProcessPoolExecutor(min(workers, cfg.sequences), mp_context=ctx, initializer=_init_worker)
+                    try:
+                        for fut in as_completed([pool.submit(render_sequence_to, *job) for job in jobs]):
+                            lab = fut.result()
+                            labels[lab.sequence] = lab
+                            bar.update()
+                    finally:
+                        pool.shutdown(cancel_futures=True)
         write_layout(partial, cfg.format, cfg.camera, craft, splits, labels)
         # Last: the card marks a complete dataset.
         atomic_write_json(partial / CARD, _card(cfg, splits, labels))
