@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from talon.config.schema import AdapterConfig, BackboneConfig
+from talon.model.temporal import TemporalConv
 from talon.model.tokens import TokenGrid, fold_time, unfold_time
 
 WIRING: dict[str, str | None] = {"pre_mhsa": "pre_attn", "post_mhsa": "post_attn", "none": None}
@@ -28,7 +29,7 @@ class SpatioTemporalAdapter(nn.Module):
         super().__init__()
         self.w_in = nn.Linear(dim, bottleneck)
         self.spatial = nn.Conv3d(bottleneck, bottleneck, (1, 3, 3), padding=(0, 1, 1))
-        self.temporal = nn.Conv3d(bottleneck, bottleneck, (temporal_kernel, 1, 1), padding=(temporal_kernel // 2, 0, 0))
+        self.temporal = TemporalConv(bottleneck, temporal_kernel)  # in fp32 under autocast (talon.model.temporal)
         self.act = nn.GELU()
         self.drop = nn.Dropout(dropout)
         self.w_out = nn.Linear(bottleneck, dim)

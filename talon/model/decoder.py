@@ -5,9 +5,7 @@
     -> [2x up -> conv3x3 + GELU] x 2                                                            (8 Hp)
     -> 1x1 conv -> logits (B, T, K, 8 Hp, 8 Wp)
 Upsampling is bilinear (no parameters). Temporal convolutions zero-pad at the clip ends so frames stay aligned.
-The depthwise temporal convolution computes in fp32 even under bf16 autocast: in bf16 on an AMD EPYC with AVX-512
-BF16, its weight gradient came out non-finite in 14 of 484 pretraining steps (every other gradient finite, the
-same batch in fp32 finite); in fp32, 0 of 968. It is 3 multiply-adds per element, so fp32 costs nothing.
+The depthwise temporal convolution computes in fp32 even under bf16 autocast (`talon.model.temporal`).
 Everything after the temporal refinement is per frame, so the last `tail` positions alone (a stream needs only its
 window's last) are decoded exactly as in the whole clip's decode, and the up-stages, most of the decoder's work
 (two 3 x 3 convolutions at 4 Hp and 8 Hp), run on those frames only.
@@ -19,21 +17,20 @@ import torch
 from torch import Tensor, nn
 
 from talon.config.schema import DecoderConfig
+from talon.model.temporal import TemporalConv
 from talon.model.tokens import fold_time, unfold_time
 
 
 class TemporalRefine(nn.Module):
-    """Depthwise `(k_t, 1, 1)` (in fp32, see above) then pointwise 3D convolution on `(B, C, T, H, W)`."""
+    """Depthwise `(k_t, 1, 1)` (in fp32, `TemporalConv`) then pointwise 3D convolution on `(B, C, T, H, W)`."""
 
     def __init__(self, channels: int, kernel: int) -> None:
         super().__init__()
-        self.depthwise = nn.Conv3d(channels, channels, (kernel, 1, 1), padding=(kernel // 2, 0, 0), groups=channels)
+        self.depthwise = TemporalConv(channels, kernel, groups=channels)
         self.pointwise = nn.Conv3d(channels, channels, 1)
 
     def forward(self, x: Tensor) -> Tensor:
-        with torch.autocast(device_type=x.device.type, enabled=False):
-            depth = self.depthwise(x.float())
-        return self.pointwise(depth)
+        return self.pointwise(self.depthwise(x))
 
 
 class GatedTemporalRefine(nn.Module):

@@ -5,9 +5,8 @@ base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
 # lr 3e-3, clips of T 2 and the render source: the lever study's best rate and, at that rate, its best clip length
 # over 3 seeds (docs/results.md, "The lever study on the new target"), on clips rendered on the fly, so that no
-# clip is seen twice. fp32 on every CPU: in bf16 (what `auto` picks on AVX-512 BF16) a T 2 TALON run skipped 17-25 %
-# of its first epoch's steps for a non-finite gradient, in fp32 none, and bf16 does not speed up this 128-wide
-# preset (docs/results.md, "At lr 3e-3").
+# clip is seen twice. fp32 on every CPU: bf16 (what `auto` picks on AVX-512 BF16) does not speed up this
+# 128-wide preset's step at T 2 (docs/results.md, "At lr 3e-3").
 overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 3.0e-3, train.patience: 12, data.source: render,
             data.clip_len: 2, optim.precision: fp32}
 metric: val/E_P
