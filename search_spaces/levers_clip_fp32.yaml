@@ -1,5 +1,5 @@
-# Issue 42's lever study, fifth part: clip length T 2 over seeds 0-2 in fp32, as the main job trains it
-# (`talon/train/spaces/smoke.yaml`). `levers_3e3.yaml` and `levers_clip.yaml` ran T 2 in bf16 on an AVX-512 BF16
+# Issue 42's lever study, fifth part: clip length T 2 over seeds 0-2 in fp32, like the CPU ablation's T 4 rows.
+# `levers_3e3.yaml` and `levers_clip.yaml` ran T 2 in bf16 on an AVX-512 BF16
 # CPU, where oneDNN's bf16 weight gradient of the adapters' temporal convolution was wrong for clips shorter
 # than its kernel (`talon/model/temporal.py`), so their T 2 rows trained those weights on a wrong gradient.
 # T 4 was not affected: its seeds are the CPU ablation's TALON row, in fp32. About 20 minutes on 2 cores:

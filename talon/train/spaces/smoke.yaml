@@ -5,10 +5,9 @@ base: tiny_cpu
 dataset: {root: null, format: spades, synthetic: demo}
 # lr 3e-3, clips of T 2 and the render source: the lever study's best rate and, at that rate, its best clip length
 # over 3 seeds (docs/results.md, "The lever study on the new target"), on clips rendered on the fly, so that no
-# clip is seen twice. fp32 on every CPU: bf16 (what `auto` picks on AVX-512 BF16) does not speed up this
-# 128-wide preset's step at T 2 (docs/results.md, "At lr 3e-3").
+# clip is seen twice.
 overrides: {optim.epochs: 12, optim.warmup_epochs: 1, optim.lr: 3.0e-3, train.patience: 12, data.source: render,
-            data.clip_len: 2, optim.precision: fp32}
+            data.clip_len: 2}
 metric: val/E_P
 mode: min
 # Rungs after epochs 2, 4 and 8 (0-based), so a clearly worse baseline stops after 3 epochs.
