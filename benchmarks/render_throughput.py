@@ -3,6 +3,7 @@ the preset's crop size, beside the frames per second the preset's training step 
 
     python benchmarks/render_throughput.py                  # tiny_cpu, 1280 x 720 x 8-frame sequences
     python benchmarks/render_throughput.py --repeats 9
+    python benchmarks/render_throughput.py data.clip_len=2  # other shapes: config overrides
     python benchmarks/render_throughput.py --smoke-test     # 320 x 180, one repeat, seconds
 
 Render: `talon.data.render_source.RenderLoader` on one batch of the preset's clips (`train.batch_size` clips of
@@ -57,11 +58,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--frames", type=int, default=8, help="frames per generated sequence")
     parser.add_argument("--smoke-test", action="store_true", help="320 x 180, one repeat, no warm-up")
+    parser.add_argument("overrides", nargs="*", help="config overrides (key=value) on the preset")
     args = parser.parse_args(argv)
     if args.smoke_test:
         args.width, args.height, args.repeats, args.warmup = 320, 180, 1, 0
     cv2.setNumThreads(1)
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.overrides)
     d, t = cfg.data, cfg.train
     torch.set_num_threads(TrainJob.torch_threads)
     frames_per_batch = t.batch_size * d.clip_len
