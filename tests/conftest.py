@@ -161,7 +161,7 @@ def xdist_group(item: pytest.Item) -> str:
 # The longest groups, longest first (`pytest --durations=0` on 2 cores). pytest-xdist hands groups out in
 # collection order under `--no-loadscope-reorder` (`make test`); its default order, by number of tests, left
 # these few-test long groups to the end, where one worker ran them while the other idled.
-LONGEST_GROUPS = ("tests/train/test_sweep.py", "tests/test_benchmarks.py", "tests/train/test_training.py", "cluster",
+LONGEST_GROUPS = ("tests/test_benchmarks.py", "cluster", "tests/train/test_training.py", "tests/train/test_sweep.py",
                   "serve", "tests/eval/test_eval_cli.py", "tests/test_bad_input.py", "tests/train/test_pretrain.py",
                   "tests/test_errors.py")
 

@@ -1,9 +1,11 @@
 """The MLflow side of Ray Train's reports: `MlflowReportCallback` runs on Ray Train's controller and logs every
 committed report to the run.
 
-A module of its own, with nothing heavier than Ray Train and the MLflow client: the controller unpickles the
-callback, importing its module, on every run; kept in `talon.train.driver`, it would import torch, the model
-and the plots too (docs/results.md, "Measurements behind defaults").
+A module of its own, with nothing heavier than Ray Train: the controller and every training worker unpickle the
+callback (it travels in the run's config), importing its module, on every run; kept in `talon.train.driver`, it
+would import torch, the model and the plots too (docs/results.md, "Measurements behind defaults"). It holds the
+store's URIs, not a `Store`, and imports the MLflow client where it logs: the workers never log, and unpickling a
+`Store` would make each of them import MLflow before its first step (about 1.4 s of CPU each on 2 cores).
 """
 
 from __future__ import annotations
@@ -12,12 +14,14 @@ import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ray.train import UserCallback
 
-from talon.tracking.runs import UNREACHABLE, Store, log_metrics, log_params
 from talon.train.report_keys import RESOLVED_PRECISION_KEY
+
+if TYPE_CHECKING:
+    from talon.tracking.runs import Store
 
 # The REST client retries a refused connection for minutes by default; the report callback runs on Ray Train's
 # controller, so it tries once and keeps the metrics for the next report instead.
@@ -43,7 +47,7 @@ class MlflowReportCallback(UserCallback):
     next report that gets through; one line names the outage and one its end."""
 
     def __init__(self, store: Store, run_id: str) -> None:
-        self.store, self.run_id = store, run_id
+        self.tracking_uri, self.artifact_root, self.run_id = store.tracking_uri, store.artifact_root, run_id
         self.pending: list[tuple[dict[str, float], int, int]] = []  # (metrics, step, timestamp in ms)
         self.params: dict[str, str] = {}
         self.outage = False
@@ -56,22 +60,25 @@ class MlflowReportCallback(UserCallback):
         self.flush()
 
     def flush(self) -> None:
+        from talon.tracking.runs import UNREACHABLE, Store, log_metrics, log_params
+
+        store = Store(tracking_uri=self.tracking_uri, artifact_root=self.artifact_root)
         try:
             with _one_try():
                 while self.pending:
                     values, step, stamp = self.pending[0]
-                    log_metrics(self.store, self.run_id, values, step, timestamp_ms=stamp)
+                    log_metrics(store, self.run_id, values, step, timestamp_ms=stamp)
                     self.pending.pop(0)
                 if self.params:
-                    log_params(self.store, self.run_id, self.params)
+                    log_params(store, self.run_id, self.params)
                     self.params = {}
         except UNREACHABLE as err:
             if not self.outage:
-                print(f"MLflow tracking store {self.store.tracking_uri} unreachable ({type(err).__name__}); training "
+                print(f"MLflow tracking store {self.tracking_uri} unreachable ({type(err).__name__}); training "
                       "goes on and its metrics are logged when the store answers again", flush=True)
             self.outage = True
             return
         if self.outage:
-            print(f"MLflow tracking store {self.store.tracking_uri} answers again; the metrics kept meanwhile are "
+            print(f"MLflow tracking store {self.tracking_uri} answers again; the metrics kept meanwhile are "
                   "logged", flush=True)
         self.outage = False

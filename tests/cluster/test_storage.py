@@ -3,8 +3,10 @@ PostgreSQL with its artifacts in the same bucket, and a tracking server that goe
 
 from __future__ import annotations
 
+import math
 import threading
 import time
+from pathlib import Path
 
 import boto3
 import pytest
@@ -92,36 +94,56 @@ def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults
                                                                                                    "mlflow/"))
 
 
-def test_a_sweep_on_s3_storage_nests_its_trial_in_postgres(ray_head, s3, tracking, tiny_dataset, tmp_path,
-                                                             monkeypatch):
+def test_asha_on_s3_storage_stops_a_clearly_worse_trial_early_and_nests_its_trials_in_postgres(
+        ray_head, s3, tracking, tiny_dataset, tmp_path, monkeypatch):
+    """A sweep of two trials, one of them at learning rate 0, under ASHA (grace period 1 of 3 epochs), Tune's
+    state and the trials' checkpoints in the bucket, MLflow on PostgreSQL, from a relative work folder (as
+    `--workdir work` gives; the trials run elsewhere): ASHA stops the trial that cannot learn, the other trains
+    its 3 epochs, both runs nest under the sweep's parent and carry their Tune trial, and the best is registered."""
+    from ray import tune
+
     from talon.train.space import load_space
-    from talon.train.tune import Sweep, run_sweep
+    from talon.train.tune import TRIAL_TAG, Sweep, run_sweep
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
-    path = tmp_path / "s3sweep.yaml"
-    path.write_text(f"name: s3sweep\nbase: tiny_cpu\ndataset: {{root: {tiny_dataset}, format: spades}}\n"
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "asha.yaml"
+    path.write_text(f"name: asha\nbase: tiny_cpu\ndataset: {{root: {tiny_dataset}, format: spades}}\n"
                     "resources: {workers: 1, cpus_per_worker: 1.0}\nmax_concurrent_trials: 1\n"
-                    "overrides: {optim.epochs: 1, optim.warmup_epochs: 0}\nscheduler: {type: fifo}\n"
-                    "param_space:\n  optim.lr: {grid: [1.0e-3]}\n")
-    out = run_sweep(Sweep(space=load_space(path), workdir=tmp_path / "work", overrides={}, alias="s3best",
+                    "metric: train/loss_hm\noverrides: {optim.epochs: 3, optim.warmup_epochs: 1}\n"
+                    "scheduler: {type: asha, time_attr: epoch, max_t: 3, grace_period: 1, reduction_factor: 2}\n"
+                    "param_space:\n  optim.lr: {grid: [1.0e-3, 0.0]}\n")
+    out = run_sweep(Sweep(space=load_space(path), workdir=Path("work"), overrides={}, alias="s3best",
                           storage=s3.uri("tune")))
     client = Store.for_workdir(tmp_path).client()
     parent = client.get_run(out["parent_run_id"])
-    trials = [client.get_run(row.run_id) for row in out["table"].rows]
-    assert len(trials) == 1 and parent.info.status == "FINISHED"
-    assert trials[0].data.tags["mlflow.parentRunId"] == parent.info.run_id
-    assert float(trials[0].data.params["optim.lr"]) == 1e-3 and trials[0].info.status == "FINISHED"
-    assert [m.step for m in client.get_metric_history(trials[0].info.run_id, "val/E_P")] == [0]
+    runs = {float(client.get_run(r.run_id).data.params["optim.lr"]): client.get_run(r.run_id) for r in
+            out["table"].rows}
+    epochs = {lr: r.epochs for lr, r in zip(runs, out["table"].rows, strict=True)}
+    assert epochs == {0.001: 3, 0.0: epochs[0.0]} and epochs[0.0] < 3
+    assert runs[0.001].info.status == "FINISHED" and runs[0.0].info.status == "KILLED"
+    assert [m.step for m in client.get_metric_history(runs[0.001].info.run_id, "val/E_P")] == [0, 1, 2]
+    tuned = tune.ExperimentAnalysis(s3.uri("tune", "sweep-asha")).trials  # Tune's own, matched by the run tag
+    assert {r.data.tags[TRIAL_TAG] for r in runs.values()} == {t.trial_id for t in tuned}
+    assert parent.info.status == "FINISHED"
+    assert all(r.data.tags["mlflow.parentRunId"] == parent.info.run_id for r in runs.values())
+    assert out["best_run_id"] == runs[0.001].info.run_id
     assert client.get_model_version_by_alias("talon", "s3best").run_id == out["best_run_id"]
     keys = _objects(s3.bucket, "tune/")
-    assert any(k.startswith("tune/sweep-s3sweep/") for k in keys), sorted(keys)[:20]  # Tune's experiment state
-    assert f"tune/{trials[0].info.run_name}/epoch_0000/model.pt" in keys  # and the trial's checkpoint
+    assert any(k.startswith("tune/sweep-asha/") for k in keys), sorted(keys)[:20]  # Tune's experiment state
+    assert f"tune/{runs[0.001].info.run_name}/epoch_0002/model.pt" in keys  # and the trials' checkpoints
+    assert not (tmp_path / "work" / "ray_results").exists()
 
 
-def test_a_tracking_outage_in_the_middle_of_a_run_loses_and_repeats_no_metric(ray_head, tracking, tiny_dataset,
-                                                                               tmp_path, monkeypatch):
+def test_a_run_on_rendered_clips_through_a_tracking_outage_loses_and_repeats_no_metric(
+        ray_head, reference_run, tracking, tiny_dataset, tmp_path, monkeypatch):
+    """The reference job for 3 epochs on clips rendered on the fly (`data.source=render`), its tracking server
+    stopped from epoch 0's metrics to epoch 2's checkpoint: every epoch is logged once, with the loop's values.
+    Against the reference run on the shards, epoch 0 (the warm-up, the same learning rates) takes as many steps
+    and validates on the same fixed shard split, and its training loss differs: every training clip is another,
+    newly rendered sequence."""
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
-    job = reference_job(tmp_path, tiny_dataset, "outage", "optim.epochs=3")
+    job = reference_job(tmp_path, tiny_dataset, "outage", "optim.epochs=3", "data.source=render")
     store, run_id = start_tracking(job)
     outcome: list[TrainOutcome] = []
     runner = threading.Thread(target=lambda: outcome.append(fit(job, store, run_id)))
@@ -142,6 +164,13 @@ def test_a_tracking_outage_in_the_middle_of_a_run_loses_and_repeats_no_metric(ra
     values = [m.value for m in store.client().get_metric_history(run_id, "train/loss")]
     assert values == pytest.approx([row["train/loss"] for row in outcome[0].history], rel=1e-6)
     assert store.client().get_run(run_id).info.status == "FINISHED"
+
+    history, ref = outcome[0].history, reference_run.history[0]
+    assert store.client().get_run(run_id).data.params["data.source"] == "render"
+    assert all(math.isfinite(row["train/loss"]) and row["train/nonfinite_steps"] == 0 for row in history)
+    assert all(row["val/frames"] == ref["val/frames"] for row in history)
+    assert (history[0]["train/frames_seen"], history[0]["train/lr"]) == (ref["train/frames_seen"], ref["train/lr"])
+    assert abs(history[0]["train/loss"] - ref["train/loss"]) > 1e-3 * abs(ref["train/loss"])
 
 
 def _wait(done, what: str, timeout: float = 300.0) -> None:

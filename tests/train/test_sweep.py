@@ -1,5 +1,5 @@
-"""Sweeps on the real Ray Tune and MLflow: the demo (smoke sweep through `ray job submit`, evaluation) and its
-resume after a stop, ASHA."""
+"""The demo on the real Ray Tune and MLflow: its smoke sweep through `ray job submit`, evaluation, and its resume
+after a stop. ASHA has its test with the sweep on cluster storage (tests/cluster/test_storage.py)."""
 
 import contextlib
 import csv
@@ -31,13 +31,6 @@ def _children(store: Store, parent: str):
 
 def _parent(store: Store, name: str) -> str:
     return find_run(store, store.client().get_experiment_by_name("talon").experiment_id, f"sweep/{name}")
-
-
-def _space(tmp_path: Path, name: str, body: str) -> Path:
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(f"name: {name}\nbase: tiny_cpu\ndataset: {{root: null, format: spades, synthetic: smoke}}\n"
-                    f"resources: {{workers: 1, cpus_per_worker: 1.0}}\nmax_concurrent_trials: 1\n{body}")
-    return path
 
 
 # Two demos, each longer than the suite's 600 s on a loaded machine: the demo took 146 s alone on 2 cores and over
@@ -106,27 +99,3 @@ def test_the_demo_smoke_test_end_to_end_and_its_rerun_after_a_stop(tmp_path):
     summary = json.loads((work / "evaluations" / "champion-test" / "summary.json").read_text())
     assert summary["split"] == "test" and summary["model"] == "models:/talon@champion" and summary["frames"] > 0
     assert summary["model_version"] == str(version.version)
-
-
-def test_asha_stops_a_clearly_worse_trial_early(ray_head, tmp_path, monkeypatch):
-    from ray import tune
-
-    from talon.train.space import load_space
-    from talon.train.tune import TRIAL_TAG, Sweep, run_sweep
-
-    monkeypatch.chdir(tmp_path)  # a relative work folder, as `--workdir work` gives: trials run elsewhere
-
-    space = load_space(_space(tmp_path, "asha", (
-        "metric: train/loss_hm\noverrides: {optim.epochs: 3, optim.warmup_epochs: 1}\n"
-        "scheduler: {type: asha, time_attr: epoch, max_t: 3, grace_period: 1, reduction_factor: 2}\n"
-        "param_space:\n  optim.lr: {grid: [1.0e-3, 0.0]}\n")))
-    out = run_sweep(Sweep(space=space, workdir=Path("work"), overrides={}))
-    client = Store.for_workdir(tmp_path / "work").client()
-    runs = {float(client.get_run(r.run_id).data.params["optim.lr"]): client.get_run(r.run_id) for r in
-            out["table"].rows}
-    epochs = {lr: r.epochs for lr, r in zip(runs, out["table"].rows, strict=True)}
-    assert epochs == {0.001: 3, 0.0: epochs[0.0]} and epochs[0.0] < 3
-    assert runs[0.001].info.status == "FINISHED" and runs[0.0].info.status == "KILLED"
-    tuned = tune.ExperimentAnalysis(out["experiment_path"]).trials  # Tune's own trials, matched by the run tag
-    assert {r.data.tags[TRIAL_TAG] for r in runs.values()} == {t.trial_id for t in tuned}
-    assert out["best_run_id"] == runs[0.001].info.run_id
