@@ -4,8 +4,9 @@ committed report to the run.
 A module of its own, with nothing heavier than Ray Train: the controller and every training worker unpickle the
 callback (it travels in the run's config), importing its module, on every run; kept in `talon.train.driver`, it
 would import torch, the model and the plots too (docs/results.md, "Measurements behind defaults"). It holds the
-store's URIs, not a `Store`, and imports the MLflow client where it logs: the workers never log, and unpickling a
-`Store` would make each of them import MLflow before its first step (about 1.4 s of CPU each on 2 cores).
+store's fields (its URIs), not a `Store`, and imports the MLflow client where it logs: the workers never log, and
+unpickling a `Store` would make each of them import MLflow before its first step (about 1 s of CPU each on 2
+cores).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from ray.train import UserCallback
@@ -47,7 +49,7 @@ class MlflowReportCallback(UserCallback):
     next report that gets through; one line names the outage and one its end."""
 
     def __init__(self, store: Store, run_id: str) -> None:
-        self.tracking_uri, self.artifact_root, self.run_id = store.tracking_uri, store.artifact_root, run_id
+        self.store_fields, self.run_id = asdict(store), run_id  # `Store(**store_fields)`, built where it logs
         self.pending: list[tuple[dict[str, float], int, int]] = []  # (metrics, step, timestamp in ms)
         self.params: dict[str, str] = {}
         self.outage = False
@@ -62,7 +64,7 @@ class MlflowReportCallback(UserCallback):
     def flush(self) -> None:
         from talon.tracking.runs import UNREACHABLE, Store, log_metrics, log_params
 
-        store = Store(tracking_uri=self.tracking_uri, artifact_root=self.artifact_root)
+        store = Store(**self.store_fields)
         try:
             with _one_try():
                 while self.pending:
@@ -74,11 +76,11 @@ class MlflowReportCallback(UserCallback):
                     self.params = {}
         except UNREACHABLE as err:
             if not self.outage:
-                print(f"MLflow tracking store {self.tracking_uri} unreachable ({type(err).__name__}); training "
+                print(f"MLflow tracking store {store.tracking_uri} unreachable ({type(err).__name__}); training "
                       "goes on and its metrics are logged when the store answers again", flush=True)
             self.outage = True
             return
         if self.outage:
-            print(f"MLflow tracking store {self.tracking_uri} answers again; the metrics kept meanwhile are "
+            print(f"MLflow tracking store {store.tracking_uri} answers again; the metrics kept meanwhile are "
                   "logged", flush=True)
         self.outage = False

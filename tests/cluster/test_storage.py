@@ -130,9 +130,15 @@ def test_asha_on_s3_storage_stops_a_clearly_worse_trial_early_and_nests_its_tria
     assert out["best_run_id"] == runs[0.001].info.run_id
     assert client.get_model_version_by_alias("talon", "s3best").run_id == out["best_run_id"]
     keys = _objects(s3.bucket, "tune/")
+    assert out["experiment_path"].rstrip("/").endswith("tune/sweep-asha")
     assert any(k.startswith("tune/sweep-asha/") for k in keys), sorted(keys)[:20]  # Tune's experiment state
-    assert f"tune/{runs[0.001].info.run_name}/epoch_0002/model.pt" in keys  # and the trials' checkpoints
-    assert not (tmp_path / "work" / "ray_results").exists()
+    name = runs[0.001].info.run_name
+    assert f"tune/{name}/epoch_0002/model.pt" in keys  # and the finished trial's checkpoints
+    # What the trials write locally lands in the relative work folder, though they run elsewhere: the finished
+    # trial's checkpoint copies and curves, and the sweep's report; Ray storage is the bucket alone.
+    work = tmp_path / "work"
+    assert (work / "checkpoints" / name).is_dir() and (work / "plots" / f"{name}-curves.png").is_file()
+    assert (work / "reports" / "asha" / "ablation.md").is_file() and not (work / "ray_results").exists()
 
 
 def test_a_run_on_rendered_clips_through_a_tracking_outage_loses_and_repeats_no_metric(

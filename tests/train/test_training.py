@@ -122,8 +122,8 @@ def test_a_failed_run_ends_failed(ray_head, tiny_dataset, tmp_path):
 
 def test_train_job_smoke_test_through_ray_job_submit(ray_head, tiny_dataset, tmp_path, capfd):
     """The job's entry point on the cluster, its overrides after `--smoke-test`'s (one epoch on one worker here:
-    DDP and a second epoch have their tests above), on the session's dataset (the demo's test generates the
-    embedded one in its work folder)."""
+    DDP and a second epoch have their tests above), on the session's dataset (`--smoke-test` without `--data`
+    generates the embedded one: tests/test_errors.py's SIGTERM test)."""
     status = submit(ray_head.dashboard, REPO, ["python", "ray_jobs/train.py", "--smoke-test", "--data",
                                                str(tiny_dataset), "--workdir", str(tmp_path / "work"),
                                                "optim.epochs=1", "optim.warmup_epochs=0", "train.num_workers=1"])
