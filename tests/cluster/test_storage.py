@@ -117,8 +117,8 @@ def test_asha_on_s3_storage_stops_a_clearly_worse_trial_early_and_nests_its_tria
                           storage=s3.uri("tune")))
     client = Store.for_workdir(tmp_path).client()
     parent = client.get_run(out["parent_run_id"])
-    runs = {float(client.get_run(r.run_id).data.params["optim.lr"]): client.get_run(r.run_id) for r in
-            out["table"].rows}
+    trials = [client.get_run(r.run_id) for r in out["table"].rows]
+    runs = {float(run.data.params["optim.lr"]): run for run in trials}
     epochs = {lr: r.epochs for lr, r in zip(runs, out["table"].rows, strict=True)}
     assert epochs == {0.001: 3, 0.0: epochs[0.0]} and epochs[0.0] < 3
     assert runs[0.001].info.status == "FINISHED" and runs[0.0].info.status == "KILLED"
@@ -169,10 +169,11 @@ def test_a_run_on_rendered_clips_through_a_tracking_outage_loses_and_repeats_no_
         assert _steps(store, run_id, key) == [0, 1, 2], key
     values = [m.value for m in store.client().get_metric_history(run_id, "train/loss")]
     assert values == pytest.approx([row["train/loss"] for row in outcome[0].history], rel=1e-6)
-    assert store.client().get_run(run_id).info.status == "FINISHED"
+    run = store.client().get_run(run_id)
+    assert run.info.status == "FINISHED"
 
     history, ref = outcome[0].history, reference_run.history[0]
-    assert store.client().get_run(run_id).data.params["data.source"] == "render"
+    assert run.data.params["data.source"] == "render"
     assert all(math.isfinite(row["train/loss"]) and row["train/nonfinite_steps"] == 0 for row in history)
     assert all(row["val/frames"] == ref["val/frames"] for row in history)
     assert (history[0]["train/frames_seen"], history[0]["train/lr"]) == (ref["train/frames_seen"], ref["train/lr"])
