@@ -11,7 +11,7 @@ Render: `talon.data.render_source.RenderLoader` on one batch of the preset's cli
 embedded default is made with (SPADES' 1280 x 720 camera, 8-frame sequences), with the training augmentation
 (what the stream hands the loop), and without it. One thread (OpenCV; numpy's work here is single-threaded), so
 the figure is per core.
-Train: `talon.train.loop.optimizer_step` on a random batch of the same shapes, on one thread (a Train worker's
+Train: `talon.train.step.optimizer_step` on a random batch of the same shapes, on one thread (a Train worker's
 default, `TrainJob.torch_threads`).
 The two run in turns (`_timing.medians_in_turns`), so the machine's drift falls on both alike; each figure is
 the median over `--repeats`, and the ratio is what the issue's target (at least 4) is about. Each is given in
@@ -43,8 +43,8 @@ from talon.model.losses import token_weight
 from talon.model.precision import describe, resolve_precision
 from talon.model.talon import build_model
 from talon.train.driver import TrainJob
-from talon.train.loop import optimizer_step
 from talon.train.optim import build_optimizer
+from talon.train.step import optimizer_step
 
 CPU = torch.device("cpu")
 

@@ -9,7 +9,7 @@ step, for each worker layout asked for.
         model.backbone.weights=null                                  # other shapes: config overrides
     python benchmarks/train_step.py --step-only model.backbone.embed_dim=384 ...    # the in-process step alone
 
-In-process step (no Ray): `talon.train.loop.optimizer_step` on a random batch of the preset's shapes (the token
+In-process step (no Ray): `talon.train.step.optimizer_step` on a random batch of the preset's shapes (the token
 loss on), FLOPs per step counted by torch's FLOP counter, the median step time over `--repeats`, and the same
 run's fp32/bf16 GEMM peak (`_peak.py`) at the same thread count, in the precision `optim.precision` resolves to.
 
@@ -46,14 +46,15 @@ from _timing import median_seconds
 
 from talon.cluster.session import connect
 from talon.config.schema import TalonConfig, load_config
+from talon.data.shard_splits import shard_splits
 from talon.data.shards import keypoint_model, read_manifest
 from talon.data.synthetic import SynthConfig, generate
 from talon.model.losses import token_weight
 from talon.model.precision import describe, resolve_precision
 from talon.model.talon import build_model
-from talon.train.driver import TrainJob, fit, shard_splits, start_tracking
-from talon.train.loop import optimizer_step
+from talon.train.driver import TrainJob, fit, start_tracking
 from talon.train.optim import build_optimizer
+from talon.train.step import optimizer_step
 
 CPU = torch.device("cpu")
 DATA_ACTORS = ("MapWorker",)  # Ray Data's loader actors (`ClipLoader`), by class name

@@ -75,6 +75,12 @@ def render_config(train_dir: Path | str, train_seed: int) -> SynthConfig:
     return cfg.replace(seed=cfg.seed + 1 + train_seed)
 
 
+def rendered_clips(clips: list[dict]) -> list[dict]:
+    """The clip references `clips` with each `file` the sequence it renders: `render_index` of its `epoch`
+    (0 where it has none) and `clip_id`."""
+    return [{**c, "file": render_sequence_id(render_index(c.get("epoch", 0), c["clip_id"]))} for c in clips]
+
+
 class RenderLoader(ClipLoader):
     """Ray Data `map_batches` callable: render clip references (`file` a `render_sequence_id`) -> pixels and
     labels, `(n, T, ...)` arrays, exactly as `ClipLoader` gives them from the shards at `folder`."""
@@ -125,6 +131,5 @@ def render_dataset(folder: Path | str, clips: list[dict], synth: SynthConfig, au
     every clip a new sequence (`render_index`) of `synth` (`render_config`)."""
     if not clips:
         raise ShardError(f"{folder}: no training clips to render")
-    rendered = [{**c, "file": render_sequence_id(render_index(c.get("epoch", 0), c["clip_id"]))} for c in clips]
-    return clip_dataset(folder, rendered, augment=augment, seed=seed, concurrency=concurrency, loader=RenderLoader,
-                        loader_kwargs={"synth": synth})
+    return clip_dataset(folder, rendered_clips(clips), augment=augment, seed=seed, concurrency=concurrency,
+                        loader=RenderLoader, loader_kwargs={"synth": synth})

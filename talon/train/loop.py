@@ -48,8 +48,9 @@ from talon.model.losses import LossTerms, talon_loss, token_weight
 from talon.model.precision import autocast, describe, resolve_precision
 from talon.model.talon import TalonModel, build_model
 from talon.train.batch import batch_poses, dense_labels, to_tensors
-from talon.train.optim import NonFiniteSteps, apply_gradients, build_optimizer, build_scheduler
+from talon.train.optim import NonFiniteSteps, build_optimizer, build_scheduler
 from talon.train.report_keys import RESOLVED_PRECISION_KEY
+from talon.train.step import optimizer_step
 
 PROGRESS_LINES = 10  # progress lines per training epoch (rank 0), besides the epoch's own line, ...
 PROGRESS_EPOCH_S = 120.0  # ... in epochs expected to take longer than this
@@ -343,23 +344,6 @@ def early_stopping(state: TrainState, loss: float, patience: int) -> float:
         state.bad_epochs += 1
     state.stopped_early = state.bad_epochs >= patience
     return state.best_val_loss_hm
-
-
-def optimizer_step(model: TalonModel, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer,
-                   batch: dict[str, np.ndarray], cfg: TalonConfig, lam_tok: float, symmetries: torch.Tensor | None,
-                   precision: str, device: torch.device) -> tuple[LossTerms, bool]:
-    """One training step on a clip batch (`talon.data.clips`, numpy `(B, T, ...)`): forward through `ddp` (the
-    DDP wrapper, or `model` itself on one rank), the loss at token weight `lam_tok`, backward, and the optimiser's
-    update unless a gradient is non-finite. Returns the loss terms and whether the update was applied. The loop
-    and `benchmarks/train_step.py` both run exactly this."""
-    clip, keypoints, visibility = to_tensors(batch, device)
-    with autocast(precision, device):
-        out = ddp(clip)
-    terms = talon_loss(out, keypoints, visibility, cfg.loss, lam_tok, symmetries,
-                       dense_labels(batch, device, cfg.loss.dense_frame))
-    optimizer.zero_grad(set_to_none=True)
-    terms.total.backward()
-    return terms, apply_gradients(model, optimizer, cfg.optim.grad_clip)
 
 
 def rng_state() -> dict[str, torch.Tensor]:

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from talon.cli.errors import InputError
-from talon.config.schema import BUILTIN_DIR, DENSE_KINDS, dump_yaml, load_config
+from talon.config.schema import BUILTIN_DIR, DENSE_KINDS, TalonConfig, dump_yaml, load_config
 from talon.data.dense import dense_suffix
 from talon.data.formats.base import CARD
 from talon.data.synthetic import SynthConfig, generate
@@ -65,6 +65,13 @@ class PretrainData:
 
 SMOKE_DATA = PretrainData(sequences=12, frames=2, image=128, seed=1000)
 SMOKE_OVERRIDES = ("optim.epochs=2", "train.batch_size=2", "model.backbone.depth=2", "model.decoder.channels=16")
+
+
+def data_for(cfg: TalonConfig, data: PretrainData) -> PretrainData:
+    """`data` as the objective of `cfg` needs it: a dense head needs each frame's dense labels rendered with it,
+    and named corners or body-frame normals need crafts that show their frame."""
+    named = not cfg.loss.symmetric or (cfg.model.dense_head and cfg.loss.dense_frame == "body")
+    return replace(data, dense=cfg.model.dense_head, dense_kind=cfg.loss.dense_kind, frame_cues=named)
 
 
 def ensure_data(workdir: Path, data: PretrainData) -> Path:
@@ -131,11 +138,7 @@ def run_pretrain(workdir: Path, out: Path, run: PretrainRun) -> dict[str, Any]:
     cfg = load_config(run.preset, list(run.overrides))
     if not cfg.model.backbone.trainable:
         raise InputError("model.backbone.trainable: pretraining trains the backbone; it must be true")
-    # The data follows the objective: a dense head needs each frame's dense labels rendered with it, and named
-    # corners or body-frame normals need crafts that show their frame.
-    named = not cfg.loss.symmetric or (cfg.model.dense_head and cfg.loss.dense_frame == "body")
-    run = replace(run, data=replace(run.data, dense=cfg.model.dense_head, dense_kind=cfg.loss.dense_kind,
-                                    frame_cues=named))
+    run = replace(run, data=data_for(cfg, run.data))
     root = ensure_data(workdir, run.data)
     job = TrainJob(cfg=cfg, workdir=workdir, data=root, format="spades", run_name=run.run_name,
                    experiment=EXPERIMENT, torch_threads=2, cpus_per_worker=1.0, metric="val/loss_hm",

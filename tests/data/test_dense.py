@@ -16,6 +16,7 @@ from talon.data.clips import Augment, ClipLoader, eval_clips, train_clips
 from talon.data.dense import decode_dense, dense_path, encode_dense, read_dense, to_body_frame, turn_dense
 from talon.data.formats import DatasetError, read_dataset
 from talon.data.formats.base import CARD
+from talon.data.shard_splits import check_dense_kind
 from talon.data.shards import ShardSpec, write_shards
 from talon.data.synthetic import SynthConfig
 from talon.data.synthetic.crop_render import CropRenderer
@@ -27,7 +28,6 @@ from talon.geometry.crop import CropTransform, turn
 from talon.geometry.rotations import matrix_to_quat
 from talon.model.dense import SUB, DenseHead, dense_loss
 from talon.model.summary import parameter_table
-from talon.train.driver import check_dense_kind
 
 SIZE = 64
 

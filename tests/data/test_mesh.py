@@ -27,8 +27,9 @@ from talon.data.synthetic.materials import MATERIALS
 from talon.data.synthetic.mesh import load_mesh_target
 from talon.model.checkpoint import TrainState, save_checkpoint
 from talon.model.talon import build_model
-from talon.train.loop import optimizer_step, rng_state
+from talon.train.loop import rng_state
 from talon.train.optim import build_optimizer, build_scheduler
+from talon.train.step import optimizer_step
 
 # (centre, size, colour sRGB) in millimetres: a bus, an arm out along +x, a mast up from one corner, a fin at -y,
 # each appendage sunk 50 mm into the bus (no two faces share a plane).
@@ -293,7 +294,7 @@ def test_a_mesh_dataset_shards_with_its_own_keypoint_model(tmp_path):
 
 
 def test_a_mesh_dataset_trains_and_evaluates_like_the_embedded_default(tmp_path):
-    """The mesh's shards through the training step (`talon.train.loop.optimizer_step`, what every Train worker
+    """The mesh's shards through the training step (`talon.train.step.optimizer_step`, what every Train worker
     runs): 12 steps at a rate of 1e-3 on one clip batch, the token loss off, lower its keypoint and heatmap loss
     by 15 % or more (2.61 -> 1.91 here); the checkpoint the loop writes evaluates with `talon evaluate` on the
     mesh's test split, with the mesh's 11 keypoints (the near-symmetry read-out included), through the pose

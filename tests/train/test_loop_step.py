@@ -11,8 +11,9 @@ import torch
 from talon.config.schema import load_config
 from talon.model.checkpoint import TrainState
 from talon.model.talon import build_model
-from talon.train.loop import Prefetched, early_stopping, optimizer_step
+from talon.train.loop import Prefetched, early_stopping
 from talon.train.optim import build_optimizer
+from talon.train.step import optimizer_step
 
 K = 5
 
