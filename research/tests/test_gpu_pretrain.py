@@ -1,14 +1,19 @@
 """`research/gpu_pretrain.py`, run on the CPU as the device runs it: with only the device image's packages (and
 the carried wheels) importable, to a backbone the strict loader reads, returned in parts that `join` puts back."""
 
+import itertools
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import gpu_pretrain
+import numpy as np
 import pytest
 import torch
+
+from talon.config.schema import load_config
+from talon.model.talon import build_model
 
 RESEARCH = Path(__file__).resolve().parents[1]
 # Import names of the device image's packages that the script's imports reach, and of the wheels
@@ -50,11 +55,18 @@ def test_the_import_guard_refuses_what_the_device_lacks(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def returned(tmp_path_factory) -> Path:
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("work")
+
+
+@pytest.fixture(scope="module")
+def returned(tmp_path_factory, work) -> Path:
+    """The output folder of a 1.5-minute CPU run (a 2-block model, 2 rendering workers, a save every 8 s) with the
+    device's modules."""
     out = tmp_path_factory.mktemp("out")
-    done = on_device_packages(str(RESEARCH / "gpu_pretrain.py"), "train", "--out", str(out), "--workdir",
-                              str(tmp_path_factory.mktemp("work")), "--minutes", "0.4", "--loaders", "1",
-                              "--device", "cpu", "--part-mib", "1", "model.backbone.depth=2", "train.batch_size=4")
+    done = on_device_packages(str(RESEARCH / "gpu_pretrain.py"), "train", "--out", str(out), "--workdir", str(work),
+                              "--minutes", "1.5", "--loaders", "2", "--device", "cpu", "--part-mib", "1",
+                              "--progress-s", "5", "--save-s", "8", "model.backbone.depth=2", "train.batch_size=4")
     assert done.returncode == 0, done.stderr[-3000:]
     return out
 
@@ -65,7 +77,22 @@ def test_a_cpu_run_with_only_the_device_packages_trains_and_lowers_the_validatio
     assert recipe["frames_seen"] == recipe["steps"] * 4 * 2  # batch 4, clip_len 2 (pretrain_cpu)
     assert recipe["val"]["loss_hm"] < recipe["val_at_start"]["loss_hm"]
     assert "model.backbone.embed_dim=384" in recipe["overrides"]
-    assert (returned / "progress.log").read_text().count("\n") >= 4
+    assert recipe["final"] and recipe["error"] is None
+    assert [r["step"] for r in recipe["history"]] == sorted(r["step"] for r in recipe["history"])
+    assert len(recipe["history"]) >= 2 and all(r["frames_per_s"] > 0 for r in recipe["history"])
+    log = (returned / "progress.log").read_text()
+    assert log.count(" frames/s, ") == len(recipe["history"]) and recipe["sha256"] in log
+
+
+def test_two_rendering_workers_give_the_stream_of_one(work):
+    train_dir = next((work / "shards").glob("*-train-*"))
+    cfg = load_config(gpu_pretrain.PRESET, [*gpu_pretrain.WIDE, "train.batch_size=2"])
+    one = list(itertools.islice(iter(gpu_pretrain.batch_stream(train_dir, cfg, 0)), 3))
+    two = list(itertools.islice(iter(gpu_pretrain.batch_stream(train_dir, cfg, 2)), 3))
+    assert len({str(b["sequence"][0, 0]) for b in one}) == 3  # three batches of new clips
+    for a, b in zip(one, two, strict=True):
+        assert np.array_equal(a["sequence"], b["sequence"]) and np.array_equal(a["image"], b["image"])
+        assert np.array_equal(a["dense"], b["dense"])
 
 
 def test_the_parts_join_to_the_recipes_file_which_the_strict_loader_reads(returned, tmp_path):
@@ -77,9 +104,6 @@ def test_the_parts_join_to_the_recipes_file_which_the_strict_loader_reads(return
     state = torch.load(out, weights_only=True)
     assert state["blocks.0.attn.qkv.weight"].dtype == torch.bfloat16
     assert state["rope_embed.periods"].dtype == torch.float32  # vectors stay fp32
-    from talon.config.schema import load_config
-    from talon.model.talon import build_model
-
     cfg = load_config("pretrain_cpu", [*gpu_pretrain.WIDE[:2], "model.backbone.depth=2",
                                        f"model.backbone.weights={out}"])
     loaded = build_model(cfg.model, 8).backbone.state_dict()

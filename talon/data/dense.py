@@ -90,7 +90,11 @@ def to_body_frame(encoded: np.ndarray, q: np.ndarray, angle: np.ndarray) -> np.n
     turn = Rotation.from_euler("z", np.reshape(angle, (-1, 1))).as_matrix().reshape(*np.shape(angle), 3, 3)
     body_from_turned = np.swapaxes(turn @ quat_to_matrix(q), -1, -2)  # (T R)^T = R^T T^T
     out = np.asarray(encoded, np.float32).copy()
-    out[..., :3] = MID + np.einsum("...ij,...hwj->...hwi", body_from_turned.astype(np.float32), out[..., :3] - MID)
+    vectors = (out[..., :3] - MID).reshape(*out.shape[:-3], -1, 3)  # (..., S * S, 3)
+    # A batched matmul, not `einsum`, which loops in numpy's own code: 6x faster for a batch of 64 x 2 crops of
+    # 128 px, a step's host time on a GPU (research/gpu_pretrain.py).
+    rotated = vectors @ np.swapaxes(body_from_turned.astype(np.float32), -1, -2)  # v_b^T = v'^T (R^T T^T)^T
+    out[..., :3] = MID + rotated.reshape(*out.shape[:-1], 3)
     return np.clip(np.rint(out), 0, FULL).astype(np.uint8)
 
 
