@@ -2,6 +2,10 @@
 
     python benchmarks/gpu_check.py OUT                               # on a CUDA machine
     python benchmarks/gpu_check.py OUT --device cpu --smoke-test     # the tests' path: tiny sizes, seconds
+    benchmarks/device.sh python benchmarks/gpu_check.py "$OUT"       # the lent device machine's command
+
+On the lent device machine (`benchmarks/device.sh`: no Ray there, and none can be carried) the `train` and `serve`
+sections report Ray's absence and the others run; a CUDA machine with this project installed runs them all.
 
 Sections, each recorded with its error instead of stopping the others:
 - `model`: forward and forward + backward seconds per clip and peak memory, ViT-S/16 and ViT-B/16 (RANDOM

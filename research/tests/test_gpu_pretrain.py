@@ -1,5 +1,6 @@
-"""`research/gpu_pretrain.py`, run on the CPU as the device runs it: with only the device image's packages (and
-the carried wheels) importable, to a backbone the strict loader reads, returned in parts that `join` puts back."""
+"""The device machine's one-shot scripts run on the CPU with only the device image's packages (and the carried
+wheels) importable: `research/gpu_pretrain.py` to a backbone the strict loader reads, returned in parts that `join`
+puts back, and `benchmarks/gpu_check.py` to its report, where only the sections that need Ray fail."""
 
 import itertools
 import json
@@ -16,17 +17,22 @@ from talon.config.schema import load_config
 from talon.model.talon import build_model
 
 RESEARCH = Path(__file__).resolve().parents[1]
-# Import names of the device image's packages that the script's imports reach, and of the wheels
-# `research/gpu_pretrain.sh wheels` carries (pydantic and its dependencies); the image lists no others of ours.
+# Import names of the device image's packages that the scripts' imports reach, and of the wheels
+# `benchmarks/device.sh wheels` carries (pydantic and its dependencies); the image lists no others of ours.
 DEVICE = ("numpy", "torch", "torchgen", "cv2", "pyarrow", "yaml", "tqdm", "numba", "llvmlite", "scipy", "PIL",
           "safetensors", "cloudpickle", "charset_normalizer", "sympy", "mpmath", "networkx", "jinja2", "markupsafe",
           "filelock", "fsspec", "packaging", "psutil", "requests", "urllib3", "idna", "certifi")
 CARRIED = ("pydantic", "pydantic_core", "annotated_types", "typing_inspection", "typing_extensions")
-# Runs `sys.argv[1:]` as a script with every other top-level module unimportable, in this process and in the
-# processes it forks (its DataLoader's workers).
+# Runs `sys.argv[2:]` as a script, with the top-level modules outside `sys.argv[1]` (comma-separated), the standard
+# library, talon and the script's own folder unimportable, in this process and in the ones it forks (DataLoader
+# workers; not in the ones it spawns).
 ONLY_DEVICE = """
 import runpy, sys
-allowed = set(sys.argv.pop(1).split(",")) | set(sys.stdlib_module_names) | {"talon", "gpu_pretrain"}
+from pathlib import Path
+script = Path(sys.argv[2])
+sys.path.insert(0, str(script.parent))  # as `python script.py` does
+allowed = (set(sys.argv.pop(1).split(",")) | set(sys.stdlib_module_names) | {"talon"}
+           | {p.stem for p in script.parent.glob("*.py")})  # the script's own folder
 class Only:  # each finder, finding nothing outside `allowed`: `import` fails and `find_spec` is None, as there
     def __init__(self, finder):
         self.finder = finder
@@ -128,3 +134,13 @@ def test_join_refuses_parts_whose_sha256_is_not_the_recipes(returned, tmp_path):
 @pytest.mark.parametrize(("fraction", "factor"), [(0.025, 0.5), (0.05, 1.0), (0.525, 0.5), (1.0, 0.0), (2.0, 0.0)])
 def test_the_learning_rate_follows_the_budgets_clock(fraction, factor):
     assert gpu_pretrain.time_schedule(fraction) == pytest.approx(factor, abs=1e-12)
+
+
+def test_the_gpu_check_runs_its_model_sections_with_the_device_packages_and_reports_that_ray_is_missing(tmp_path):
+    done = on_device_packages(str(RESEARCH.parent / "benchmarks" / "gpu_check.py"), str(tmp_path), "--device", "cpu",
+                              "--smoke-test")
+    assert done.returncode == 1, done.stderr[-3000:]  # not every section passed
+    report = json.loads((tmp_path / "gpu_check.json").read_text())
+    assert report["model"]["ok"] and report["sdpa"]["ok"], report
+    for name in ("train", "serve"):
+        assert "No module named 'ray'" in report[name]["error"], report[name]
