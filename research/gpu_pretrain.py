@@ -53,6 +53,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from talon.cli.errors import InputError
 from talon.config.schema import TalonConfig, dump_yaml, load_config
 from talon.data.clips import Augment, train_clips
+from talon.data.dense import to_body_frame
 from talon.data.render_source import RenderLoader, render_config, rendered_clips
 from talon.data.shard_splits import shard_splits
 from talon.data.shards import keypoint_model, read_manifest
@@ -113,7 +114,22 @@ class RenderedBatches(IterableDataset):
         batches = iter(lambda: list(itertools.islice(clips, t.batch_size)), [])
         for i, batch in enumerate(batches):
             if i % workers == worker:
-                yield loader.load(batch)
+                yield in_loss_frame(loader.load(batch), self.cfg)
+
+
+def in_loss_frame(batch: dict[str, np.ndarray], cfg: TalonConfig) -> dict[str, np.ndarray]:
+    """`batch` with its dense labels in `cfg.loss.dense_frame` (`to_body_frame` where it is `body`), converted where
+    the batch is rendered, not on the step's thread (71 ms for 64 x 2 crops: "Measurements behind defaults"). The
+    step and validation then take them as they are (`as_given`)."""
+    if cfg.loss.dense_frame == "body" and "dense" in batch:
+        batch["dense"] = to_body_frame(batch["dense"], batch["q"], batch["rotation"])
+    return batch
+
+
+def as_given(cfg: TalonConfig) -> TalonConfig:
+    """`cfg` with `loss.dense_frame: camera`, under which `dense_labels` takes a batch's dense labels as they are:
+    for batches `in_loss_frame` already converted."""
+    return cfg.model_copy(update={"loss": cfg.loss.model_copy(update={"dense_frame": "camera"})})
 
 
 def batch_stream(train_dir: Path, cfg: TalonConfig, loaders: int) -> DataLoader:
@@ -134,21 +150,21 @@ def val_batches(train_dir: Path, cfg: TalonConfig) -> list[dict[str, np.ndarray]
     clips = rendered_clips([{"clip_id": i, "frames": frames, "counted": [True] * len(frames), "epoch": VAL_EPOCH}
                             for i in range(VAL_CLIPS)])
     b = cfg.train.batch_size
-    return [loader.load(clips[i:i + b]) for i in range(0, len(clips), b)]
+    return [in_loss_frame(loader.load(clips[i:i + b]), cfg) for i in range(0, len(clips), b)]
 
 
 @torch.no_grad()
 def validate(model: TalonModel, batches: list[dict[str, np.ndarray]], cfg: TalonConfig,
              symmetries: torch.Tensor | None, precision: str, device: torch.device) -> dict[str, float]:
-    """The mean heatmap and dense losses over `batches` (the training loss's terms, token loss off)."""
+    """The mean heatmap and dense losses over `batches` (`in_loss_frame`; the training loss's terms, token loss
+    off)."""
     model.eval()
     sums: dict[str, float] = {}
     for batch in batches:
         clip, keypoints, visibility = to_tensors(batch, device)
         with autocast(precision, device):
             out = model(clip)
-        terms = talon_loss(out, keypoints, visibility, cfg.loss, 0.0, symmetries,
-                           dense_labels(batch, device, cfg.loss.dense_frame))
+        terms = talon_loss(out, keypoints, visibility, cfg.loss, 0.0, symmetries, dense_labels(batch, device, "camera"))
         for k, v in terms.as_dict().items():
             sums[k] = sums.get(k, 0.0) + v / len(batches)
     model.train()
@@ -317,6 +333,7 @@ def train(out: Path, work: Path, minutes: float, loaders: int, device_name: str,
     stopped: list[int] = []
     signal.signal(signal.SIGTERM, lambda signum, _: stopped.append(signum))  # finish the step, then save
     progress = Progress(device, frames_per_step)
+    step_cfg = as_given(cfg)  # the batches come `in_loss_frame`
     step = skipped = 0
     error = None
     last_line = last_save = t0
@@ -326,7 +343,8 @@ def train(out: Path, work: Path, minutes: float, loaders: int, device_name: str,
             before = time.monotonic()
             batch = next(stream)
             waited = time.monotonic() - before
-            terms, applied = optimizer_step(model, model, optimizer, batch, cfg, 0.0, symmetries, precision, device)
+            terms, applied = optimizer_step(model, model, optimizer, batch, step_cfg, 0.0, symmetries, precision,
+                                            device)
             scheduler.step()
             step, skipped = step + 1, skipped + (not applied)
             progress.record(terms, applied, waited)

@@ -14,7 +14,10 @@ import pytest
 import torch
 
 from talon.config.schema import load_config
+from talon.data.clips import Augment, train_clips
+from talon.data.render_source import RenderLoader, render_config, rendered_clips
 from talon.model.talon import build_model
+from talon.train.batch import dense_labels
 
 RESEARCH = Path(__file__).resolve().parents[1]
 # Import names of the device image's packages that the scripts' imports reach, and of the wheels
@@ -99,6 +102,12 @@ def test_two_rendering_workers_give_the_stream_of_one(work):
     for a, b in zip(one, two, strict=True):
         assert np.array_equal(a["sequence"], b["sequence"]) and np.array_equal(a["image"], b["image"])
         assert np.array_equal(a["dense"], b["dense"])
+    # the workers' dense labels are the step's own conversion of the rendered ones (`dense_labels`, body frame)
+    d, seed = cfg.data, cfg.train.seed
+    refs = rendered_clips([{**c, "epoch": 0} for c in train_clips(train_dir, d.clip_len, d.train_strides, seed, 0)])
+    augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
+    raw = RenderLoader(str(train_dir), render_config(train_dir, seed), augment, seed=seed).load(refs[:2])
+    assert np.array_equal(dense_labels(raw, torch.device("cpu"), "body").numpy(), one[0]["dense"])
 
 
 def test_the_parts_join_to_the_recipes_file_which_the_strict_loader_reads(returned, tmp_path):
