@@ -93,7 +93,7 @@ def test_a_cpu_run_with_only_the_device_packages_trains_and_lowers_the_validatio
     assert log.count(" frames/s, ") == len(recipe["history"]) and recipe["sha256"] in log
 
 
-def test_two_rendering_workers_give_the_stream_of_one(work):
+def test_two_rendering_workers_give_the_stream_of_one(returned, work):  # the run made the shards
     train_dir = next((work / "shards").glob("*-train-*"))
     cfg = load_config(gpu_pretrain.PRESET, [*gpu_pretrain.WIDE, "train.batch_size=2"])
     one = list(itertools.islice(iter(gpu_pretrain.batch_stream(train_dir, cfg, 0)), 3))
