@@ -34,6 +34,7 @@ machine's CPU cores, for a budget of wall-clock minutes.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import math
@@ -63,7 +64,7 @@ from talon.model.losses import LossTerms, talon_loss
 from talon.model.precision import autocast, describe, resolve_precision
 from talon.model.talon import TalonModel, build_model
 from talon.model.weights import load_backbone_weights
-from talon.storage.files import atomic_write_json, atomic_write_text, file_sha256
+from talon.storage.files import atomic_write_bytes, atomic_write_json, atomic_write_text, file_sha256
 from talon.train.batch import dense_labels, to_tensors
 from talon.train.optim import build_optimizer
 from talon.train.pretrain import PRESET, PretrainData, data_for, ensure_data
@@ -106,9 +107,7 @@ class RenderedBatches(IterableDataset):
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         d, t = self.cfg.data, self.cfg.train
-        loader = RenderLoader(str(self.train_dir), render_config(self.train_dir, t.seed),
-                              Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift,
-                                      rotate_deg=d.rotate_deg), seed=t.seed)
+        loader = RenderLoader(str(self.train_dir), render_config(self.train_dir, t.seed), Augment.of(d), seed=t.seed)
         clips = (c for e in itertools.count() for c in rendered_clips(
             [{**c, "epoch": e} for c in train_clips(self.train_dir, d.clip_len, d.train_strides, t.seed, e)]))
         batches = iter(lambda: list(itertools.islice(clips, t.batch_size)), [])
@@ -183,14 +182,6 @@ def save_backbone(model: TalonModel, cfg: TalonConfig, path: Path) -> None:
     load_backbone_weights(build_backbone(cfg.model.backbone), path, cfg.model.backbone)
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
-    """`data` to `path` through a temporary name beside it, readable by all (a file to share)."""
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_bytes(data)
-    os.chmod(partial, 0o644)
-    partial.replace(path)
-
-
 def split_file(path: Path, part_bytes: int) -> list[Path]:
     """`path` as `<path>.part-NN` pieces of at most `part_bytes` (the file itself removed), or as it is; parts of
     an earlier split of this file that the new one does not have are removed."""
@@ -198,7 +189,7 @@ def split_file(path: Path, part_bytes: int) -> list[Path]:
     count = math.ceil(len(data) / part_bytes) if len(data) > part_bytes else 0
     parts = [path.with_name(f"{path.name}.part-{i:02d}") for i in range(count)]
     for i, part in enumerate(parts):
-        _write_atomically(part, data[i * part_bytes:(i + 1) * part_bytes])
+        atomic_write_bytes(part, data[i * part_bytes:(i + 1) * part_bytes])
     for stale in set(path.parent.glob(f"{path.name}.part-*")) - set(parts):
         stale.unlink()
     if parts:
@@ -217,14 +208,10 @@ def join(folder: Path, out: Path) -> Path:
     parts = [whole] if whole.is_file() else sorted(folder.glob(f"{recipe['file']}.part-*"))
     if not parts:
         raise InputError(f"{folder}: neither {recipe['file']} nor its parts")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.partial")
-    partial.write_bytes(b"".join(p.read_bytes() for p in parts))
-    if file_sha256(partial) != recipe["sha256"]:
-        partial.unlink()
+    data = b"".join(p.read_bytes() for p in parts)
+    if hashlib.sha256(data).hexdigest() != recipe["sha256"]:
         raise InputError(f"{folder}: the parts of {recipe['file']} do not give the recipe's sha256")
-    os.chmod(partial, 0o644)
-    partial.replace(out)
+    os.chmod(atomic_write_bytes(out, data), 0o644)  # a file to ship and share, not mkstemp's private 0600
     atomic_write_json(out.with_suffix(".json"), {**recipe, "file": out.name})
     return out
 

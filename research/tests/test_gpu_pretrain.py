@@ -105,8 +105,7 @@ def test_two_rendering_workers_give_the_stream_of_one(returned, work):  # the ru
     # the workers' dense labels are the step's own conversion of the rendered ones (`dense_labels`, body frame)
     d, seed = cfg.data, cfg.train.seed
     refs = rendered_clips([{**c, "epoch": 0} for c in train_clips(train_dir, d.clip_len, d.train_strides, seed, 0)])
-    augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
-    raw = RenderLoader(str(train_dir), render_config(train_dir, seed), augment, seed=seed).load(refs[:2])
+    raw = RenderLoader(str(train_dir), render_config(train_dir, seed), Augment.of(d), seed=seed).load(refs[:2])
     assert np.array_equal(dense_labels(raw, torch.device("cpu"), "body").numpy(), one[0]["dense"])
 
 

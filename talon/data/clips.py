@@ -40,6 +40,11 @@ class Augment:
     gain: float = 0.2
     noise: float = 3.0
 
+    @classmethod
+    def of(cls, data: DataConfig) -> Augment:
+        """The augmentation `data` asks for (its jitter and turn; the photometric changes' defaults)."""
+        return cls(jitter_scale=data.jitter_scale, jitter_shift=data.jitter_shift, rotate_deg=data.rotate_deg)
+
 
 def _rng(*key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([abs(int(k)) for k in key]))

@@ -91,8 +91,8 @@ def to_body_frame(encoded: np.ndarray, q: np.ndarray, angle: np.ndarray) -> np.n
     body_from_turned = np.swapaxes(turn @ quat_to_matrix(q), -1, -2)  # (T R)^T = R^T T^T
     out = np.asarray(encoded, np.float32).copy()
     vectors = (out[..., :3] - MID).reshape(*out.shape[:-3], -1, 3)  # (..., S * S, 3)
-    # A batched matmul, not `einsum`, which loops in numpy's own code: 6x faster for a batch of 64 x 2 crops of
-    # 128 px, a step's host time on a GPU (research/gpu_pretrain.py).
+    # A batched matmul, not `einsum`, which loops in numpy's own code: the product is 20x faster for a batch of
+    # 64 x 2 crops of 128 px ("Measurements behind defaults" in docs/results.md).
     rotated = vectors @ np.swapaxes(body_from_turned.astype(np.float32), -1, -2)  # v_b^T = v'^T (R^T T^T)^T
     out[..., :3] = MID + rotated.reshape(*out.shape[:-1], 3)
     return np.clip(np.rint(out), 0, FULL).astype(np.uint8)

@@ -174,7 +174,7 @@ class Worker:
             return iter(()), first_epoch
         epochs = range(first_epoch, end)
         d, t = self.cfg.data, self.cfg.train
-        augment = Augment(jitter_scale=d.jitter_scale, jitter_shift=d.jitter_shift, rotate_deg=d.rotate_deg)
+        augment = Augment.of(d)
         clips = epochs_of({e: self._train_clips(e) for e in epochs})
         if d.source == "render":  # every clip a new sequence rendered at crop size (`talon.data.render_source`)
             # Imported here: the renderer's modules cost a shard-trained worker's start-up about 0.5 s
