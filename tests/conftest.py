@@ -105,18 +105,22 @@ def tiny_dataset(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def reference_run(ray_head, tiny_dataset, tmp_path_factory):
-    """One uninterrupted training of the CPU preset on `tiny_dataset` (2 epochs, 1 worker, lr 1e-3, local storage
-    and SQLite): the run that other ways of training the same job (remote storage with a resume) must reproduce
-    exactly. It starts a new Ray Data stream at each epoch (`train.epochs_per_stream=1`, where the preset's one
-    stream covers the whole fit): the clips are a pure function of (seed, epoch), so the rollover changes no
-    weight, which the runs compared with it show. Shared because each fit costs Ray start-up."""
+def reference_run(ray_head, mlflow_server, tiny_dataset, tmp_path_factory):
+    """One uninterrupted training of the CPU preset on `tiny_dataset` (2 epochs on 2 DDP workers, lr 1e-3, local
+    storage), logged to the MLflow server and registered there as `talon@champion`: the run that other ways of
+    training the same job (remote storage, a resume, a killed worker) must reproduce exactly. It starts a new Ray
+    Data stream at each epoch (`train.epochs_per_stream=1`, where the preset's one stream covers the whole fit):
+    the clips are a pure function of (seed, epoch), so the rollover changes no weight, which the runs compared
+    with it show. Shared because each fit costs Ray start-up."""
     from runs import reference_job
 
     from talon.train.driver import fit, start_tracking
 
-    job = reference_job(tmp_path_factory.mktemp("reference"), tiny_dataset, "reference", "train.epochs_per_stream=1")
-    return fit(job, *start_tracking(job))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
+        job = reference_job(tmp_path_factory.mktemp("reference"), tiny_dataset, "reference",
+                            "train.epochs_per_stream=1", register_alias="champion")
+        return fit(job, *start_tracking(job))
 
 
 SHARPEN = 100.0  # scales a random heatmap head so its keypoints depend on the image and PnP succeeds

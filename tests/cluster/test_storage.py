@@ -37,16 +37,23 @@ def _steps(store: Store, run_id: str, key: str) -> list[int]:
     return sorted(m.step for m in store.client().get_metric_history(run_id, key))
 
 
-def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults(reference_run, s3, tracking,
-                                                                                  tiny_dataset, tmp_path,
-                                                                                  monkeypatch):
-    local = reference_run  # the same job with <workdir>/ray_results and SQLite
+def test_s3_storage_and_postgres_tracking_resume_and_a_killed_worker_continue_exactly(reference_run, s3, tracking,
+                                                                                       tiny_dataset, tmp_path,
+                                                                                       monkeypatch):
+    """The reference job with Ray storage in the bucket and MLflow on PostgreSQL, stopped after epoch 0 and started
+    again (restored from the bucket); in epoch 1 it loses rank 1 of its 2 DDP workers, and Ray Train replaces the
+    worker and restores epoch 0's checkpoint from the bucket once more. Both restarts continue exactly: the weights
+    and every epoch's figures equal the uninterrupted local run's, and every epoch is logged once."""
+    local = reference_run  # the same job with <workdir>/ray_results and an MLflow server on SQLite
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking.uri)
     storage = s3.uri("ray")
     first = _fit(reference_job(tmp_path / "remote", tiny_dataset, "remote", storage=storage, stop_after_epoch=0))
     assert [row["epoch"] for row in first.history] == [0]
+    marker = tmp_path / "killed-once"
     resumed = _fit(reference_job(tmp_path / "remote", tiny_dataset, "remote", storage=storage,
-                                 register_alias="champion"))
+                                 register_alias="champion", max_failures=2,
+                                 fault={"epoch": 1, "rank": 1, "marker": str(marker)}))
+    assert marker.exists()
 
     # The resumed run restored epoch 0 from the bucket and went on exactly as the uninterrupted local run.
     assert [row["epoch"] for row in resumed.history] == [0, 1]
@@ -55,6 +62,7 @@ def test_s3_storage_and_postgres_tracking_train_and_resume_as_the_local_defaults
             assert mine[key] == pytest.approx(theirs[key], rel=1e-5), key
     a = torch.load(local.latest_checkpoint / "model.pt", weights_only=True)
     b = torch.load(resumed.latest_checkpoint / "model.pt", weights_only=True)
+    assert a.keys() == b.keys()
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
 

@@ -1,4 +1,5 @@
-"""Training on the real Ray (2 DDP workers) and MLflow: metrics, checkpoints, exact resume, worker failure."""
+"""Training on the real Ray (2 DDP workers) and MLflow: metrics, checkpoints, a failed run, the job through `ray job
+submit`. Exact resume and a killed worker: tests/cluster/test_storage.py."""
 
 from pathlib import Path
 
@@ -10,39 +11,21 @@ from talon.cluster.head import submit
 from talon.evaluate.job import EvalJob, predict_local, run_evaluation
 from talon.inference import PoseEstimator
 from talon.model.checkpoint import CheckpointError, load_model, read_state
-from talon.train.driver import TrainJob, TrainOutcome, fit, start_tracking
+from talon.train.driver import fit, start_tracking
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _job(workdir: Path, data: Path, name: str, **kwargs) -> TrainJob:
-    """The reference job on 2 DDP workers."""
-    return reference_job(workdir, data, name, "train.num_workers=2", **kwargs)
 
 
 def _predict_local(source, dataset, online):
     return predict_local(PoseEstimator.from_checkpoint(source.folder), dataset, "gt", online)
 
 
-def _weights(folder: Path) -> dict[str, torch.Tensor]:
-    return torch.load(folder / "model.pt", weights_only=True)
-
-
-@pytest.fixture(scope="module")
-def ddp_run(ray_head, mlflow_server, tiny_dataset, tmp_path_factory) -> TrainOutcome:
-    """Two epochs on 2 DDP workers, logged to an MLflow server and registered as `talon@champion`; also the
-    uninterrupted run that the resumed one must reproduce."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
-        job = _job(tmp_path_factory.mktemp("ddp"), tiny_dataset, "two-epochs", register_alias="champion")
-        return fit(job, *start_tracking(job))
-
-
-def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlflow_server, tiny_dataset, tmp_path,
-                                                                   monkeypatch):
+def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(reference_run, mlflow_server, tiny_dataset,
+                                                                   tmp_path, monkeypatch):
+    """The reference run (2 DDP workers, tests/conftest.py) as its MLflow server holds it."""
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server.uri)
-    outcome, store, run_id = ddp_run, ddp_run.store, ddp_run.run_id
+    outcome, store, run_id = reference_run, reference_run.store, reference_run.run_id
     client = store.client()
     loss = client.get_metric_history(run_id, "train/loss_hm")
     assert [m.step for m in loss] == [0, 1]
@@ -83,35 +66,12 @@ def test_two_epochs_log_metrics_and_checkpoint_to_an_mlflow_server(ddp_run, mlfl
     assert evaluation.data.tags["mlflow.parentRunId"] == run_id and result.summary["training_run_id"] == run_id
 
 
-def test_resume_and_a_killed_worker_continue_exactly_where_they_stopped(ddp_run, tiny_dataset, tmp_path):
-    """A run stopped after epoch 0 and started again (restored from Ray storage) loses rank 1 in epoch 1; Ray Train
-    replaces the worker and restores epoch 0's checkpoint once more. Both restarts continue exactly: the weights
-    and the last loss equal the uninterrupted run's, and every epoch is reported, and logged to MLflow, once."""
-    interrupted = _job(tmp_path, tiny_dataset, "interrupted", stop_after_epoch=0)
-    first = fit(interrupted, *start_tracking(interrupted))
-    assert read_state(first.latest_checkpoint)[0].epoch == 0
-    marker = tmp_path / "killed-once"
-    resumed_job = _job(tmp_path, tiny_dataset, "interrupted", max_failures=2,
-                       fault={"epoch": 1, "rank": 1, "marker": str(marker)})
-    store, run_id = start_tracking(resumed_job)
-    resumed = fit(resumed_job, store, run_id)
-    assert marker.exists()
-    assert run_id == first.run_id
-    assert [m.step for m in store.client().get_metric_history(run_id, "val/E_P")] == [0, 1]
-    assert [row["epoch"] for row in resumed.history] == [0, 1]
-    a, b = _weights(ddp_run.latest_checkpoint), _weights(resumed.latest_checkpoint)
-    assert a.keys() == b.keys()
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
-    assert resumed.history[-1]["train/loss"] == pytest.approx(ddp_run.history[-1]["train/loss"], rel=1e-5)
-
-
 def test_a_failed_run_ends_failed(ray_head, tiny_dataset, tmp_path):
     """The only worker dies in epoch 0 and no retry is allowed, so training fails and the run ends FAILED (the
     other endings of an interrupted fit: tests/train/test_interrupted_run.py)."""
     from ray.train import TrainingFailedError
 
-    job = reference_job(tmp_path, tiny_dataset, "fails", max_failures=0,
+    job = reference_job(tmp_path, tiny_dataset, "fails", "train.num_workers=1", max_failures=0,
                         fault={"epoch": 0, "rank": 0, "marker": str(tmp_path / "killed")})
     store, run_id = start_tracking(job)
     with pytest.raises(TrainingFailedError):
