@@ -123,24 +123,14 @@ def train_run(args: argparse.Namespace, device: torch.device, work: Path) -> dic
 
 
 def serve_check(args: argparse.Namespace, device: torch.device, work: Path) -> dict[str, Any]:
-    from ray import serve
-    from serve_load import run_preset
-
-    from talon.cluster.head import free_port
-    from talon.cluster.session import connect
+    from serve_load import serve_presets
 
     data = generate(work / "serve-data", SynthConfig(format="spades", sequences=3, frames=args.frames,
                                                      width=args.width, height=args.height, seed=0), progress=False)
-    connect()
-    port = free_port()
-    serve.start(http_options={"host": "127.0.0.1", "port": port})
     options = argparse.Namespace(frames=args.frames, repeats=args.repeats, cpus=args.cpus, requests=args.requests,
                                  clients=2, gpus_per_replica=1.0 if device.type == "cuda" else 0.0)
-    try:
-        return run_preset(args.serve_preset, data, work, options, port)
-    finally:
-        serve.shutdown()
-
+    (result,) = serve_presets([args.serve_preset], data, work, options)
+    return result
 
 def markdown(report: dict[str, Any]) -> str:
     lines = [f"# GPU check: {report['device']}", "", f"torch {report['torch']}, precision: {report['precision']}", ""]

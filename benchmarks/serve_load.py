@@ -151,6 +151,22 @@ def run_preset(name: str, root: Path, work: Path, args: argparse.Namespace, port
             "p50_ms": float(p50), "p99_ms": float(p99), "requests_per_s": args.requests / wall, "errors": errors}
 
 
+def serve_presets(names: list[str], root: Path, work: Path, args: argparse.Namespace) -> list[dict[str, float]]:
+    """`run_preset` for each of `names`, in turn, on one Serve instance (127.0.0.1, a free port) on the Ray that
+    `connect` joins or starts; Serve is shut down after."""
+    from ray import serve
+
+    from talon.cluster.session import connect
+
+    connect()
+    port = free_port()
+    serve.start(http_options={"host": "127.0.0.1", "port": port})
+    try:
+        return [run_preset(name, root, work, args, port) for name in names]
+    finally:
+        serve.shutdown()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["tiny", "vits16"], choices=sorted(PRESETS))
@@ -169,22 +185,11 @@ def main() -> None:
         args.presets, args.frames, args.requests, args.clients, args.repeats = ["tiny"], 6, 6, 2, 2
         args.width, args.height, args.cpus = 320, 180, 1.0
 
-    from ray import serve
-
-    from talon.cluster.session import connect
-
     with tempfile.TemporaryDirectory() as tmp:
         root = generate(Path(tmp) / "data", SynthConfig(format="spades", sequences=3, frames=args.frames,
                                                         width=args.width, height=args.height, seed=0),
                         progress=False)
-        connect()
-        port = free_port()
-        serve.start(http_options={"host": "127.0.0.1", "port": port})
-        try:
-            for name in args.presets:
-                run_preset(name, root, Path(tmp), args, port)
-        finally:
-            serve.shutdown()
+        serve_presets(args.presets, root, Path(tmp), args)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,9 @@ from bench import benchmark
 
 REPO = Path(__file__).resolve().parents[1]
 # model_step.py and synth_speed.py have tests of their own output next to their subjects' tests; gpu_check.py
-# has its own below.
-DEDICATED = {"model_step.py", "synth_speed.py", "gpu_check.py"}
+# has its own below, whose serve section runs serve_load.py's `serve_presets` (all of that script but its
+# argument parsing) on a Ray and Serve of its own, as serve_load.py does.
+DEDICATED = {"model_step.py", "synth_speed.py", "gpu_check.py", "serve_load.py"}
 # `_*.py` are helpers the scripts import (`_timing.py`), not scripts.
 SCRIPTS = sorted(p for p in (REPO / "benchmarks").glob("*.py")
                  if p.name not in DEDICATED and not p.name.startswith("_"))
