@@ -132,6 +132,7 @@ def serve_check(args: argparse.Namespace, device: torch.device, work: Path) -> d
     (result,) = serve_presets([args.serve_preset], data, work, options)
     return result
 
+
 def markdown(report: dict[str, Any]) -> str:
     lines = [f"# GPU check: {report['device']}", "", f"torch {report['torch']}, precision: {report['precision']}", ""]
     model = report.get("model", {})
